@@ -1,0 +1,132 @@
+"""Contact detection from geometry in a periodic cell.
+
+Pairs whose surface gap ``|l| - R_a - R_b`` is at most ``gap_tolerance * (R_a + R_b)``
+become bonded contacts, with the integer image shift of ``b`` that gives the shortest branch
+vector (and every other image within reach, for cells small against the particles).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from .errors import PackingError
+
+
+def candidate_pairs(
+    positions: ArrayLike, cell: ArrayLike, cutoff: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """All pairs ``(a, b, shift)`` with ``|x_b + H s - x_a| <= cutoff``, each once.
+
+    Parameters
+    ----------
+    positions : (N, d) array_like
+        Centres inside the cell.
+    cell : (d, d) array_like
+        Cell matrix ``H`` (lattice vectors as columns).
+    cutoff : float
+        Largest centre distance.
+
+    Returns
+    -------
+    a, b : (P,) int arrays
+        Particle indices, ``a <= b``.
+    shifts : (P, d) int array
+        Image shift of ``b``; for ``a == b`` only one of ``s`` and ``-s`` is kept.
+    """
+    x = np.asarray(positions, dtype=float)
+    H = np.asarray(cell, dtype=float)
+    n, d = x.shape
+    frac = np.linalg.solve(H, x.T).T
+    frac -= np.floor(frac)
+    orth = np.allclose(H, np.diag(np.diag(H)))
+    L = np.diag(H)
+    # fast path: orthogonal box larger than twice the cutoff -> periodic KD-tree
+    if orth and np.all(L > 2.0 * cutoff) and n > 1:
+        y = frac * L
+        y[y >= L] = 0.0  # floor(frac) can leave frac == 1 by round-off
+        tree = cKDTree(y, boxsize=L)
+        pairs = tree.query_pairs(cutoff, output_type="ndarray")
+        a, b = pairs[:, 0], pairs[:, 1]
+        dl = y[b] - y[a]
+        img = -np.round(dl / L).astype(np.int64)
+        # shift relative to the stored (unwrapped) positions
+        wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
+        shifts = img + wrap[b] - wrap[a]
+        lo = np.minimum(a, b)
+        hi = np.maximum(a, b)
+        shifts = np.where((a > b)[:, None], -shifts, shifts)
+        return lo.astype(np.int64), hi.astype(np.int64), shifts
+    # general path: enumerate images within reach
+    widths = 1.0 / np.linalg.norm(np.linalg.inv(H), axis=1)  # distances between lattice planes
+    reach = np.ceil(cutoff / widths).astype(int) + 1
+    y = frac @ H.T
+    tree = cKDTree(y)
+    A, B, S = [], [], []
+    for s in itertools.product(*[range(-r, r + 1) for r in reach]):
+        s = np.array(s, dtype=np.int64)
+        t = cKDTree(y + H @ s)
+        pairs = tree.sparse_distance_matrix(t, cutoff, output_type="ndarray")
+        if pairs.size == 0:
+            continue
+        a, b = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+        if not np.any(s):
+            keep = a < b
+        else:
+            first = s[np.flatnonzero(s)[0]]
+            keep = (a < b) | ((a == b) & (first > 0))
+        A.append(a[keep])
+        B.append(b[keep])
+        S.append(np.broadcast_to(s, (int(keep.sum()), d)))
+    if not A:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, d), np.int64)
+    a, b, s = np.concatenate(A), np.concatenate(B), np.concatenate(S)
+    wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
+    return a, b, s + wrap[b] - wrap[a]
+
+
+def find_contacts(
+    positions: ArrayLike, radii: ArrayLike, cell: ArrayLike, gap_tolerance: float = 0.0
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Bonded contacts from geometry: pairs with gap ``<= gap_tolerance * (R_a + R_b)``.
+
+    Parameters
+    ----------
+    positions : (N, d) array_like
+        Particle centres.
+    radii : (N,) array_like
+        Radii.
+    cell : (d,) or (d, d) array_like
+        Box lengths or cell matrix.
+    gap_tolerance : float
+        Largest accepted gap relative to ``R_a + R_b`` (0: touching or overlapping only).
+
+    Returns
+    -------
+    contacts : (M, 2) int array
+    shifts : (M, d) int array
+
+    Examples
+    --------
+    >>> c, s = find_contacts([[0.5, 0.5]], [0.5], [1.0, 1.0])
+    >>> c.tolist(), s.tolist()
+    ([[0, 0], [0, 0]], [[0, 1], [1, 0]])
+    """
+    x = np.asarray(positions, dtype=float)
+    r = np.asarray(radii, dtype=float)
+    H = np.asarray(cell, dtype=float)
+    if H.ndim == 1:
+        H = np.diag(H)
+    if gap_tolerance < 0 or not np.isfinite(gap_tolerance):
+        raise PackingError(f"gap_tolerance must be a non-negative number, got {gap_tolerance}")
+    cutoff = 2.0 * r.max() * (1.0 + gap_tolerance) * (1 + 1e-12)
+    a, b, s = candidate_pairs(x, H, cutoff)
+    dist = np.linalg.norm(x[b] + s @ H.T - x[a], axis=1)
+    keep = dist <= (r[a] + r[b]) * (1.0 + gap_tolerance) * (1 + 1e-12)
+    con = np.stack([a[keep], b[keep]], axis=1)
+    s = s[keep]
+    order = np.lexsort((*s.T[::-1], con[:, 1], con[:, 0]))
+    return con[order], s[order]
