@@ -1,0 +1,26 @@
+# granmod workflow: `snakemake --cores 2` from the repository root runs the default study
+# (config/config.yaml); `--configfile config/test.yaml` runs the CI study instead.
+# Rules by stage in workflow/rules, thin scripts in workflow/scripts, science in src/granmod.
+from snakemake.utils import min_version
+
+min_version("8.0")
+
+if not config:
+
+    configfile: "config/config.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/packings.smk"
+include: "workflow/rules/solve.smk"
+include: "workflow/rules/estimates.smk"
+include: "workflow/rules/aggregate.smk"
+include: "workflow/rules/figures.smk"
+include: "workflow/rules/vtk.smk"
+
+
+rule all:
+    default_target: True
+    localrule: True
+    input:
+        all_targets(),

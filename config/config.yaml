@@ -1,0 +1,33 @@
+# The default study: Misra & Chang's, packings A and B (Table 1), three seeds each,
+# Ks/Kn from 0.01 to 1, all four methods, Kn = 1750 kN/m; fields (Figs 4-6, Table 2, VTK)
+# at Ks/Kn = 0.1 (Kt = 175 kN/m, the paper's). Schema: config/schema.yaml; guide:
+# config/README.md. Run with `snakemake --cores 2` from the repository root.
+results: results
+
+studies:
+  paper:
+    description: >
+      Misra & Chang, effective elastic moduli of heterogeneous granular solids:
+      M = estimate / discrete against Ks/Kn (Figs 2-3), cell stress and strain
+      distributions (Figs 4-5), relative-displacement distributions (Fig. 6, Table 2).
+    scenes:
+      A:
+        packing: {preset: A}
+        outputs: {vtk: true}
+      B:
+        packing: {preset: B}
+    defaults:
+      law: {kn: 1750.0, stiffness_unit: kN/m}
+      load: paper
+      methods: [discrete, uniform, local, sc]
+      outputs: {moduli: true, figures: true}
+    grid:
+      seeds: [1, 2, 3]
+      ks_kn: [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
+    field_ks_kn: 0.1
+
+figures:
+  dpi: 150
+  colors: {discrete: black, uniform: "tab:red", local: "tab:green", sc: "tab:blue"}
+  bins: 20
+  polar_bins: 36

@@ -1,0 +1,211 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: granmod workflow configuration
+description: >
+  Studies (grids over scenes), figure styling and cluster resources. Validated by
+  snakemake.utils.validate (defaults filled in) before any job runs; see config/README.md.
+type: object
+additionalProperties: false
+required: [studies]
+
+$defs:
+  positive_number: {type: number, exclusiveMinimum: 0}
+  method:
+    type: string
+    enum: [discrete, uniform, local, sc]
+  law:
+    type: object
+    additionalProperties: false
+    description: >
+      Linear contact law (eqn 3). Unset keys come from the study's defaults, then from
+      granmod.study.DEFAULT_SCENE (kn 1750, stiffness_unit kN/m).
+    properties:
+      kn:
+        description: normal contact stiffness Kn (force / length)
+        type: number
+        exclusiveMinimum: 0
+      stiffness_unit:
+        description: unit of Kn (attribute; 2D moduli come out in it)
+        type: string
+        minLength: 1
+  outputs:
+    type: object
+    additionalProperties: false
+    properties:
+      moduli: {type: boolean, description: "moduli in the study dataset (default true)"}
+      fields: {type: boolean, description: "fields in the job files (default false)"}
+      figures: {type: boolean, description: "Figs 2-6 and Table 2 rows (default true)"}
+      vtk: {type: boolean, description: "VTK files and PNG snapshots (default false)"}
+  packing:
+    description: the packing source, exactly one of preset, generator or csv
+    type: object
+    additionalProperties: false
+    minProperties: 1
+    properties:
+      preset:
+        type: string
+        minLength: 1
+        description: a preset of granmod.generate (the paper's A, B)
+      overrides:
+        type: object
+        description: keyword overrides of the preset (e.g. coordination, void_ratio)
+      generator:
+        type: object
+        description: keyword arguments of granmod.generate.generate_packing
+        required: [sizes, void_ratio, coordination]
+        properties:
+          sizes: {type: string, minLength: 1, description: size spec for parse_radii}
+          void_ratio: {$ref: "#/$defs/positive_number"}
+          coordination: {$ref: "#/$defs/positive_number"}
+          dim: {type: integer, enum: [2, 3]}
+          gap_tolerance: {type: number, minimum: 0}
+      csv:
+        type: object
+        description: files for granmod.io.read_csv_packing
+        required: [particles]
+        properties:
+          particles: {type: string, minLength: 1}
+          contacts: {type: string, minLength: 1}
+          cell:
+            type: array
+            items: {type: number}
+          gap_tolerance: {type: number, minimum: 0}
+    oneOf:
+      - required: [preset]
+      - required: [generator]
+      - required: [csv]
+  scene_settings:
+    type: object
+    additionalProperties: false
+    properties:
+      packing: {$ref: "#/$defs/packing"}
+      law: {$ref: "#/$defs/law"}
+      load:
+        description: load case of the fields shown (paper = eps_yy 1e-4; or a unit Voigt strain)
+        type: string
+        enum: [paper, xx, yy, zz, yz, xz, xy]
+      methods:
+        type: array
+        items: {$ref: "#/$defs/method"}
+        minItems: 1
+        uniqueItems: true
+      options:
+        description: method -> keyword options of that method's calculator
+        type: object
+        propertyNames: {$ref: "#/$defs/method"}
+        additionalProperties: {type: object}
+      outputs: {$ref: "#/$defs/outputs"}
+  scene:
+    allOf:
+      - {$ref: "#/$defs/scene_settings"}
+      - required: [packing]
+  study:
+    type: object
+    additionalProperties: false
+    required: [scenes, grid]
+    properties:
+      description: {type: string}
+      scenes:
+        type: object
+        minProperties: 1
+        propertyNames: {pattern: "^[A-Za-z0-9][A-Za-z0-9.+-]*$"}
+        additionalProperties: {$ref: "#/$defs/scene"}
+      defaults:
+        description: scene settings shared by every scene of the study
+        $ref: "#/$defs/scene_settings"
+        default: {}
+      grid:
+        type: object
+        additionalProperties: false
+        required: [seeds, ks_kn]
+        properties:
+          seeds:
+            type: array
+            items: {type: integer, minimum: 0}
+            minItems: 1
+          ks_kn:
+            description: contact stiffness ratios Ks/Kn
+            type: array
+            items: {type: number, minimum: 0}
+            minItems: 1
+          vary:
+            description: packing parameter -> values; every combination is a scene
+            type: object
+            additionalProperties: false
+            default: {}
+            properties:
+              coordination: {type: array, items: {$ref: "#/$defs/positive_number"}, minItems: 1}
+              void_ratio: {type: array, items: {$ref: "#/$defs/positive_number"}, minItems: 1}
+              sizes: {type: array, items: {type: string, minLength: 1}, minItems: 1}
+              n: {type: array, items: {type: integer, minimum: 1}, minItems: 1}
+      field_ks_kn:
+        description: the Ks/Kn of the fields (Figs 4-6, Table 2, VTK); one of grid.ks_kn
+        type: [number, "null"]
+        minimum: 0
+        default: null
+
+properties:
+  results:
+    description: output directory, relative to the working directory
+    type: string
+    minLength: 1
+    default: results
+  run:
+    description: studies built by the default target (default all)
+    type: array
+    items: {type: string}
+    minItems: 1
+  studies:
+    type: object
+    minProperties: 1
+    propertyNames: {pattern: "^[A-Za-z0-9][A-Za-z0-9_.+-]*$"}
+    additionalProperties: {$ref: "#/$defs/study"}
+  figures:
+    description: styling of every figure (changing it reruns figures only)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      dpi: {type: integer, minimum: 30, default: 150}
+      colors:
+        type: object
+        propertyNames: {$ref: "#/$defs/method"}
+        additionalProperties: {type: string}
+        default: {discrete: black, uniform: "tab:red", local: "tab:green", sc: "tab:blue"}
+      labels:
+        type: object
+        propertyNames: {$ref: "#/$defs/method"}
+        additionalProperties: {type: string}
+        default:
+          discrete: discrete (computer simulation)
+          uniform: uniform strain
+          local: local fluctuation
+          sc: self-consistent (present)
+      bins: {type: integer, minimum: 2, default: 20, description: histogram bins (Figs 4-5)}
+      polar_bins: {type: integer, minimum: 4, default: 36, description: direction bins (Fig. 6)}
+      stress_methods:
+        type: array
+        items: {$ref: "#/$defs/method"}
+        minItems: 1
+        default: [discrete, sc]
+      strain_methods:
+        type: array
+        items: {$ref: "#/$defs/method"}
+        minItems: 1
+        default: [sc, discrete]
+      displacement_methods:
+        type: array
+        items: {$ref: "#/$defs/method"}
+        minItems: 1
+        default: [discrete, sc, uniform]
+  resources:
+    description: per-job resources (cluster scheduling); scaled with N in common.smk
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      mem_mb_base: {type: integer, minimum: 1, default: 1000}
+      mem_mb_per_particle: {type: number, minimum: 0, default: 0.02}
+      runtime_base: {type: integer, minimum: 1, default: 10, description: minutes}
+      runtime_per_particle: {type: number, minimum: 0, default: 0.0002, description: minutes}
+      threads_per_particle: {type: number, minimum: 0, default: 0.00001}
+      max_threads: {type: integer, minimum: 1, default: 8}

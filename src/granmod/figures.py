@@ -1,0 +1,355 @@
+"""The paper's figures from granmod datasets (matplotlib, no display needed).
+
+Every function takes datasets and returns a :class:`matplotlib.figure.Figure` built without
+pyplot (so it renders with the Agg canvas, headless and thread-safe); :func:`save_figure`
+writes it atomically.
+
+=================================  ===============================================
+:func:`modulus_ratio_figure`       Figs 2-3: M = estimate / discrete against Ks/Kn
+:func:`cell_field_figure`          Fig. 4 (cell stresses), Fig. 5 (cell strains)
+:func:`relative_displacement_figure`  Fig. 6: polar distributions of delta_n, |delta_t|
+=================================  ===============================================
+
+Examples
+--------
+>>> import xarray as xr  # doctest: +SKIP
+>>> ds = xr.open_dataset("results/paper/study.nc")  # doctest: +SKIP
+>>> save_figure(modulus_ratio_figure(ds, "A"), "M_A.png")  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from .packing import Packing
+from .study import (
+    METHOD_LABELS,
+    MODULI,
+    REFERENCE,
+    contact_angles,
+    displacement_values,
+    fourier_coefficients,
+    ordered_methods,
+)
+
+DEFAULT_COLORS = {
+    "discrete": "black",
+    "uniform": "tab:red",
+    "local": "tab:green",
+    "sc": "tab:blue",
+}
+MODULUS_LABELS = {
+    "c2222": "$C_{2222}$ (loading $\\varepsilon_{yy}$; the paper's M)",
+    "bulk_modulus": "bulk modulus $K$",
+    "shear_modulus": "shear modulus $G$",
+    "youngs_modulus": "Young's modulus $E$",
+}
+MARKERS = {"uniform": "s", "local": "^", "sc": "o", "discrete": "D"}
+
+
+def _style(style: Mapping[str, Any] | None) -> tuple[dict[str, str], dict[str, str]]:
+    style = style or {}
+    colors = {**DEFAULT_COLORS, **dict(style.get("colors", {}))}
+    labels = {**METHOD_LABELS, **dict(style.get("labels", {}))}
+    return colors, labels
+
+
+def _color(colors: Mapping[str, str], method: str, i: int) -> str:
+    return colors.get(method, f"C{i % 10}")
+
+
+# --------------------------------------------------------------------- Figs 2-3
+def modulus_ratio_figure(
+    ds: xr.Dataset,
+    scene: str,
+    *,
+    moduli: Sequence[str] = MODULI,
+    style: Mapping[str, Any] | None = None,
+) -> Figure:
+    """M = estimate / discrete against Ks/Kn for one scene (the paper's Figs 2-3).
+
+    One panel per modulus (the first, ``C_2222``, is the paper's), one curve per estimate:
+    the mean over seeds with markers, the band spanning the seeds' minimum to maximum.
+
+    Parameters
+    ----------
+    ds : Dataset
+        The study dataset (:func:`granmod.study.combine`), with ``modulus_ratio``.
+    scene : str
+        Scene to plot.
+    moduli : sequence of str
+        Moduli of the panels (names of the ``modulus`` coordinate).
+    style : mapping, optional
+        ``colors`` and ``labels`` per method (the config's ``figures`` slice).
+    """
+    colors, labels = _style(style)
+    ratio = ds["modulus_ratio"].sel(scene=scene)
+    ks = ratio["ks_kn"].values
+    methods = [m for m in ordered_methods(ratio["method"].values) if m != REFERENCE]
+    n = len(moduli)
+    ncols = 2 if n > 1 else 1
+    nrows = int(np.ceil(n / ncols))
+    fig = Figure(figsize=(5.2 * ncols, 3.9 * nrows + 0.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, squeeze=False)).ravel()
+    n_seeds = int(ratio.sizes["seed"])
+    for ax, mod, letter in zip(axes, moduli, "abcdefgh", strict=False):
+        r = ratio.sel(modulus=mod)
+        ax.axhline(
+            1.0,
+            color=_color(colors, REFERENCE, 0),
+            ls="--",
+            lw=1.0,
+            label=labels.get(REFERENCE, REFERENCE) + " (M = 1)",
+        )
+        for i, m in enumerate(methods):
+            rm = r.sel({"method": m})
+            mean = rm.mean("seed", skipna=True).values
+            lo = rm.min("seed", skipna=True).values
+            hi = rm.max("seed", skipna=True).values
+            c = _color(colors, m, i)
+            ax.plot(ks, mean, marker=MARKERS.get(m, "o"), ms=4, color=c, label=labels.get(m, m))
+            if n_seeds > 1:
+                ax.fill_between(ks, lo, hi, color=c, alpha=0.18, lw=0)
+        ax.set_xscale("log")
+        ax.set_title(f"({letter}) {MODULUS_LABELS.get(mod, mod)}", fontsize=10)
+        ax.set_ylabel("M = estimate / discrete")
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    for ax in axes[max(0, n - ncols) : n]:
+        ax.set_xlabel("contact stiffness ratio $K_s/K_n$")
+    handles, lbls = axes[0].get_legend_handles_labels()
+    fig.legend(
+        handles,
+        lbls,
+        loc="outside lower center",
+        ncols=min(len(lbls), 4),
+        fontsize=9,
+        frameon=False,
+    )
+    spread = f"mean and min-max over {n_seeds} seeds" if n_seeds > 1 else "one seed"
+    fig.suptitle(f"Packing {scene}: modulus ratio M against $K_s/K_n$ ({spread})", fontsize=11)
+    return fig
+
+
+# --------------------------------------------------------------------- Figs 4-5
+def _components(kind: str) -> list[tuple[str, str]]:
+    if kind == "stress":
+        return [("xx", "$\\sigma_{xx}$"), ("yy", "$\\sigma_{yy}$"), ("xy", "$\\sigma_{(xy)}$")]
+    return [("xx", "$\\varepsilon_{xx}$"), ("yy", "$\\varepsilon_{yy}$"), ("xy", "$\\gamma_{xy}$")]
+
+
+def cell_component(field: xr.DataArray, comp: str, kind: str) -> NDArray[np.float64]:
+    """One in-plane component of a cell tensor field ``(particle, i, j)``.
+
+    ``xy`` is the symmetric shear stress ``(sig_xy + sig_yx) / 2`` for stresses and the
+    engineering shear strain ``gamma_xy = eps_xy + eps_yx`` for strains.
+    """
+    if comp == "xy":
+        s = field.sel(i="x", j="y").values + field.sel(i="y", j="x").values
+        return s / 2 if kind == "stress" else s
+    return field.sel(i=comp[0], j=comp[1]).values
+
+
+def cell_histogram(values: NDArray[np.float64], edges: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Percentage of cells per bin (the paper's 'frequency distribution')."""
+    counts, _ = np.histogram(values, bins=edges)
+    return 100.0 * counts / max(len(values), 1)
+
+
+def cell_field_figure(
+    results: Mapping[str, Sequence[xr.Dataset]],
+    kind: str = "stress",
+    *,
+    load: str = "paper",
+    bins: int = 20,
+    style: Mapping[str, Any] | None = None,
+    title: str = "",
+) -> Figure:
+    """Frequency distributions of cell stresses (Fig. 4) or strains (Fig. 5).
+
+    Parameters
+    ----------
+    results : mapping
+        Method -> result datasets with fields (one per seed; the cells are pooled).
+    kind : {"stress", "strain"}
+        ``cell_stress`` or ``cell_strain``.
+    load : str
+        Load case (``paper``: ``eps_yy = 1e-4``).
+    bins : int
+        Number of bins, shared by every method of a component.
+    style : mapping, optional
+        ``colors`` and ``labels`` per method.
+    title : str
+        Figure title prefix (scene, Ks/Kn).
+    """
+    if kind not in ("stress", "strain"):
+        raise ValueError(f"kind must be 'stress' or 'strain', got {kind!r}")
+    var = f"cell_{kind}"
+    colors, labels = _style(style)
+    methods = [m for m in ordered_methods(results) if any(var in r for r in results[m])]
+    if not methods:
+        raise ValueError(f"no result carries {var!r}")
+    comps = _components(kind)
+    data: dict[str, dict[str, NDArray[np.float64]]] = {}
+    unit = ""
+    for m in methods:
+        fields = [r[var].sel(load=load) for r in results[m] if var in r]
+        unit = fields[0].attrs.get("units", "") if not unit else unit
+        data[m] = {
+            c: np.concatenate([cell_component(f, c, kind) for f in fields]) for c, _ in comps
+        }
+    scale, scale_label = (1e4, "$10^{-4}$") if kind == "strain" else (1.0, unit)
+    fig = Figure(figsize=(11, 2.6 * len(methods) + 0.9), layout="constrained")
+    axes = fig.subplots(len(methods), len(comps), squeeze=False, sharex="col")
+    for j, (c, label) in enumerate(comps):
+        allv = np.concatenate([data[m][c] for m in methods]) * scale
+        lo, hi = np.nanmin(allv), np.nanmax(allv)
+        if not hi > lo:
+            lo, hi = lo - 0.5, hi + 0.5
+        edges = np.linspace(lo, hi, bins + 1)
+        for i, m in enumerate(methods):
+            ax = axes[i, j]
+            v = data[m][c] * scale
+            pct = cell_histogram(v, edges)
+            ax.stairs(pct, edges, fill=True, color=_color(colors, m, i), alpha=0.75)
+            mean = float(np.mean(v))
+            ax.axvline(mean, color="0.2", ls="--", lw=1, label=f"mean {mean:.3g}")
+            ax.legend(fontsize=8, loc="upper right", frameon=False)
+            ax.set_ylabel("cells (%)")
+            if j == 0:
+                ax.set_title(labels.get(m, m), loc="left", fontsize=10, fontweight="bold")
+            ax.grid(True, alpha=0.3)
+        axes[-1, j].set_xlabel(f"{label} ({scale_label})")
+    n_cells = {m: len(next(iter(data[m].values()))) for m in methods}
+    what = "cell stress (eqn 27 / 26)" if kind == "stress" else "cell strain (eqn 38)"
+    fig.suptitle(
+        f"{title}frequency distribution of {what}, load '{load}' "
+        f"({', '.join(f'{n_cells[m]} cells' for m in methods[:1])} per method, seeds pooled)",
+        fontsize=11,
+    )
+    return fig
+
+
+# --------------------------------------------------------------------- Fig. 6
+def directional_density(
+    theta: NDArray[np.float64], values: NDArray[np.float64], bins: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Binned directional density (value per radian) on [0, 2 pi), each contact at theta, theta+pi.
+
+    Consistent with :func:`granmod.study.fourier_coefficients`: integrates to ``sum(values)``.
+    """
+    t = np.concatenate([theta, np.mod(theta + np.pi, 2 * np.pi)])
+    v = np.concatenate([values, values]) / 2.0
+    edges = np.linspace(0.0, 2 * np.pi, bins + 1)
+    sums, _ = np.histogram(t, bins=edges, weights=v)
+    return 0.5 * (edges[1:] + edges[:-1]), sums / np.diff(edges)
+
+
+def fourier_curve(coef: NDArray[np.float64], theta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Eqn 75: ``C / (2 pi) (1 + a2 cos 2t + b2 sin 2t + a4 cos 4t + b4 sin 4t)``."""
+    C, a2, b2, a4, b4 = coef
+    return (
+        C
+        / (2 * np.pi)
+        * (
+            1
+            + a2 * np.cos(2 * theta)
+            + b2 * np.sin(2 * theta)
+            + a4 * np.cos(4 * theta)
+            + b4 * np.sin(4 * theta)
+        )
+    )
+
+
+def relative_displacement_figure(
+    data: Mapping[str, Sequence[tuple[Packing, xr.Dataset]]],
+    *,
+    load: str = "paper",
+    bins: int = 36,
+    style: Mapping[str, Any] | None = None,
+    title: str = "",
+) -> Figure:
+    """Polar plots of the directional distributions of ``delta_n`` and ``|delta_t|`` (Fig. 6).
+
+    Markers: binned density (mean over seeds of the per-packing density); lines: the eqn 75
+    Fourier approximation from the mean coefficients (Table 2).
+
+    Parameters
+    ----------
+    data : mapping
+        Method -> (packing, result with fields) pairs, one per seed.
+    load, bins, style, title
+        Load case, direction bins, ``colors``/``labels``, title prefix.
+    """
+    colors, labels = _style(style)
+    methods = ordered_methods(data)
+    fig = Figure(figsize=(10, 5.6), layout="constrained")
+    axes = fig.subplots(1, 2, subplot_kw={"projection": "polar"})
+    fine = np.linspace(0, 2 * np.pi, 361)
+    length = ""
+    rmin = 0.0
+    for i, m in enumerate(methods):
+        c = _color(colors, m, i)
+        dens = {"normal": [], "tangential": []}
+        coefs = {"normal": [], "tangential": []}
+        for packing, result in data[m]:
+            length = packing.length_unit
+            theta = contact_angles(packing)
+            vals = displacement_values(result, load)
+            for comp in dens:
+                centres, d = directional_density(theta, vals[comp], bins)
+                dens[comp].append(d)
+                coefs[comp].append(fourier_coefficients(theta, vals[comp]))
+        for ax, comp in zip(axes, ("normal", "tangential"), strict=True):
+            d = np.mean(dens[comp], axis=0)
+            coef = np.mean(coefs[comp], axis=0)
+            curve = fourier_curve(coef, fine)
+            rmin = min(rmin, float(np.min(d)), float(np.min(curve)))
+            ax.plot(fine, curve, color=c, lw=1.6, label=f"{labels.get(m, m)} (eqn 75 fit)")
+            ax.plot(centres, d, ls="none", marker=MARKERS.get(m, "o"), ms=3.5, color=c, alpha=0.8)
+    for ax, name in zip(axes, ("normal $\\delta_n$", "tangential $|\\delta_t|$"), strict=True):
+        ax.set_title(f"{name}\n({length}/rad)", fontsize=10)
+        ax.set_rlim(bottom=rmin)
+        ax.tick_params(labelsize=8)
+        ax.yaxis.get_offset_text().set_fontsize(8)
+    handles, lbls = axes[0].get_legend_handles_labels()
+    fig.legend(
+        handles,
+        lbls,
+        loc="outside lower center",
+        ncols=min(len(lbls), 3),
+        fontsize=9,
+        frameon=False,
+    )
+    fig.suptitle(
+        f"{title}directional distribution of contact relative displacements, load '{load}'\n"
+        "markers: binned (mean over seeds), lines: Fourier approximation (eqn 75)",
+        fontsize=11,
+    )
+    return fig
+
+
+# --------------------------------------------------------------------- output
+def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) -> Path:
+    """Save ``fig`` atomically (temporary file in the same directory, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path

@@ -1,0 +1,52 @@
+# One combined study dataset per study (dims scene, seed, ks_kn, method, ...), with the
+# modulus ratio M = estimate / discrete, diagnostics, timings, the eqn 75 coefficients and
+# provenance; then Table 2 and the Markdown report.
+
+
+rule aggregate:
+    localrule: True
+    input:
+        jobs=lambda wc: job_files(wc.study),
+        packings=lambda wc: packing_files(wc.study),
+    output:
+        study=PATHS["study"],
+    params:
+        study_name=lambda wc: wc.study,
+        config=lambda wc: {"studies": {wc.study: study_of(wc)}},
+        packing_keys=lambda wc: packing_keys(wc.study),
+        loads=lambda wc: {name: sc["load"] for name, sc in SCENES[wc.study].items()},
+    log:
+        log_pattern("aggregate"),
+    script:
+        "../scripts/aggregate.py"
+
+
+rule table2:
+    localrule: True
+    input:
+        study=PATHS["study"],
+    output:
+        csv=PATHS["table_csv"],
+        markdown=PATHS["table_md"],
+    log:
+        log_pattern("table2"),
+    script:
+        "../scripts/table2.py"
+
+
+rule report:
+    localrule: True
+    input:
+        study=PATHS["study"],
+        table=lambda wc: [path("table_csv", study=wc.study)] if has_table(wc.study) else [],
+        figures=lambda wc: [f for files in figure_files(wc.study).values() for f in files],
+        vtk=lambda wc: vtk_dirs(wc.study),
+    output:
+        report=PATHS["report"],
+    params:
+        figures=lambda wc: figure_files(wc.study),
+        vtk=lambda wc: dict(zip(vtk_scenes(wc.study), vtk_dirs(wc.study))),
+    log:
+        log_pattern("report"),
+    script:
+        "../scripts/report.py"

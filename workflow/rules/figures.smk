@@ -1,0 +1,69 @@
+# The paper's figures as PNG. Each rule gets the figure style slice only: changing a colour
+# reruns figures, never a solve.
+
+
+rule figure_modulus_ratio:
+    localrule: True
+    input:
+        study=PATHS["study"],
+    output:
+        png=PATHS["fig_modulus_ratio"],
+    params:
+        scene=lambda wc: wc.scene,
+        style=lambda wc: figure_style(),
+    log:
+        log_pattern("figure_modulus_ratio", "scene"),
+    script:
+        "../scripts/figure_modulus_ratio.py"
+
+
+rule figure_cell_stress:
+    localrule: True
+    input:
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_stress")),
+    output:
+        png=PATHS["fig_cell_stress"],
+    params:
+        kind="stress",
+        scene=lambda wc: wc.scene,
+        load=lambda wc: scene_of(wc)["load"],
+        style=lambda wc: figure_style(),
+    log:
+        log_pattern("figure_cell_stress", "scene"),
+    script:
+        "../scripts/figure_cell_fields.py"
+
+
+rule figure_cell_strain:
+    localrule: True
+    input:
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_strain")),
+    output:
+        png=PATHS["fig_cell_strain"],
+    params:
+        kind="strain",
+        scene=lambda wc: wc.scene,
+        load=lambda wc: scene_of(wc)["load"],
+        style=lambda wc: figure_style(),
+    log:
+        log_pattern("figure_cell_strain", "scene"),
+    script:
+        "../scripts/figure_cell_fields.py"
+
+
+rule figure_relative_displacement:
+    localrule: True
+    input:
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_displacement")),
+        packings=lambda wc: scene_packing_files(wc.study, wc.scene),
+    output:
+        png=PATHS["fig_displacement"],
+    params:
+        scene=lambda wc: wc.scene,
+        seeds=lambda wc: study_of(wc)["grid"]["seeds"],
+        load=lambda wc: scene_of(wc)["load"],
+        style=lambda wc: figure_style(),
+    log:
+        log_pattern("figure_relative_displacement", "scene"),
+    script:
+        "../scripts/figure_relative_displacement.py"

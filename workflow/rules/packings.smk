@@ -1,0 +1,15 @@
+# One job per (scene, seed): the packing, from a preset, the generator or CSV files.
+
+
+rule packing:
+    output:
+        PATHS["packing"],
+    params:
+        packing=packing_params,
+    resources:
+        mem_mb=mem_mb,
+        runtime=runtime_min,
+    log:
+        log_pattern("packing", "scene", "seed"),
+    script:
+        "../scripts/packing.py"

@@ -1,0 +1,20 @@
+# VTK files (ParaView) of the cell and contact fields of one seed per scene, for every method
+# run, plus PNG snapshots (granmod.vtk).
+
+
+rule vtk:
+    input:
+        packing=lambda wc: path("packing", study=wc.study, scene=wc.scene, seed=first_seed(wc.study)),
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, seed=first_seed(wc.study)),
+    output:
+        directory(PATHS["vtk"]),
+    params:
+        scene=lambda wc: wc.scene,
+        load=lambda wc: scene_of(wc)["load"],
+    resources:
+        mem_mb=mem_mb,
+        runtime=runtime_min,
+    log:
+        log_pattern("vtk", "scene"),
+    script:
+        "../scripts/vtk.py"

@@ -1,0 +1,22 @@
+"""Figs 4-5: frequency distributions of cell stresses or strains for one scene."""
+
+from granmod import figures, io, study
+
+
+def main(input, output, *, kind, scene, load, style):
+    results = {}
+    for path in input.jobs:
+        ds = io.read_result(path)
+        results.setdefault(ds.attrs["method"], []).append(ds)
+    ks = next(iter(results.values()))[0].attrs["ks_kn"]
+    fig = figures.cell_field_figure(
+        results, kind, load=load, bins=style["bins"], style=style,
+        title=f"Packing {scene}, Ks/Kn = {ks:g}: ",
+    )
+    figures.save_figure(fig, output.png, dpi=style["dpi"])
+
+
+if "snakemake" in globals():
+    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
+    with study.logging_to(smk.log[0] if smk.log else None):
+        main(smk.input, smk.output, **smk.params)

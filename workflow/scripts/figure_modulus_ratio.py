@@ -1,0 +1,17 @@
+"""Figs 2-3: M = estimate / discrete against Ks/Kn for one scene."""
+
+import xarray as xr
+
+from granmod import figures, study
+
+
+def main(input, output, *, scene, style):
+    with xr.open_dataset(input.study) as ds:
+        fig = figures.modulus_ratio_figure(ds, scene, style=style)
+    figures.save_figure(fig, output.png, dpi=style["dpi"])
+
+
+if "snakemake" in globals():
+    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
+    with study.logging_to(smk.log[0] if smk.log else None):
+        main(smk.input, smk.output, **smk.params)

@@ -1,0 +1,26 @@
+"""Fig. 6: polar directional distributions of normal and tangential relative displacements."""
+
+from granmod import figures, io, study
+
+
+def main(input, output, *, scene, seeds, load, style):
+    packings = {int(s): io.read_packing(p) for s, p in zip(seeds, input.packings, strict=True)}
+    data = {}
+    for path in input.jobs:
+        ds = io.read_result(path)
+        data.setdefault(ds.attrs["method"], []).append((packings[int(ds.attrs["seed"])], ds))
+    ks = next(iter(data.values()))[0][1].attrs["ks_kn"]
+    fig = figures.relative_displacement_figure(
+        data,
+        load=load,
+        bins=style["polar_bins"],
+        style=style,
+        title=f"Packing {scene}, Ks/Kn = {ks:g}: ",
+    )
+    figures.save_figure(fig, output.png, dpi=style["dpi"])
+
+
+if "snakemake" in globals():
+    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
+    with study.logging_to(smk.log[0] if smk.log else None):
+        main(smk.input, smk.output, **smk.params)
