@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from numpy.typing import NDArray
 
 from .packing import Packing
@@ -293,35 +294,44 @@ def relative_displacement_figure(
     """
     colors, labels = _style(style)
     methods = ordered_methods(data)
-    fig = Figure(figsize=(10, 5.6), layout="constrained")
+    fig = Figure(figsize=(10, 5.8), layout="constrained")
     axes = fig.subplots(1, 2, subplot_kw={"projection": "polar"})
     fine = np.linspace(0, 2 * np.pi, 361)
+    comps = ("normal", "tangential")
     length = ""
-    rmin = 0.0
-    for i, m in enumerate(methods):
-        c = _color(colors, m, i)
-        dens = {"normal": [], "tangential": []}
-        coefs = {"normal": [], "tangential": []}
+    curves: dict[str, list[Any]] = {c: [] for c in comps}
+    for m in methods:
+        dens: dict[str, list[NDArray[np.float64]]] = {c: [] for c in comps}
+        coefs: dict[str, list[NDArray[np.float64]]] = {c: [] for c in comps}
         for packing, result in data[m]:
             length = packing.length_unit
             theta = contact_angles(packing)
             vals = displacement_values(result, load)
-            for comp in dens:
+            for comp in comps:
                 centres, d = directional_density(theta, vals[comp], bins)
                 dens[comp].append(d)
                 coefs[comp].append(fourier_coefficients(theta, vals[comp]))
-        for ax, comp in zip(axes, ("normal", "tangential"), strict=True):
-            d = np.mean(dens[comp], axis=0)
-            coef = np.mean(coefs[comp], axis=0)
-            curve = fourier_curve(coef, fine)
-            rmin = min(rmin, float(np.min(d)), float(np.min(curve)))
-            ax.plot(fine, curve, color=c, lw=1.6, label=f"{labels.get(m, m)} (eqn 75 fit)")
-            ax.plot(centres, d, ls="none", marker=MARKERS.get(m, "o"), ms=3.5, color=c, alpha=0.8)
-    for ax, name in zip(axes, ("normal $\\delta_n$", "tangential $|\\delta_t|$"), strict=True):
-        ax.set_title(f"{name}\n({length}/rad)", fontsize=10)
+        for comp in comps:
+            curve = fourier_curve(np.mean(coefs[comp], axis=0), fine)
+            curves[comp].append((m, np.mean(dens[comp], axis=0), curve, centres))
+    names = ("normal $\\delta_n$", "tangential $|\\delta_t|$")
+    for ax, comp, name in zip(axes, comps, names, strict=True):
+        top = max(max(np.max(np.abs(d)), np.max(np.abs(c))) for _, d, c, _ in curves[comp])
+        power = int(np.floor(np.log10(top))) if top > 0 else 0
+        scale = 10.0**power
+        rmin = 0.0
+        for i, (m, d, curve, centres) in enumerate(curves[comp]):
+            c = _color(colors, m, i)
+            label = f"{labels.get(m, m)} (eqn 75 fit)"
+            ax.plot(fine, curve / scale, color=c, lw=1.6, label=label)
+            ax.plot(centres, d / scale, ls="none", marker=MARKERS.get(m, "o"), ms=3.5, color=c)
+            rmin = min(rmin, float(np.min(d)) / scale, float(np.min(curve)) / scale)
+        unit = f"$10^{{{power}}}$ {length}/rad" if power else f"{length}/rad"
+        ax.set_title(f"{name} ({unit})", fontsize=10, pad=14)
         ax.set_rlim(bottom=rmin)
+        ax.set_rlabel_position(100)
+        ax.yaxis.set_major_locator(MaxNLocator(4))
         ax.tick_params(labelsize=8)
-        ax.yaxis.get_offset_text().set_fontsize(8)
     handles, lbls = axes[0].get_legend_handles_labels()
     fig.legend(
         handles,

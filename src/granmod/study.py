@@ -573,8 +573,15 @@ def combine(
         ("strain_kl", "non-symmetric strain component kl"),
         ("scene", "scene name"),
         ("method", "method name"),
+        ("modulus", "modulus compared by M"),
+        (
+            "displacement",
+            "relative-displacement component (normal: delta.n, tangential: |delta.t|)",
+        ),
+        ("coefficient", "eqn 75 Fourier coefficient"),
     ):
-        out[c].attrs.update(long_name=long_name, units="1")
+        if c in out.coords:
+            out[c].attrs.update(long_name=long_name, units="1")
     out.attrs.update(provenance(study=study, config=config, seeds=seeds, first=first))
     return out
 
@@ -855,12 +862,15 @@ def config_error_message(exc: BaseException) -> str:
     """
     import jsonschema
 
-    err = exc if isinstance(exc, jsonschema.ValidationError) else None
-    if err is None:
-        for arg in getattr(exc, "args", ()):
-            if isinstance(arg, jsonschema.ValidationError):
+    err = None
+    seen: BaseException | None = exc
+    while seen is not None and err is None:  # the error itself, its args, cause or context
+        if isinstance(seen, jsonschema.ValidationError):
+            err = seen
+        for arg in getattr(seen, "args", ()):
+            if err is None and isinstance(arg, jsonschema.ValidationError):
                 err = arg
-                break
+        seen = seen.__cause__ or seen.__context__
     if err is None:
         return f"config error: {exc}"
     best = jsonschema.exceptions.best_match([err, *err.context]) if err.context else err

@@ -10,7 +10,11 @@ def main(input, output, *, kind, scene, load, style):
         results.setdefault(ds.attrs["method"], []).append(ds)
     ks = next(iter(results.values()))[0].attrs["ks_kn"]
     fig = figures.cell_field_figure(
-        results, kind, load=load, bins=style["bins"], style=style,
+        results,
+        kind,
+        load=load,
+        bins=style["bins"],
+        style=style,
         title=f"Packing {scene}, Ks/Kn = {ks:g}: ",
     )
     figures.save_figure(fig, output.png, dpi=style["dpi"])

@@ -18,7 +18,10 @@ def main(input, output, *, scene, load):
     vtk.write_scene_vtk(packing, results, out, scene, load=load)
     for method, ds in results.items():
         vtk.snapshot_png(
-            packing, ds, out / f"{scene}_{method}_cells.png", kind="cells",
+            packing,
+            ds,
+            out / f"{scene}_{method}_cells.png",
+            kind="cells",
             title=f"{scene}: {method}, cell stress sig_yy",
         )
 

@@ -1,0 +1,350 @@
+"""Study grid, job datasets -> study dataset, M, eqn 75 coefficients, Table 2, report.
+
+The job datasets here are built with granmod.results.build_result on regular lattices, with
+the uniform-strain stiffness scaled per method (a stand-in of the calculators that keeps the
+data structure exact), so the plumbing is tested without the solvers.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+import xarray as xr
+import yaml
+
+from granmod import study as gs
+from granmod.errors import ParameterError
+from granmod.lattices import hexagonal
+from workflow_fixtures import ROOT, SCALE, affine_result
+
+
+@pytest.fixture(scope="module")
+def packing():
+    return hexagonal(3, 2, radius=0.05)
+
+
+def study_cfg(**over):
+    cfg = {
+        "scenes": {"A": {"packing": {"preset": "A"}}, "B": {"packing": {"preset": "B"}}},
+        "defaults": {"outputs": {"figures": True}},
+        "grid": {"seeds": [1, 2], "ks_kn": [0.01, 0.1, 1.0]},
+        "field_ks_kn": 0.1,
+    }
+    cfg.update(over)
+    return cfg
+
+
+# ------------------------------------------------------------------------ the grid
+def test_solve_jobs_cover_the_grid_with_fields_only_at_the_field_ratio():
+    jobs = gs.solve_jobs(study_cfg())
+    assert len(jobs) == 2 * 2 * 3 * 4
+    assert len({(j.scene, j.seed, j.ks_kn, j.method) for j in jobs}) == len(jobs)
+    assert {j.ks_kn for j in jobs if j.fields} == {0.1}
+    assert sum(j.fields for j in jobs) == 2 * 2 * 4
+
+
+def test_scene_without_field_outputs_computes_moduli_only():
+    cfg = study_cfg(defaults={"outputs": {"figures": False, "vtk": False}})
+    assert not any(j.fields for j in gs.solve_jobs(cfg))
+
+
+def test_uniform_only_scene_has_no_discrete_job():
+    cfg = study_cfg(defaults={"methods": ["uniform"], "outputs": {"figures": False}})
+    assert {j.method for j in gs.solve_jobs(cfg)} == {"uniform"}
+
+
+def test_scene_settings_override_study_defaults_and_built_in_defaults():
+    cfg = study_cfg(defaults={"law": {"kn": 10.0}})
+    cfg["scenes"]["B"]["law"] = {"stiffness_unit": "N/m"}
+    scenes = gs.expand_scenes(cfg)
+    assert scenes["A"]["law"] == {"kn": 10.0, "stiffness_unit": "kN/m"}
+    assert scenes["B"]["law"] == {"kn": 10.0, "stiffness_unit": "N/m"}
+    assert scenes["A"]["methods"] == list(gs.METHOD_ORDER)
+
+
+def test_vary_expands_every_combination_into_named_scenes():
+    cfg = study_cfg(
+        grid={"seeds": [1], "ks_kn": [0.1], "vary": {"coordination": [4.2, 4.6], "n": [50, 100]}}
+    )
+    scenes = gs.expand_scenes(cfg)
+    assert len(scenes) == 2 * 2 * 2
+    s = scenes["A_coordination4.2_n100"]
+    assert s["packing"]["overrides"] == {"coordination": 4.2, "n": 100}
+    assert s["vary"] == {"coordination": 4.2, "n": 100}
+
+
+def test_vary_refuses_csv_packings():
+    cfg = study_cfg(grid={"seeds": [1], "ks_kn": [0.1], "vary": {"n": [5]}})
+    cfg["scenes"] = {"C": {"packing": {"csv": {"particles": "p.csv"}}}}
+    with pytest.raises(ParameterError, match=r"scenes\.C\.packing"):
+        gs.expand_scenes(cfg)
+
+
+@pytest.mark.parametrize(
+    ("change", "key"),
+    [
+        ({"field_ks_kn": 0.3}, "studies.s.field_ks_kn"),
+        ({"defaults": {"methods": ["discrete", "fem"]}}, "studies.s.scenes.A.methods"),
+        ({"defaults": {"methods": ["uniform"], "outputs": {"figures": True}}}, "outputs.figures"),
+        ({"grid": {"seeds": [1, 1], "ks_kn": [0.1]}, "field_ks_kn": None}, "studies.s.grid.seeds"),
+        (
+            {"defaults": {"options": {"sc": {}}, "methods": ["discrete"]}},
+            "studies.s.scenes.A.options",
+        ),
+    ],
+)
+def test_check_study_names_the_key(change, key):
+    with pytest.raises(ParameterError, match=key.replace(".", r"\.")):
+        gs.check_study("s", study_cfg(**change))
+
+
+def test_format_value_round_trips_floats():
+    for x in (0.01, 0.1, 1.0, 1e-5, 0.123456789):
+        assert float(gs.format_value(x)) == x
+    assert gs.format_value("0.1:60, 0.2:84") == "0.1-60-0.2-84"
+
+
+# ------------------------------------------------------------------------ one job
+def test_run_job_records_the_grid_keys(monkeypatch, packing):
+    import granmod.calculators as calc
+
+    seen = {}
+
+    def fake_compute(p, method, **kw):
+        seen.update(kw, method=method)
+        return affine_result(p, method, kw["ks_kn"], fields=kw["fields"])
+
+    monkeypatch.setattr(calc, "compute_moduli", fake_compute)
+    ds = gs.run_job(
+        packing,
+        scene="A",
+        seed=3,
+        ks_kn=0.1,
+        method="uniform",
+        kn=1750.0,
+        stiffness_unit="kN/m",
+        fields=False,
+        options={},
+    )
+    assert seen == {
+        "method": "uniform",
+        "kn": 1750.0,
+        "ks_kn": 0.1,
+        "stiffness_unit": "kN/m",
+        "fields": False,
+    }
+    assert (ds.attrs["scene"], ds.attrs["seed"], ds.attrs["ks_kn"]) == ("A", 3, 0.1)
+    assert ds.attrs["packing_coordination"] == pytest.approx(packing.coordination)
+
+
+# ---------------------------------------------------------------- eqn 75 coefficients
+def test_fourier_coefficients_of_uniform_strain_on_isotropic_directions():
+    theta = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    # eps_yy on unit branch vectors: delta_n = sin^2 theta, |delta_t| = |sin 2 theta| / 2
+    normal = gs.fourier_coefficients(theta, np.sin(theta) ** 2)
+    tang = gs.fourier_coefficients(theta, np.abs(np.sin(2 * theta)) / 2)
+    np.testing.assert_allclose(normal, [360.0, -1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    # |sin 2t| has kinks: the sum over 720 directions converges as 1/N^2 (error ~ 7e-5)
+    np.testing.assert_allclose(tang[1:], [0.0, 0.0, -2.0 / 3.0, 0.0], atol=2e-4)
+    assert tang[0] == pytest.approx(np.sum(np.abs(np.sin(2 * theta))) / 2)
+
+
+def test_fourier_coefficients_rotate_with_the_directions():
+    rng = np.random.default_rng(0)
+    theta = rng.uniform(0, 2 * np.pi, 500)
+    v = rng.uniform(0.5, 1.5, 500)
+    phi = 0.3
+    a = gs.fourier_coefficients(theta, v)
+    b = gs.fourier_coefficients(theta + phi, v)
+
+    def rot(k):
+        return np.array([[np.cos(k * phi), -np.sin(k * phi)], [np.sin(k * phi), np.cos(k * phi)]])
+
+    assert b[0] == pytest.approx(a[0])
+    np.testing.assert_allclose(b[1:3], rot(2) @ a[1:3], atol=1e-12)
+    np.testing.assert_allclose(b[3:5], rot(4) @ a[3:5], atol=1e-12)
+
+
+# -------------------------------------------------------------- the study dataset
+@pytest.fixture(scope="module")
+def jobs(packing):
+    out = []
+    for scene in ("A", "B"):
+        for seed in (1, 2):
+            for ks in (0.01, 0.1, 1.0):
+                for m in gs.METHOD_ORDER:
+                    ds = affine_result(packing, m, ks, fields=ks == 0.1)
+                    ds.attrs.update(scene=scene, seed=seed)
+                    out.append(ds)
+    return out
+
+
+@pytest.fixture(scope="module")
+def combined(jobs, packing):
+    packings = {(s, k): packing for s in ("A", "B") for k in (1, 2)}
+    return gs.combine(jobs, packings=packings, study="t", config={"studies": {"t": study_cfg()}})
+
+
+def test_study_dataset_dims_and_metadata(combined):
+    ds = combined
+    assert ds["stiffness_voigt"].dims == ("scene", "seed", "ks_kn", "method", "voigt_i", "voigt_j")
+    assert dict(ds.sizes)["method"] == 4
+    assert list(ds["method"].values) == list(gs.METHOD_ORDER)
+    for name, var in ds.variables.items():
+        assert "units" in var.attrs, name
+        assert "long_name" in var.attrs, name
+    assert json.loads(ds.attrs["config"])["studies"]["t"]["field_ks_kn"] == 0.1
+    assert json.loads(ds.attrs["seeds"]) == [1, 2]
+    assert ds.attrs["granmod_version"]
+    assert ds.attrs["git_commit"]
+
+
+def test_modulus_ratio_is_estimate_over_discrete(combined):
+    ds = combined
+    M = ds["modulus_ratio"]
+    np.testing.assert_allclose(M.sel({"method": "discrete"}), 1.0)
+    for m in ("uniform", "local", "sc"):
+        np.testing.assert_allclose(M.sel({"method": m}), SCALE[m] / SCALE["discrete"], rtol=1e-12)
+    ratio = ds["c2222"].sel({"method": "sc"}) / ds["c2222"].sel({"method": "discrete"})
+    np.testing.assert_allclose(ds["M"].sel({"method": "sc"}), ratio)
+
+
+def test_diagnostics_union_with_nan_where_absent(combined):
+    it = combined["iterations"]
+    assert np.all(it.sel({"method": "sc"}) == 7)
+    assert np.all(np.isnan(it.sel({"method": "discrete"})))
+    assert combined["wall_time"].attrs["role"] == "timing"
+
+
+def test_missing_grid_point_is_nan(jobs, packing):
+    ds = gs.combine(jobs[1:])
+    assert np.isnan(ds["c2222"].isel(scene=0, seed=0, ks_kn=0, method=0))
+    assert np.isfinite(ds["c2222"].isel(scene=0, seed=0, ks_kn=0, method=1))
+
+
+def test_repeated_grid_point_is_refused(jobs):
+    with pytest.raises(ParameterError, match="repeated"):
+        gs.combine([jobs[0], jobs[0]])
+
+
+def test_fourier_only_at_the_field_ratio(combined):
+    f = combined["fourier"]
+    assert f.attrs["ks_kn"] == 0.1
+    assert f.dims == ("scene", "seed", "method", "displacement", "coefficient")
+    # the stand-in delta scales with the method factor: C does, the shape does not
+    C = f.sel(displacement="normal", coefficient="C")
+    np.testing.assert_allclose(
+        C.sel({"method": "uniform"}) / C.sel({"method": "discrete"}), 1 / 0.7
+    )
+    np.testing.assert_allclose(f.sel(coefficient="a2").std("method"), 0.0, atol=1e-12)
+
+
+def test_write_study_round_trips_and_leaves_no_temporary(combined, tmp_path):
+    p = gs.write_study(combined, tmp_path / "study.nc")
+    assert [q.name for q in tmp_path.iterdir()] == ["study.nc"]
+    with xr.open_dataset(p) as back:
+        xr.testing.assert_identical(
+            gs.deterministic_part(back.load()), gs.deterministic_part(combined)
+        )
+
+
+def test_combine_is_deterministic_up_to_timing(jobs, packing):
+    packings = {(s, k): packing for s in ("A", "B") for k in (1, 2)}
+    a = gs.combine(jobs, packings=packings)
+    timed = []
+    for ds in jobs:
+        ds = ds.copy()
+        ds["wall_time"] = ds["wall_time"] * 3.0
+        timed.append(ds)
+    b = gs.combine(timed, packings=packings)
+    xr.testing.assert_identical(gs.deterministic_part(a), gs.deterministic_part(b))
+    assert not a["wall_time"].equals(b["wall_time"])
+
+
+# ----------------------------------------------------------------- Table 2 and report
+def test_fourier_table_means_over_seeds(combined):
+    table = gs.fourier_table(combined)
+    assert len(table) == 2 * 2 * 4
+    row = table[
+        (table.scene == "A") & (table.displacement == "normal") & (table.method == "sc")
+    ].iloc[0]
+    expected = (
+        combined["fourier"]
+        .sel({"scene": "A", "displacement": "normal", "method": "sc"})
+        .mean("seed")
+    )
+    np.testing.assert_allclose([row[c] for c in gs.FOURIER_COEFFICIENTS], expected.values)
+    assert row["n_seeds"] == 2
+
+
+def test_table_markdown_and_csv(combined, tmp_path):
+    table = gs.fourier_table(combined)
+    gs.write_table(table, tmp_path / "t.csv", tmp_path / "t.md")
+    md = (tmp_path / "t.md").read_text()
+    assert md.count("\n| A |") + md.count("\n| B |") == len(table)
+    assert "self-consistent" in md
+    import pandas as pd
+
+    back = pd.read_csv(tmp_path / "t.csv")
+    np.testing.assert_allclose(back["a2"], table["a2"], rtol=1e-5)
+
+
+def test_report_ties_outputs_together(combined):
+    text = gs.report_markdown(
+        combined,
+        table=gs.fourier_table(combined),
+        figures={"Figs 2–3": ["figures/modulus_ratio_A.png"]},
+        vtk={"A": "vtk/A"},
+    )
+    assert "![Figs 2–3](figures/modulus_ratio_A.png)" in text
+    assert "[`vtk/A`](vtk/A)" in text
+    assert "study.nc" in text
+    assert f"{1 / 0.7:.3f}" in text  # M of the uniform-strain estimate
+
+
+# ----------------------------------------------------------------- config messages
+@pytest.fixture(scope="module")
+def schema():
+    return yaml.safe_load((ROOT / "config" / "schema.yaml").read_text())
+
+
+def _error(schema, cfg):
+    with pytest.raises(jsonschema.ValidationError) as info:
+        jsonschema.validate(cfg, schema, cls=jsonschema.Draft202012Validator)
+    return gs.config_error_message(info.value)
+
+
+def _config():
+    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+
+
+def test_default_config_is_valid(schema):
+    jsonschema.validate(_config(), schema, cls=jsonschema.Draft202012Validator)
+    for name, st in _config()["studies"].items():
+        gs.check_study(name, st)
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (lambda c: c["figures"].update(colour="red"), "figures.colour"),
+        (lambda c: c["studies"]["paper"]["grid"].update(seeds="one"), "studies.paper.grid.seeds"),
+        (
+            lambda c: c["studies"]["paper"]["defaults"]["law"].update(kn=-1750),
+            "studies.paper.defaults.law.kn",
+        ),
+        (lambda c: c["studies"]["paper"]["grid"].update(ks_kn=[]), "studies.paper.grid.ks_kn"),
+        (
+            lambda c: c["studies"]["paper"]["scenes"]["A"].update(packing={}),
+            "studies.paper.scenes.A.packing",
+        ),
+    ],
+)
+def test_config_error_message_names_the_key(schema, edit, key):
+    cfg = _config()
+    edit(cfg)
+    msg = _error(schema, cfg)
+    assert msg.startswith(f"config error at {key}")

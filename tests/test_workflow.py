@@ -1,0 +1,287 @@
+"""The Snakemake workflow: dry runs, the SLURM profile, config errors, and the CI study end to end.
+
+Every run is a subprocess (``python -m snakemake``) with ``--directory`` in a temporary
+folder, so nothing lands in the repository's results/.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+import yaml
+
+from granmod import study as gs
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEFILE = ROOT / "Snakefile"
+TEST_CONFIG = ROOT / "config" / "test.yaml"
+NEEDED = (
+    "granmod.generate",
+    "granmod.io",
+    "granmod.calculators.discrete",
+    "granmod.calculators.estimates",
+    "granmod.calculators.selfconsistent",
+)
+
+
+def _missing():
+    out = []
+    for name in NEEDED:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except ModuleNotFoundError:
+            found = False
+        if not found:
+            out.append(name)
+    return out
+
+
+needs_methods = pytest.mark.skipif(
+    bool(_missing()), reason=f"granmod modules not merged yet: {_missing()}"
+)
+
+
+def snakemake(workdir, *args, check=True):
+    """Run snakemake on the repository's Snakefile in ``workdir``; returns the process."""
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "snakemake",
+        "-s",
+        str(SNAKEFILE),
+        "--directory",
+        str(workdir),
+        *args,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(
+            f"snakemake failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
+        )
+    return proc
+
+
+def job_counts(text):
+    """The 'Job stats' table of a snakemake (dry) run: rule -> count."""
+    block = text.split("Job stats:")[-1]
+    counts = {}
+    for line in block.splitlines():
+        m = re.match(r"^(\w+)\s+(\d+)$", line.strip())
+        if m and m.group(1) != "total":
+            counts[m.group(1)] = int(m.group(2))
+    return counts
+
+
+def write_config(path, cfg):
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return path
+
+
+# --------------------------------------------------------------------------- dry runs
+def test_dry_run_of_the_default_study(tmp_path):
+    proc = snakemake(tmp_path, "-n", "--quiet", "rules")
+    counts = job_counts(proc.stdout + proc.stderr)
+    # packings A and B x 3 seeds; 7 Ks/Kn; discrete + 3 estimates
+    assert counts["packing"] == 6
+    assert counts["solve_discrete"] == 2 * 3 * 7
+    assert counts["estimate"] == 2 * 3 * 7 * 3
+    assert counts["aggregate"] == counts["table2"] == counts["report"] == 1
+    assert counts["figure_modulus_ratio"] == 2
+    for rule in ("figure_cell_stress", "figure_cell_strain", "figure_relative_displacement"):
+        assert counts[rule] == 2
+    assert not (tmp_path / "results").exists()
+
+
+def test_dry_run_with_the_slurm_profile_declares_resources(tmp_path):
+    proc = snakemake(tmp_path, "-n", "--profile", str(ROOT / "workflow" / "profiles" / "slurm"))
+    out = proc.stdout + proc.stderr
+    assert job_counts(out)["solve_discrete"] == 42
+    # resources scale with N: packing B (576 particles) asks more memory than A (144)
+    mem = {}
+    for block in out.split("rule solve_discrete:")[1:]:
+        scene = re.search(r"scene=(\w+)", block).group(1)
+        mem[scene] = int(re.search(r"mem_mb=(\d+)", block).group(1))
+    assert mem["B"] > mem["A"] > 0
+    assert "runtime=" in out
+
+
+def test_uniform_only_scene_never_schedules_a_discrete_solve(tmp_path):
+    cfg = yaml.safe_load(TEST_CONFIG.read_text())
+    cfg["studies"]["ci"]["defaults"].update(
+        methods=["uniform"], outputs={"figures": False, "vtk": False}
+    )
+    cfg["studies"]["ci"]["scenes"]["tiny"]["outputs"] = {"vtk": False}
+    proc = snakemake(tmp_path, "-n", "--configfile", str(write_config(tmp_path / "u.yaml", cfg)))
+    counts = job_counts(proc.stdout)
+    assert "solve_discrete" not in counts
+    assert counts["estimate"] == 2
+
+
+# ----------------------------------------------------------------- config errors
+def _bad(cfg_edit):
+    cfg = yaml.safe_load(TEST_CONFIG.read_text())
+    cfg_edit(cfg)
+    return cfg
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (lambda c: c["figures"].update(colour="red"), "figures.colour"),
+        (lambda c: c["studies"]["ci"]["grid"].update(seeds=["one"]), "studies.ci.grid.seeds.0"),
+        (
+            lambda c: c["studies"]["ci"]["defaults"]["law"].update(kn=-1750.0),
+            "studies.ci.defaults.law.kn",
+        ),
+        (lambda c: c["studies"]["ci"]["grid"].update(ks_kn=[]), "studies.ci.grid.ks_kn"),
+        (lambda c: c["studies"]["ci"].update(field_ks_kn=0.3), "studies.ci.field_ks_kn"),
+    ],
+    ids=["unknown-key", "wrong-type", "negative-stiffness", "empty-grid", "field-ratio-off-grid"],
+)
+def test_config_errors_fail_before_any_job_naming_the_key(tmp_path, edit, key):
+    cfg = write_config(tmp_path / "bad.yaml", _bad(edit))
+    proc = snakemake(tmp_path, "--cores", "1", "--configfile", str(cfg), check=False)
+    assert proc.returncode != 0
+    err = proc.stdout + proc.stderr
+    assert f"config error at {key}" in err or f"config error: {key}" in err, err
+    assert "rule " not in err  # no job was scheduled
+    assert not (tmp_path / "results").exists()
+
+
+# -------------------------------------------------------------------- end to end
+@pytest.fixture(scope="module")
+def ci_run(tmp_path_factory):
+    if _missing():
+        pytest.skip(f"granmod modules not merged yet: {_missing()}")
+    work = tmp_path_factory.mktemp("ci")
+    cfg = write_config(work / "ci.yaml", yaml.safe_load(TEST_CONFIG.read_text()))
+    proc = snakemake(work, "--cores", "2", "--configfile", str(cfg))
+    return work, cfg, proc
+
+
+@needs_methods
+def test_ci_study_runs_end_to_end(ci_run):
+    work, _, proc = ci_run
+    res = work / "results" / "ci"
+    assert "steps (100%) done" in proc.stderr
+    for name in ("study.nc", "report.md", "table2_fourier.csv", "table2_fourier.md"):
+        assert (res / name).stat().st_size > 0, name
+    pngs = sorted(p.name for p in (res / "figures").glob("*.png"))
+    assert pngs == sorted(
+        f"{k}_tiny.png"
+        for k in ("modulus_ratio", "cell_stress", "cell_strain", "relative_displacement")
+    )
+    report = (res / "report.md").read_text()
+    for png in pngs:
+        assert f"figures/{png}" in report
+
+
+@needs_methods
+def test_ci_study_dataset(ci_run):
+    work, _, _ = ci_run
+    with xr.open_dataset(work / "results" / "ci" / "study.nc") as ds:
+        assert ds["stiffness_voigt"].dims == (
+            "scene",
+            "seed",
+            "ks_kn",
+            "method",
+            "voigt_i",
+            "voigt_j",
+        )
+        assert list(ds["method"].values) == ["discrete", "uniform", "local", "sc"]
+        assert list(ds["ks_kn"].values) == [0.1, 1.0]
+        for name, var in ds.variables.items():
+            assert "units" in var.attrs, name
+            assert "long_name" in var.attrs, name
+        np.testing.assert_allclose(ds["M"].sel({"method": "discrete"}), 1.0)
+        # the uniform-strain estimate bounds the discrete solution from above
+        assert np.all(ds["M"].sel({"method": "uniform"}).values >= 1.0 - 1e-9)
+        assert np.all(np.isfinite(ds["fourier"].sel({"method": "discrete"}).values))
+        assert ds.attrs["granmod_version"]
+        assert ds.attrs["git_commit"]
+        assert "ci" in ds.attrs["config"]
+
+
+@needs_methods
+def test_fields_only_in_the_field_jobs(ci_run):
+    from granmod import io
+
+    work, _, _ = ci_run
+    jobs = work / "results" / "ci" / "jobs" / "tiny" / "seed1"
+    assert "cell_stress" in io.read_result(jobs / "ks_kn0.1" / "sc.nc")
+    assert "cell_stress" not in io.read_result(jobs / "ks_kn1.0" / "sc.nc")
+
+
+@needs_methods
+def test_rerun_is_a_no_op(ci_run):
+    work, cfg, _ = ci_run
+    proc = snakemake(work, "--cores", "2", "--configfile", str(cfg))
+    assert "Nothing to be done" in proc.stdout + proc.stderr
+
+
+@needs_methods
+def test_figure_setting_reruns_figures_only(ci_run, tmp_path):
+    work, cfg, _ = ci_run
+    changed = yaml.safe_load(Path(cfg).read_text())
+    changed["figures"]["colors"] = {"sc": "tab:purple"}
+    proc = snakemake(work, "-n", "--configfile", str(write_config(tmp_path / "c.yaml", changed)))
+    counts = job_counts(proc.stdout)
+    assert counts, proc.stdout
+    assert not {"packing", "solve_discrete", "estimate", "aggregate"} & set(counts)
+    assert {"figure_modulus_ratio", "figure_cell_stress"} <= set(counts)
+
+
+@needs_methods
+def test_new_grid_value_reruns_only_its_jobs(ci_run, tmp_path):
+    work, cfg, _ = ci_run
+    changed = yaml.safe_load(Path(cfg).read_text())
+    changed["studies"]["ci"]["grid"]["ks_kn"] = [0.1, 0.5, 1.0]
+    proc = snakemake(work, "-n", "--configfile", str(write_config(tmp_path / "g.yaml", changed)))
+    counts = job_counts(proc.stdout)
+    assert counts["solve_discrete"] == 1
+    assert counts["estimate"] == 3
+    assert "packing" not in counts
+
+
+@needs_methods
+def test_same_config_gives_the_same_data():
+    """The jobs' own calls, twice from scratch: identical values except the wall times.
+
+    (The workflow adds nothing but file round trips, tested in test_study.py, so the jobs
+    are run in-process here rather than through a second snakemake run.)
+    """
+    cfg = yaml.safe_load(TEST_CONFIG.read_text())["studies"]["ci"]
+    scene = gs.expand_scenes(cfg)["tiny"]
+
+    def run():
+        packing = gs.make_packing(scene["packing"], 1)
+        results = [
+            gs.run_job(
+                packing,
+                scene="tiny",
+                seed=1,
+                ks_kn=j.ks_kn,
+                method=j.method,
+                kn=scene["law"]["kn"],
+                stiffness_unit=scene["law"]["stiffness_unit"],
+                fields=j.fields,
+                options=scene["options"].get(j.method, {}),
+            )
+            for j in gs.solve_jobs(cfg)
+        ]
+        return gs.combine(results, packings={("tiny", 1): packing}, study="ci", config=cfg)
+
+    a, b = run(), run()
+    xr.testing.assert_identical(gs.deterministic_part(a), gs.deterministic_part(b))
