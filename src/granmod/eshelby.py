@@ -102,6 +102,7 @@ _MAX = {2: 2**18, 3: 1024}
 
 # --------------------------------------------------------------------------- helpers
 def _check_C(C: ArrayLike) -> tuple[NDArray[np.float64], int]:
+    """Validated C; round-off asymmetry (below 1e-10 max|C|) is removed."""
     C = np.asarray(C, dtype=float)
     if C.ndim < 2 or C.shape[-1] != C.shape[-2]:
         raise ParameterError(f"C must be a (..., d², d²) matrix, got shape {C.shape}")
@@ -111,9 +112,14 @@ def _check_C(C: ArrayLike) -> tuple[NDArray[np.float64], int]:
     if not np.all(np.isfinite(C)):
         raise ParameterError("C has non-finite entries")
     scale = np.max(np.abs(C))
-    if not np.allclose(C, np.swapaxes(C, -1, -2), rtol=0, atol=1e-12 * max(scale, 1e-300)):
-        raise ParameterError("C must have the major symmetry C_ijkl = C_klij (C == C.T)")
-    return C, d
+    CT = np.swapaxes(C, -1, -2)
+    asym = float(np.max(np.abs(C - CT)))
+    if asym > 1e-10 * scale:
+        raise ParameterError(
+            "C must have the major symmetry C_ijkl = C_klij (C == C.T);"
+            f" max|C - C.T| = {asym:.3g}, max|C| = {scale:.3g}"
+        )
+    return (0.5 * (C + CT) if asym > 0 else C), d
 
 
 def _check_axes(dim: int, semi_axes: ArrayLike | None) -> NDArray[np.float64]:
@@ -454,8 +460,9 @@ def hill_polarization(
     ----------
     C : array_like, shape (d², d²) or (..., d², d²)
         Stiffness on the full non-symmetric strain space (index ``k*d+l``) with the major
-        symmetry; may be singular on antisymmetric strains. Leading batch dimensions are
-        allowed for the quadrature (one common order for the batch).
+        symmetry (asymmetry below ``1e-10 max|C|`` is taken as round-off and removed); may be
+        singular on antisymmetric strains. Leading batch dimensions are allowed: a batch
+        always goes through the quadrature, with one common order.
     semi_axes : array_like, optional
         Semi-axes along the coordinate axes (only ratios matter). Default circle/sphere.
     n_quad : int, optional
