@@ -1,0 +1,763 @@
+"""Files: packings in netCDF and CSV, result datasets in netCDF.
+
+This module is the one place where the netCDF layout of a *packing* file is decided (its
+dimension names, variable names, units and encoding); the layout of a *result* dataset is
+decided in :mod:`granmod.results`, and written here by :func:`write_result`.
+
+Every writer is atomic: it writes a temporary file in the target directory and renames it
+over the target (:func:`os.replace`) only once everything is written, so that an error never
+leaves a partial file and never touches an existing one. Every reader checks what it reads
+and raises :class:`~granmod.errors.ReadError` naming the file, the line or variable, and the
+offending value; a reader never returns a packing other than the one the file describes.
+
+Packing netCDF layout (``granmod_file = "packing"``, ``granmod_format_version = 1``)
+--------------------------------------------------------------------------------------
+Dimensions ``particle`` (N), ``contact`` (M), ``axis`` (d; coordinate ``x, y[, z]``) and
+``lattice_vector`` (d; coordinate ``a, b[, c]``).
+
+============  ==========================  =============================================
+variable      dims                        meaning
+============  ==========================  =============================================
+position      (particle, axis)            particle centre (length unit)
+radius        (particle,)                 particle radius (length unit)
+cell          (axis, lattice_vector)      cell matrix H, lattice vectors as columns
+particle_a    (contact,)                  first particle of the bonded contact
+particle_b    (contact,)                  second particle of the bonded contact
+shift         (contact, lattice_vector)   integer image shift s of particle_b
+============  ==========================  =============================================
+
+The branch vector of a contact is ``l = x_b + H s - x_a``. Global attributes:
+``gap_tolerance``, ``length_unit``, ``granmod_version`` (of the writer), ``packing_attrs``
+(the packing's free metadata, e.g. the generator parameters and seed, as a JSON string),
+informational ``dim``, ``n_particles``, ``n_contacts``, ``void_ratio``, ``coordination``,
+and ``content_sha256``, a checksum of the packing's content verified on read (files made
+elsewhere may omit it).
+
+CSV layout
+----------
+A particles file with the header ``x,y,radius`` (2D) or ``x,y,z,radius`` (3D), one particle
+per line; an optional contacts file with the header ``i,j,shift_x,shift_y`` (2D) or
+``i,j,shift_x,shift_y,shift_z`` (3D): ``i`` and ``j`` are 0-based data rows of the particles
+file and the branch vector from ``i`` to ``j`` is ``x_j - x_i + shift * L`` (orthogonal box of
+lengths ``L``). The cell is not part of the CSV files; it is given on import.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import re
+import tempfile
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from numpy.typing import ArrayLike, NDArray
+
+from .contacts import find_contacts
+from .errors import GranmodError, PackingError, ReadError
+from .packing import DEFAULT_GAP_TOLERANCE, Packing
+
+#: Format marker and version of packing files written by this module.
+PACKING_FORMAT = "packing"
+PACKING_FORMAT_VERSION = 1
+#: Format marker of result files written by :func:`write_result`.
+RESULT_FORMAT = "result"
+
+#: Dimension names of a packing file (fixed here, once).
+PARTICLE_DIM = "particle"
+CONTACT_DIM = "contact"
+AXIS_DIM = "axis"
+LATTICE_DIM = "lattice_vector"
+AXIS_NAMES = ("x", "y", "z")
+LATTICE_NAMES = ("a", "b", "c")
+
+#: Gap tolerance (relative to R_a + R_b) used to find contacts from the geometry of a CSV
+#: import when none is given: touching pairs, up to the round-off of a text export.
+GEOMETRY_GAP_TOLERANCE = 1e-6
+
+#: Compression of result datasets (the one encoding decision for results).
+RESULT_COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
+
+_PACKING_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
+    # name -> (dims, long_name, kind) with kind "float" (length unit), "cell", "int"
+    "position": ((PARTICLE_DIM, AXIS_DIM), "particle centre", "float"),
+    "radius": ((PARTICLE_DIM,), "particle radius", "float"),
+    "cell": ((AXIS_DIM, LATTICE_DIM), "cell matrix H (lattice vectors as columns)", "float"),
+    "particle_a": ((CONTACT_DIM,), "first particle of the bonded contact", "int"),
+    "particle_b": ((CONTACT_DIM,), "second particle of the bonded contact", "int"),
+    "shift": (
+        (CONTACT_DIM, LATTICE_DIM),
+        "integer image shift s of particle_b: branch vector l = x_b + H s - x_a",
+        "int",
+    ),
+}
+
+
+class WriteError(GranmodError, OSError):
+    """A file cannot be written (missing directory, permissions, unsupported content)."""
+
+
+# --------------------------------------------------------------------------- atomic writes
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+
+@contextlib.contextmanager
+def atomic_write(*paths: str | os.PathLike[str]) -> Iterator[list[Path]]:
+    """Temporary paths that replace ``paths`` only if the block completes.
+
+    Each temporary file is created in the directory of its target, so that the final
+    :func:`os.replace` is an atomic rename. On any error every temporary file is removed and
+    the targets are left untouched.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> target = pathlib.Path(tempfile.mkdtemp()) / "out.txt"
+    >>> with atomic_write(target) as (tmp,):
+    ...     _ = tmp.write_text("done")
+    >>> target.read_text()
+    'done'
+    """
+    targets = [Path(p) for p in paths]
+    temps: list[Path] = []
+    try:
+        for target in targets:
+            if target.is_dir():
+                raise WriteError(f"cannot write {target}: it is a directory")
+            try:
+                fd, name = tempfile.mkstemp(
+                    dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"
+                )
+            except OSError as exc:
+                raise WriteError(f"cannot write {target}: {exc.strerror or exc}") from None
+            os.close(fd)
+            temps.append(Path(name))
+        yield list(temps)
+        mode = 0o666 & ~_UMASK
+        for tmp, target in zip(temps, targets, strict=True):
+            os.chmod(tmp, mode)
+            os.replace(tmp, target)
+    finally:
+        for tmp in temps:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+
+
+# --------------------------------------------------------------------------- attributes
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (set, frozenset)):
+        return sorted(value)
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def _to_json(value: Any, what: str) -> str:
+    try:
+        return json.dumps(value, default=_json_default, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise WriteError(f"{what} cannot be stored as JSON: {exc}") from None
+
+
+def _netcdf_attrs(attrs: dict[str, Any], what: str) -> dict[str, Any]:
+    """Attributes netCDF can store: numbers and strings as is, the rest as JSON strings."""
+    out: dict[str, Any] = {}
+    for key, value in attrs.items():
+        if isinstance(value, (bool, np.bool_)):
+            out[str(key)] = int(value)
+        elif isinstance(value, (str, int, float, np.integer, np.floating)):
+            out[str(key)] = value
+        else:
+            out[str(key)] = _to_json(value, f"{what} attribute {key!r}")
+    return out
+
+
+# --------------------------------------------------------------------------- packing netCDF
+def _content_hash(
+    positions: NDArray[Any],
+    radii: NDArray[Any],
+    cell: NDArray[Any],
+    contacts_a: NDArray[Any],
+    contacts_b: NDArray[Any],
+    shifts: NDArray[Any],
+    gap_tolerance: float,
+    length_unit: str,
+    attrs_json: str,
+) -> str:
+    h = hashlib.sha256()
+    for name, arr, dtype in (
+        ("position", positions, "<f8"),
+        ("radius", radii, "<f8"),
+        ("cell", cell, "<f8"),
+        ("particle_a", contacts_a, "<i8"),
+        ("particle_b", contacts_b, "<i8"),
+        ("shift", shifts, "<i8"),
+    ):
+        a = np.ascontiguousarray(arr, dtype=dtype)
+        h.update(f"{name}{a.shape}".encode())
+        h.update(a.tobytes())
+    h.update(json.dumps([float(gap_tolerance), str(length_unit), attrs_json]).encode())
+    return h.hexdigest()
+
+
+def packing_to_dataset(packing: Packing) -> xr.Dataset:
+    """The packing as an :class:`xarray.Dataset` in the layout of a packing file."""
+    from . import __version__
+
+    d = packing.dim
+    unit = packing.length_unit
+    attrs_json = _to_json(packing.attrs, "packing.attrs")
+    data = {
+        "position": packing.positions,
+        "radius": packing.radii,
+        "cell": packing.cell,
+        "particle_a": packing.contacts[:, 0],
+        "particle_b": packing.contacts[:, 1],
+        "shift": packing.shifts,
+    }
+    ds = xr.Dataset(coords={AXIS_DIM: list(AXIS_NAMES[:d]), LATTICE_DIM: list(LATTICE_NAMES[:d])})
+    ds[AXIS_DIM].attrs["long_name"] = "Cartesian axis"
+    ds[LATTICE_DIM].attrs["long_name"] = "lattice vector (column of the cell matrix)"
+    for name, (dims, long_name, kind) in _PACKING_VARIABLES.items():
+        dtype = np.int64 if kind == "int" else np.float64
+        ds[name] = xr.DataArray(
+            np.asarray(data[name], dtype=dtype),
+            dims=dims,
+            attrs={"long_name": long_name, "units": unit if kind != "int" else "1"},
+        )
+    ds.attrs = {
+        "title": "granmod periodic packing",
+        "granmod_file": PACKING_FORMAT,
+        "granmod_format_version": PACKING_FORMAT_VERSION,
+        "granmod_version": __version__,
+        "dim": d,
+        "n_particles": packing.n_particles,
+        "n_contacts": packing.n_contacts,
+        "void_ratio": packing.void_ratio,
+        "coordination": packing.coordination,
+        "gap_tolerance": packing.gap_tolerance,
+        "length_unit": unit,
+        "packing_attrs": attrs_json,
+        "content_sha256": _content_hash(
+            *(data[name] for name in _PACKING_VARIABLES),
+            packing.gap_tolerance,
+            unit,
+            attrs_json,
+        ),
+    }
+    return ds
+
+
+def write_packing(packing: Packing, path: str | os.PathLike[str]) -> Path:
+    """Write ``packing`` to a netCDF file (atomically); returns the path.
+
+    The file holds the exact float64 positions, radii and cell matrix, the contact edge list
+    with its image shifts, the gap tolerance, the length unit and the free metadata
+    ``packing.attrs`` (as JSON: tuples come back as lists, numpy arrays as lists).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "p.nc"
+    >>> p = Packing([[0.5, 0.5]], [0.5], [1.0, 1.0], contacts=[[0, 0], [0, 0]],
+    ...             shifts=[[1, 0], [0, 1]])
+    >>> read_packing(write_packing(p, path)).coordination
+    4.0
+    """
+    ds = packing_to_dataset(packing)
+    path = Path(path)
+    with atomic_write(path) as (tmp,):
+        encoding = {name: {"_FillValue": None} for name in _PACKING_VARIABLES}
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
+    return path
+
+
+def _open_netcdf(path: Path) -> xr.Dataset:
+    """Open, load fully and close a netCDF file; any failure is a ReadError."""
+    if not path.exists():
+        raise ReadError(f"{path}: no such file")
+    if path.is_dir():
+        raise ReadError(f"{path}: is a directory, not a netCDF file")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with xr.open_dataset(path, engine="netcdf4", decode_times=False) as ds:
+                return ds.load()
+    except Exception as exc:  # the netCDF/HDF5 stack raises many types on a corrupt file
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        raise ReadError(f"{path}: not a readable netCDF file ({msg[:200]})") from None
+
+
+def _attr(ds: xr.Dataset, path: Path, name: str, kind: type, default: Any = None) -> Any:
+    if name not in ds.attrs:
+        if default is not None:
+            return default
+        raise ReadError(f"{path}: global attribute {name!r} is missing")
+    value = ds.attrs[name]
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(()).item()
+    if isinstance(value, np.generic):
+        value = value.item()
+    if kind is str:
+        if isinstance(value, bytes):
+            try:
+                value = value.decode()
+            except UnicodeDecodeError:
+                raise ReadError(f"{path}: global attribute {name!r} is not text") from None
+        if not isinstance(value, str):
+            raise ReadError(f"{path}: global attribute {name!r} must be text, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ReadError(f"{path}: global attribute {name!r} must be an integer, got {value!r}")
+        return int(value)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ReadError(f"{path}: global attribute {name!r} must be a number, got {value!r}")
+        return float(value)
+    raise TypeError(kind)  # pragma: no cover
+
+
+def _variable(ds: xr.Dataset, path: Path, name: str) -> NDArray[Any]:
+    dims, _, kind = _PACKING_VARIABLES[name]
+    if name not in ds.variables:
+        raise ReadError(f"{path}: variable {name!r} is missing")
+    var = ds.variables[name]
+    if tuple(var.dims) != dims:
+        raise ReadError(f"{path}: variable {name!r} has dims {tuple(var.dims)}, expected {dims}")
+    arr = np.asarray(var.values)
+    if kind == "int":
+        if arr.dtype.kind not in "iu":
+            raise ReadError(f"{path}: variable {name!r} must hold integers, got dtype {arr.dtype}")
+        return arr.astype(np.int64)
+    if arr.dtype.kind not in "fiu":
+        raise ReadError(f"{path}: variable {name!r} must be numeric, got dtype {arr.dtype}")
+    arr = arr.astype(np.float64)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        where = tuple(np.argwhere(bad)[0].tolist())
+        raise ReadError(
+            f"{path}: variable {name!r} has a non-finite value {arr[where]} at index {where}"
+        )
+    return arr
+
+
+def read_packing(path: str | os.PathLike[str]) -> Packing:
+    """Read a packing written by :func:`write_packing` (or following its layout).
+
+    Raises
+    ------
+    ReadError
+        The file is missing, not netCDF, not a granmod packing, of a newer format version,
+        lacks a variable or attribute, has wrong dims or shapes, fails the checksum, or
+        describes an invalid packing (the message names the file and what is wrong).
+    """
+    path = Path(path)
+    ds = _open_netcdf(path)
+    marker = ds.attrs.get("granmod_file")
+    if isinstance(marker, bytes):
+        marker = marker.decode(errors="replace")
+    if marker != PACKING_FORMAT:
+        what = "no granmod_file attribute" if marker is None else f"granmod_file = {marker!r}"
+        raise ReadError(f"{path}: not a granmod packing file ({what}, expected 'packing')")
+    version = _attr(ds, path, "granmod_format_version", int)
+    if version < 1 or version > PACKING_FORMAT_VERSION:
+        raise ReadError(
+            f"{path}: packing format version {version} is not supported "
+            f"(this granmod reads version {PACKING_FORMAT_VERSION})"
+        )
+    arrays = {name: _variable(ds, path, name) for name in _PACKING_VARIABLES}
+    pos, radii, cell = arrays["position"], arrays["radius"], arrays["cell"]
+    d = pos.shape[1]
+    if d not in (2, 3):
+        raise ReadError(f"{path}: dimension {AXIS_DIM!r} has length {d}, expected 2 or 3")
+    if cell.shape != (d, d):
+        raise ReadError(f"{path}: variable 'cell' has shape {cell.shape}, expected {(d, d)}")
+    m = arrays["particle_a"].shape[0]
+    if arrays["shift"].shape != (m, d):
+        raise ReadError(
+            f"{path}: variable 'shift' has shape {arrays['shift'].shape}, expected {(m, d)}"
+        )
+    tol = _attr(ds, path, "gap_tolerance", float)
+    unit = _attr(ds, path, "length_unit", str)
+    attrs_json = _attr(ds, path, "packing_attrs", str, default="{}")
+    try:
+        attrs = json.loads(attrs_json)
+    except ValueError as exc:
+        raise ReadError(f"{path}: global attribute 'packing_attrs' is not JSON ({exc})") from None
+    if not isinstance(attrs, dict):
+        raise ReadError(f"{path}: global attribute 'packing_attrs' must be a JSON object")
+    if "content_sha256" in ds.attrs:
+        expected = _attr(ds, path, "content_sha256", str)
+        found = _content_hash(*arrays.values(), tol, unit, attrs_json)
+        if found != expected:
+            raise ReadError(
+                f"{path}: content checksum mismatch (content_sha256 {expected[:16]}..., "
+                f"computed {found[:16]}...): the file is corrupt or was edited outside granmod"
+            )
+    contacts = np.stack([arrays["particle_a"], arrays["particle_b"]], axis=1)
+    try:
+        return Packing(
+            positions=pos,
+            radii=radii,
+            cell=cell,
+            contacts=contacts,
+            shifts=arrays["shift"],
+            gap_tolerance=tol,
+            length_unit=unit,
+            attrs=attrs,
+        )
+    except PackingError as exc:
+        raise ReadError(f"{path}: {exc}") from None
+
+
+# --------------------------------------------------------------------------- CSV
+_FLOAT = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
+_INT = r"[+-]?\d+"
+_FLOAT_RE = re.compile(_FLOAT, re.ASCII)
+_INT_RE = re.compile(_INT, re.ASCII)
+
+PARTICLE_HEADERS = {2: ("x", "y", "radius"), 3: ("x", "y", "z", "radius")}
+CONTACT_HEADERS = {
+    2: ("i", "j", "shift_x", "shift_y"),
+    3: ("i", "j", "shift_x", "shift_y", "shift_z"),
+}
+
+
+def _read_lines(path: Path, what: str) -> list[str]:
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ReadError(f"{path}: no such {what} file") from None
+    except IsADirectoryError:
+        raise ReadError(f"{path}: is a directory, not a {what} file") from None
+    except OSError as exc:
+        raise ReadError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ReadError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    lines = [line.rstrip("\r") for line in text.split("\n")]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    return lines
+
+
+def _parse_table(
+    path: Path, headers: dict[int, tuple[str, ...]], what: str, integer: bool
+) -> tuple[int, NDArray[Any]]:
+    """Parse a CSV table with one of ``headers`` (by dimension); returns (dim, values)."""
+    lines = _read_lines(path, what)
+    expected = " or ".join(",".join(h) for h in headers.values())
+    if not lines:
+        raise ReadError(f"{path}: empty {what} file, expected the header {expected}")
+    names = tuple(c.strip() for c in lines[0].split(","))
+    dims = [d for d, h in headers.items() if h == names]
+    if not dims:
+        raise ReadError(f"{path}, line 1: header {lines[0]!r} is not {expected}")
+    dim = dims[0]
+    ncol = len(names)
+    rows = lines[1:]
+    number = _INT if integer else _FLOAT
+    row_re = re.compile(r"\s*" + r"\s*,\s*".join([number] * ncol) + r"\s*", re.ASCII)
+    bad = [k for k, line in enumerate(rows) if row_re.fullmatch(line) is None]
+    if bad:
+        _diagnose_row(path, rows[bad[0]], bad[0], names, integer)
+    if not rows:
+        return dim, np.zeros((0, ncol), np.int64 if integer else np.float64)
+    cells = np.array([line.split(",") for line in rows])
+    try:
+        values = cells.astype(np.int64 if integer else np.float64)
+    except OverflowError:
+        flat = np.char.strip(cells)
+        k, c = next(
+            (k, c)
+            for k in range(flat.shape[0])
+            for c in range(ncol)
+            if abs(int(flat[k, c])) >= 2**63
+        )
+        raise ReadError(
+            f"{path}, line {k + 2}, column {names[c]!r}: integer {flat[k, c]!r} is too large"
+        ) from None
+    if not integer:
+        bad_v = ~np.isfinite(values)  # overflow of a huge exponent, e.g. 1e999
+        if bad_v.any():
+            k, c = np.argwhere(bad_v)[0]
+            raise ReadError(
+                f"{path}, line {k + 2}, column {names[c]!r}: {cells[k, c].strip()!r} "
+                "is not a finite number"
+            )
+    return dim, values
+
+
+def _diagnose_row(path: Path, line: str, k: int, names: tuple[str, ...], integer: bool) -> None:
+    """Raise the ReadError describing why data row ``k`` does not parse."""
+    where = f"{path}, line {k + 2}"
+    if not line.strip():
+        raise ReadError(f"{where}: empty line inside the table")
+    fields = line.split(",")
+    if len(fields) != len(names):
+        raise ReadError(
+            f"{where}: {len(fields)} field(s), expected {len(names)} ({','.join(names)})"
+        )
+    pattern = _INT_RE if integer else _FLOAT_RE
+    for name, value in zip(names, fields, strict=True):
+        v = value.strip()
+        if pattern.fullmatch(v) is None:
+            if not integer and _is_non_finite(v):
+                raise ReadError(f"{where}, column {name!r}: {v!r} is not a finite number")
+            kind = "an integer" if integer else "a number"
+            raise ReadError(f"{where}, column {name!r}: {v!r} is not {kind}")
+    raise ReadError(f"{where}: cannot parse {line!r}")  # pragma: no cover
+
+
+def _is_non_finite(text: str) -> bool:
+    try:
+        return not np.isfinite(float(text))
+    except ValueError:
+        return False
+
+
+def _cell_matrix(cell: ArrayLike, dim: int, path: Path) -> NDArray[np.float64]:
+    try:
+        H = np.array(cell, dtype=float)
+    except (TypeError, ValueError):
+        raise PackingError(f"cell must be numbers, got {cell!r}") from None
+    if H.ndim == 1 and H.shape != (dim,):
+        raise PackingError(
+            f"cell has {H.shape[0]} length(s) but {path} holds {dim}D particles "
+            f"(give {dim} lengths)"
+        )
+    if H.ndim == 2 and H.shape != (dim, dim):
+        raise PackingError(f"cell matrix has shape {H.shape}, expected {(dim, dim)}")
+    if H.ndim not in (1, 2):
+        raise PackingError(f"cell must be {dim} lengths or a {dim}x{dim} matrix")
+    if not np.all(np.isfinite(H)):
+        raise PackingError(f"cell must be finite, got {H.tolist()}")
+    if H.ndim == 1:
+        if np.any(H <= 0):
+            raise PackingError(f"cell lengths must be positive, got {H.tolist()}")
+        H = np.diag(H)
+    return H
+
+
+def read_csv_packing(
+    particles_path: str | os.PathLike[str],
+    contacts_path: str | os.PathLike[str] | None = None,
+    *,
+    cell: ArrayLike,
+    gap_tolerance: float | None = None,
+    length_unit: str = "mm",
+    attrs: dict[str, Any] | None = None,
+) -> Packing:
+    """Import a packing made elsewhere (YADE, LIGGGHTS, LAMMPS exports) from CSV files.
+
+    Parameters
+    ----------
+    particles_path : path
+        Particles file with the header ``x,y,radius`` or ``x,y,z,radius``.
+    contacts_path : path, optional
+        Contacts file with the header ``i,j,shift_x,shift_y`` (``,shift_z`` in 3D); ``i``
+        and ``j`` are 0-based data rows of the particles file and the branch vector from
+        ``i`` to ``j`` is ``x_j - x_i + shift * L``. Without it, the contacts are the pairs
+        with a gap of at most ``gap_tolerance * (R_i + R_j)``
+        (:func:`granmod.contacts.find_contacts`).
+    cell : (d,) or (d, d) array_like
+        Cell lengths ``L`` of the orthogonal box (or the cell matrix, lattice vectors as
+        columns), in the length unit.
+    gap_tolerance : float, optional
+        Largest gap (or overlap) of a bonded contact relative to ``R_i + R_j``: used to find
+        contacts from the geometry and to accept given contacts across small gaps. Default:
+        :data:`GEOMETRY_GAP_TOLERANCE` (1e-6) without a contacts file,
+        :data:`~granmod.packing.DEFAULT_GAP_TOLERANCE` (0.25) with one.
+    length_unit : str
+        Unit of the lengths in the files.
+    attrs : dict, optional
+        Metadata stored with the packing (the source files are added).
+
+    Returns
+    -------
+    Packing
+
+    Raises
+    ------
+    ReadError
+        A malformed file: the message names the file, the line, the column and the value.
+    PackingError
+        An invalid cell.
+    """
+    ppath = Path(particles_path)
+    dim, table = _parse_table(ppath, PARTICLE_HEADERS, "particles", integer=False)
+    if table.shape[0] == 0:
+        raise ReadError(f"{ppath}: no particle rows after the header")
+    positions, radii = table[:, :dim], table[:, dim]
+    if np.any(radii <= 0):
+        k = int(np.flatnonzero(radii <= 0)[0])
+        raise ReadError(
+            f"{ppath}, line {k + 2}, column 'radius': radius {float(radii[k])} must be positive"
+        )
+    H = _cell_matrix(cell, dim, ppath)
+    meta = {"source_particles": str(ppath)}
+    if contacts_path is None:
+        tol = GEOMETRY_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
+        con, shifts = find_contacts(positions, radii, H, tol)
+        source = ppath
+    else:
+        tol = DEFAULT_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
+        cpath = Path(contacts_path)
+        cdim, ctable = _parse_table(cpath, CONTACT_HEADERS, "contacts", integer=True)
+        if cdim != dim:
+            raise ReadError(
+                f"{cpath}, line 1: a {cdim}D contacts header for the {dim}D particles file "
+                f"{ppath}; expected {','.join(CONTACT_HEADERS[dim])}"
+            )
+        con, shifts = ctable[:, :2], ctable[:, 2:]
+        out = (con < 0) | (con >= len(radii))
+        if out.any():
+            k, c = (int(v) for v in np.argwhere(out)[0])
+            raise ReadError(
+                f"{cpath}, line {k + 2}, column {'ij'[c]!r}: particle index {con[k, c]} is out "
+                f"of range (the particles file {ppath} has {len(radii)} rows, 0-based)"
+            )
+        meta["source_contacts"] = str(cpath)
+        source = cpath
+    try:
+        return Packing(
+            positions=positions,
+            radii=radii,
+            cell=H,
+            contacts=con,
+            shifts=shifts,
+            gap_tolerance=tol,
+            length_unit=length_unit,
+            attrs={**meta, **(attrs or {})},
+        )
+    except PackingError as exc:
+        hint = " (contact k is on line k + 2)" if contacts_path is not None else ""
+        raise ReadError(f"{source}: {exc}{hint}") from None
+
+
+def write_csv_packing(
+    packing: Packing,
+    particles_path: str | os.PathLike[str],
+    contacts_path: str | os.PathLike[str] | None = None,
+) -> list[Path]:
+    """Export ``packing`` to the CSV files :func:`read_csv_packing` reads (atomically).
+
+    Positions and radii are written with 17 significant digits, so that reading the files
+    back with the same cell gives the same float64 values. Only orthogonal cells can be
+    exported (the CSV shift convention ``x_j - x_i + shift * L`` needs box lengths).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    if not packing.is_orthogonal:
+        raise PackingError(
+            "CSV export needs an orthogonal cell (shift * L); this cell matrix is "
+            f"{packing.cell.tolist()}: use the netCDF format (write_packing)"
+        )
+    d = packing.dim
+    targets = [Path(particles_path)] + ([Path(contacts_path)] if contacts_path else [])
+    with atomic_write(*targets) as temps:
+        table = np.column_stack([packing.positions, packing.radii])
+        np.savetxt(
+            temps[0],
+            table,
+            fmt="%.17g",
+            delimiter=",",
+            header=",".join(PARTICLE_HEADERS[d]),
+            comments="",
+        )
+        if contacts_path:
+            ctable = np.column_stack([packing.contacts, packing.shifts]).astype(np.int64)
+            np.savetxt(
+                temps[1],
+                ctable,
+                fmt="%d",
+                delimiter=",",
+                header=",".join(CONTACT_HEADERS[d]),
+                comments="",
+            )
+    return targets
+
+
+# --------------------------------------------------------------------------- results
+def result_encoding(ds: xr.Dataset) -> dict[str, dict[str, Any]]:
+    """netCDF encoding of a result dataset: zlib for every numeric array (the one place)."""
+    enc: dict[str, dict[str, Any]] = {}
+    for name, var in ds.variables.items():
+        if var.ndim > 0 and var.dtype.kind in "fiuc":
+            enc[str(name)] = dict(RESULT_COMPRESSION)
+        if var.dtype.kind == "f":
+            enc.setdefault(str(name), {})["_FillValue"] = None
+    return enc
+
+
+def write_result(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
+    """Write a result dataset (:func:`granmod.results.build_result`) to netCDF, atomically.
+
+    Numeric arrays are compressed (:func:`result_encoding`); attributes netCDF cannot hold
+    (booleans, dicts, lists, None) are stored as integers or JSON strings.
+    """
+    out = ds.copy(deep=False)
+    out.attrs = _netcdf_attrs({**ds.attrs, "granmod_file": RESULT_FORMAT}, "result")
+    for name in out.variables:
+        out[name].attrs = _netcdf_attrs(dict(ds[name].attrs), f"variable {name!r}")
+    path = Path(path)
+    with atomic_write(path) as (tmp,):
+        try:
+            out.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=result_encoding(out))
+        except (TypeError, ValueError) as exc:
+            raise WriteError(f"cannot write the result dataset to {path}: {exc}") from None
+    return path
+
+
+def read_result(path: str | os.PathLike[str]) -> xr.Dataset:
+    """Read a result dataset written by :func:`write_result` (loaded into memory)."""
+    path = Path(path)
+    ds = _open_netcdf(path)
+    marker = ds.attrs.get("granmod_file")
+    if marker != RESULT_FORMAT and not ("stiffness" in ds and "method" in ds.attrs):
+        what = "no granmod_file attribute" if marker is None else f"granmod_file = {marker!r}"
+        raise ReadError(f"{path}: not a granmod result file ({what}, expected 'result')")
+    for name in ("stiffness", "stiffness_voigt"):
+        if name not in ds:
+            raise ReadError(f"{path}: variable {name!r} is missing")
+    return ds
+
+
+__all__ = [
+    "AXIS_DIM",
+    "CONTACT_DIM",
+    "GEOMETRY_GAP_TOLERANCE",
+    "LATTICE_DIM",
+    "PARTICLE_DIM",
+    "WriteError",
+    "atomic_write",
+    "packing_to_dataset",
+    "read_csv_packing",
+    "read_packing",
+    "read_result",
+    "result_encoding",
+    "write_csv_packing",
+    "write_packing",
+    "write_result",
+]
