@@ -360,6 +360,7 @@ C2 = "i,j,shift_x,shift_y\n0,1,0,0\n"
         ("x,y,radius\n1,1,-0.1\n", None, "line 2, column 'radius': radius -0.1 must be positive"),
         ("x,y,radius\n1,1,0\n", None, "radius 0.0 must be positive"),
         ("x,y,radius\n1,1,1\n\n2,2,1\n", None, "line 3: empty line inside the table"),
+        ("x,y,radius\n1,1,1\n1,3e142,1\n", None, "line 3: centre .* more than 1000 cell lengths"),
         (P2, "", "c.csv: empty contacts file, expected the header i,j,shift_x,shift_y"),
         (P2, "i,j,sx,sy\n", "c.csv, line 1: header 'i,j,sx,sy'"),
         (P2, "i,j,shift_x,shift_y,shift_z\n0,1,0,0,0\n", "a 3D contacts header for the 2D"),

@@ -411,6 +411,9 @@ def read_packing(path: str | os.PathLike[str]) -> Packing:
                 f"{path}: content checksum mismatch (content_sha256 {expected[:16]}..., "
                 f"computed {found[:16]}...): the file is corrupt or was edited outside granmod"
             )
+    if np.linalg.det(cell) <= 0:
+        raise ReadError(f"{path}: cell matrix {cell.tolist()} must have a positive determinant")
+    _check_centres(pos, cell, lambda k: f"{path}: variable 'position', particle {k}")
     contacts = np.stack([arrays["particle_a"], arrays["particle_b"]], axis=1)
     try:
         return Packing(
@@ -534,6 +537,25 @@ def _is_non_finite(text: str) -> bool:
         return False
 
 
+#: Centres farther than this many cell lengths outside the cell are refused on read: they
+#: point to a wrong cell or unit, and wrapping them would lose their precision.
+MAX_CELL_OFFSET = 1000
+
+
+def _check_centres(pos: NDArray[np.float64], H: NDArray[np.float64], where: str) -> None:
+    """ReadError if a centre lies more than MAX_CELL_OFFSET cell lengths outside the cell."""
+    with np.errstate(all="ignore"):
+        frac = np.linalg.solve(H, pos.T).T
+    far = ~(np.abs(frac - 0.5) <= MAX_CELL_OFFSET)
+    if far.any():
+        k = int(np.flatnonzero(far.any(axis=1))[0])
+        shown = np.diag(H).tolist() if np.all(H == np.diag(np.diag(H))) else H.tolist()
+        raise ReadError(
+            f"{where(k)}: centre {pos[k].tolist()} is more than {MAX_CELL_OFFSET} cell lengths "
+            f"outside the cell {shown} (wrong cell or unit?)"
+        )
+
+
 def _cell_matrix(cell: ArrayLike, dim: int, path: Path) -> NDArray[np.float64]:
     try:
         H = np.array(cell, dtype=float)
@@ -613,6 +635,7 @@ def read_csv_packing(
             f"{ppath}, line {k + 2}, column 'radius': radius {float(radii[k])} must be positive"
         )
     H = _cell_matrix(cell, dim, ppath)
+    _check_centres(positions, H, lambda k: f"{ppath}, line {k + 2}")
     meta = {"source_particles": str(ppath)}
     if contacts_path is None:
         tol = GEOMETRY_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
