@@ -302,9 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("particles", help="particles CSV file")
     p.add_argument("--contacts", help="contacts CSV file (default: found from the geometry)")
-    p.add_argument(
-        "--cell", type=_floats, required=True, help="cell lengths, e.g. 4.05,4.05"
-    )
+    p.add_argument("--cell", type=_floats, required=True, help="cell lengths, e.g. 4.05,4.05")
     p.add_argument(
         "--gap-tolerance",
         type=_finite,
