@@ -387,11 +387,11 @@ def test_pack_errors(capsys, tmp_path):
     code, _, err = run(capsys, "pack", "--radii", "0.1:10", "-o", out_nc)
     assert code == 2
     assert_one_error_line(err, "missing --void-ratio, --coordination")
-    # a void ratio far below what the sizes can jam at is refused, and nothing is written
-    code, _, err = run(capsys, "pack", "--radii", "0.1:30", "--void-ratio", "0.01",
-                       "--coordination", "4", "-o", out_nc)  # fmt: skip
+    # a coordination above what the geometry allows is refused, and nothing is written
+    code, _, err = run(capsys, "pack", "--radii", "0.1:30", "--void-ratio", "0.3",
+                       "--coordination", "40", "-o", out_nc)  # fmt: skip
     assert code == 1
-    assert_one_error_line(err)
+    assert_one_error_line(err, "coordination")
     code, _, err = run(capsys, "pack", "--radii", "0.1:x", "--void-ratio", "0.3",
                        "--coordination", "4", "-o", out_nc)  # fmt: skip
     assert code == 1
