@@ -25,6 +25,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -585,7 +586,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("granmod: error: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
-        except BrokenPipeError:  # e.g. `granmod info p.nc | head -1`
+        except BrokenPipeError:  # e.g. `granmod info p.nc --json | head -1`
+            with contextlib.suppress(Exception):  # no second error when Python flushes stdout
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return EXIT_OK
         except Exception as exc:
             if show_traceback:
