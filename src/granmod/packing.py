@@ -166,6 +166,13 @@ class Packing:
                 )
         # wrap centres into the cell, keeping branch vectors
         frac = np.linalg.solve(cell, pos.T).T
+        far = np.abs(frac) > 1e6
+        if far.any():
+            i = int(np.flatnonzero(far.any(axis=1))[0])
+            raise PackingError(
+                f"positions: particle {i} at {pos[i].tolist()} lies more than 1e6 cell "
+                "lengths outside the cell"
+            )
         wrap = np.floor(frac).astype(np.int64)
         if np.any(wrap != 0):
             moved = np.flatnonzero(np.any(wrap != 0, axis=1))
@@ -191,9 +198,9 @@ class Packing:
             far = np.abs(rel_gap) > tol * (1 + 1e-12)
             if far.any():
                 c = int(np.flatnonzero(far)[np.argmax(np.abs(rel_gap[far]))])
-                kind = "gap" if rel_gap[c] > 0 else "overlap"
+                kind = "a gap" if rel_gap[c] > 0 else "an overlap"
                 raise PackingError(
-                    f"contact {c} (particles {con[c, 0]}-{con[c, 1]}) has a {kind} of "
+                    f"contact {c} (particles {con[c, 0]}-{con[c, 1]}) has {kind} of "
                     f"{abs(rel_gap[c]):.4g} x (R_a + R_b), above gap_tolerance {tol}"
                 )
             if np.any(self.distances <= 0):
