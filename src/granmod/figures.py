@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 from numpy.typing import NDArray
 
@@ -327,23 +328,25 @@ def relative_displacement_figure(
             ax.plot(centres, d / scale, ls="none", marker=MARKERS.get(m, "o"), ms=3.5, color=c)
             rmin = min(rmin, float(np.min(d)) / scale, float(np.min(curve)) / scale)
         unit = f"$10^{{{power}}}$ {length}/rad" if power else f"{length}/rad"
-        ax.set_title(f"{name} ({unit})", fontsize=10, pad=14)
+        ax.set_title(f"{name} ({unit})", fontsize=10, pad=24)
         ax.set_rlim(bottom=rmin)
         ax.set_rlabel_position(100)
         ax.yaxis.set_major_locator(MaxNLocator(4))
         ax.tick_params(labelsize=8)
     handles, lbls = axes[0].get_legend_handles_labels()
+    handles.append(Line2D([], [], ls="none", marker="o", ms=4, color="0.4"))
+    lbls.append("binned, mean over seeds (markers)")
     fig.legend(
         handles,
         lbls,
         loc="outside lower center",
-        ncols=min(len(lbls), 3),
+        ncols=2,
         fontsize=9,
         frameon=False,
     )
     fig.suptitle(
-        f"{title}directional distribution of contact relative displacements, load '{load}'\n"
-        "markers: binned (mean over seeds), lines: Fourier approximation (eqn 75)",
+        f"{title}directional distribution of contact relative displacements "
+        f"against the contact direction, load '{load}'",
         fontsize=11,
     )
     return fig

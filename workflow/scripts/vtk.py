@@ -14,16 +14,17 @@ def main(input, output, *, scene, load):
         ds = io.read_result(path)
         results[ds.attrs["method"]] = ds
     out = Path(output[0])
-    out.mkdir(parents=True, exist_ok=True)
     vtk.write_scene_vtk(packing, results, out, scene, load=load)
     for method, ds in results.items():
-        vtk.snapshot_png(
-            packing,
-            ds,
-            out / f"{scene}_{method}_cells.png",
-            kind="cells",
-            title=f"{scene}: {method}, cell stress sig_yy",
-        )
+        for kind in ("cells", "contacts"):
+            vtk.snapshot_png(
+                packing,
+                ds,
+                out / f"{scene}_{method}_{kind}.png",
+                kind=kind,
+                scene=scene,
+                load=load,
+            )
 
 
 if "snakemake" in globals():
