@@ -328,7 +328,7 @@ def relative_displacement_figure(
             ax.plot(centres, d / scale, ls="none", marker=MARKERS.get(m, "o"), ms=3.5, color=c)
             rmin = min(rmin, float(np.min(d)) / scale, float(np.min(curve)) / scale)
         unit = f"$10^{{{power}}}$ {length}/rad" if power else f"{length}/rad"
-        ax.set_title(f"{name} ({unit})", fontsize=10, pad=24)
+        ax.set_title(f"{name} ({unit})", fontsize=10, pad=30)
         ax.set_rlim(bottom=rmin)
         ax.set_rlabel_position(100)
         ax.yaxis.set_major_locator(MaxNLocator(4))
@@ -345,8 +345,8 @@ def relative_displacement_figure(
         frameon=False,
     )
     fig.suptitle(
-        f"{title}directional distribution of contact relative displacements "
-        f"against the contact direction, load '{load}'",
+        f"{title}directional distribution of contact relative displacements\n"
+        f"against the contact direction theta, load '{load}'",
         fontsize=11,
     )
     return fig
