@@ -12,7 +12,7 @@ rule aggregate:
         study=PATHS["study"],
     params:
         study_name=lambda wc: wc.study,
-        config=lambda wc: {"studies": {wc.study: study_of(wc)}},
+        config=lambda wc: {"study": wc.study, "config": study_of(wc), "scenes": SCENES[wc.study]},
         packing_keys=lambda wc: packing_keys(wc.study),
         loads=lambda wc: {name: sc["load"] for name, sc in SCENES[wc.study].items()},
     log:
