@@ -348,3 +348,18 @@ def test_config_error_message_names_the_key(schema, edit, key):
     edit(cfg)
     msg = _error(schema, cfg)
     assert msg.startswith(f"config error at {key}")
+
+
+def test_resize_distribution_keeps_the_mixture_proportions():
+    gen = pytest.importorskip("granmod.generate")
+    sizes = gen.PRESETS["A"]["sizes"]  # 60 x 0.105 + 84 x 0.21
+    half = gs.resize_distribution(sizes, 72)
+    assert half.counts == (30, 42)
+    assert half.radii == sizes.radii
+    odd = gs.resize_distribution(sizes, 101)
+    assert sum(odd.counts) == 101
+    np.testing.assert_allclose(
+        np.array(odd.counts) / 101, np.array(sizes.counts) / 144, atol=1 / 101
+    )
+    uni = gs.resize_distribution(gen.parse_radii("uniform:0.1,0.2,50"), 500)
+    assert uni.as_dict() == {"kind": "uniform", "low": 0.1, "high": 0.2, "n": 500}

@@ -240,26 +240,65 @@ def make_packing(source: Mapping[str, Any], seed: int) -> Packing:
     source : mapping
         One of ``{"preset": name, "overrides": {...}}``,
         ``{"generator": {"sizes": spec, "void_ratio": e, "coordination": z, "dim": d, ...}}``
-        or ``{"csv": {"particles": path, "contacts": path, "cell": [...], ...}}``.
+        or ``{"csv": {"particles": path, "contacts": path, "cell": [...], ...}}``. A size
+        ``spec`` is a string of :func:`granmod.generate.parse_radii`; ``n`` (the ``vary``
+        key for N) resizes the size distribution to ``n`` particles, keeping its shape
+        (the proportions of a discrete mixture).
     seed : int
         Random seed of the generator (CSV packings ignore it).
     """
-    if "preset" in source:
-        from .generate import preset
+    if "preset" in source or "generator" in source:
+        from . import generate
 
-        return preset(source["preset"], seed=int(seed), **dict(source.get("overrides", {})))
-    if "generator" in source:
-        from .generate import generate_packing, parse_radii
-
-        params = dict(source["generator"])
-        sizes = parse_radii(params.pop("sizes"))
-        return generate_packing(sizes, seed=int(seed), **params)
+        if "preset" in source:
+            name = str(source["preset"])
+            params = dict(source.get("overrides", {}))
+            base = generate.PRESETS.get(name.upper(), {}).get("sizes")
+        else:
+            name = None
+            params = dict(source["generator"])
+            base = None
+        if isinstance(params.get("sizes"), str):
+            params["sizes"] = generate.parse_radii(params["sizes"])
+        n = params.pop("n", None)
+        if n is not None:
+            params["sizes"] = resize_distribution(params.get("sizes", base), int(n))
+        if name is not None:
+            return generate.preset(name, seed=int(seed), **params)
+        sizes = params.pop("sizes")
+        return generate.generate_packing(sizes, seed=int(seed), **params)
     if "csv" in source:
         from .io import read_csv_packing
 
         params = dict(source["csv"])
         return read_csv_packing(params.pop("particles"), params.pop("contacts", None), **params)
     raise ParameterError(f"packing: needs one of preset, generator, csv; got {sorted(source)}")
+
+
+def resize_distribution(sizes: Any, n: int) -> Any:
+    """The size distribution ``sizes`` with ``n`` particles, same shape.
+
+    A discrete mixture keeps its radii and the proportions of its counts (largest
+    remainders, so the counts sum to ``n``); uniform and lognormal keep their parameters.
+    """
+    from .generate import SizeDistribution
+
+    if sizes is None:
+        raise ParameterError("n: a size distribution to resize is needed (sizes or a preset)")
+    if n < 1:
+        raise ParameterError(f"n must be a positive number of particles, got {n}")
+    spec = sizes.as_dict()
+    kind = spec["kind"]
+    if kind == "uniform":
+        return SizeDistribution.uniform(spec["low"], spec["high"], n)
+    if kind == "lognormal":
+        return SizeDistribution.lognormal(spec["median"], spec["sigma"], n)
+    counts = np.asarray(spec["counts"], float)
+    exact = counts / counts.sum() * n
+    new = np.floor(exact).astype(int)
+    order = np.argsort(-(exact - new), kind="stable")
+    new[order[: n - int(new.sum())]] += 1
+    return SizeDistribution.discrete(dict(zip(spec["radii"], new.tolist(), strict=True)))
 
 
 def run_job(
