@@ -295,8 +295,10 @@ def relative_displacement_figure(
     """
     colors, labels = _style(style)
     methods = ordered_methods(data)
-    fig = Figure(figsize=(10, 5.8), layout="constrained")
+    # fixed margins: constrained layout ignores the polar tick labels
+    fig = Figure(figsize=(10, 6.4))
     axes = fig.subplots(1, 2, subplot_kw={"projection": "polar"})
+    fig.subplots_adjust(left=0.05, right=0.95, top=0.78, bottom=0.17, wspace=0.3)
     fine = np.linspace(0, 2 * np.pi, 361)
     comps = ("normal", "tangential")
     length = ""
@@ -339,14 +341,15 @@ def relative_displacement_figure(
     fig.legend(
         handles,
         lbls,
-        loc="outside lower center",
+        loc="lower center",
+        bbox_to_anchor=(0.5, 0.0),
         ncols=2,
         fontsize=9,
         frameon=False,
     )
     fig.suptitle(
         f"{title}directional distribution of contact relative displacements\n"
-        f"against the contact direction theta, load '{load}'",
+        f"against the contact direction θ, load '{load}'",
         fontsize=11,
     )
     return fig

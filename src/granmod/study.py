@@ -757,9 +757,11 @@ def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:
         for c in FOURIER_COEFFICIENTS:
             scale = c_scale if c == "C" else 1.0
             v, s = r[c] * scale, r[f"{c}_std"] * scale
-            cells.append(
-                f"{v:.3g} ± {s:.2g}" if np.isfinite(s) and r["n_seeds"] > 1 else f"{v:.3g}"
-            )
+            fmt = "{:.3g}" if c == "C" else "{:.3f}"
+            text = fmt.format(v)
+            if np.isfinite(s) and r["n_seeds"] > 1:
+                text += " ± " + fmt.format(s)
+            cells.append(text)
         label = METHOD_LABELS.get(r["method"], r["method"])
         lines.append(
             f"| {r['scene']} | {r['displacement']} | {label} | " + " | ".join(cells) + " |"
