@@ -217,6 +217,11 @@ def test_diagnostics_union_with_nan_where_absent(combined):
     assert np.all(it.sel({"method": "sc"}) == 7)
     assert np.all(np.isnan(it.sel({"method": "discrete"})))
     assert combined["wall_time"].attrs["role"] == "timing"
+    assert combined["time_solve"].attrs["role"] == "timing"
+    assert combined["time_solve"].attrs["units"] == "s"
+    solver = combined["solver"]
+    assert set(solver.sel({"method": "discrete"}).values.ravel()) == {"pardiso"}
+    assert set(solver.sel({"method": "sc"}).values.ravel()) == {""}
 
 
 def test_missing_grid_point_is_nan(jobs, packing):
@@ -258,10 +263,13 @@ def test_combine_is_deterministic_up_to_timing(jobs, packing):
     for ds in jobs:
         ds = ds.copy()
         ds["wall_time"] = ds["wall_time"] * 3.0
+        if "time_solve" in ds:
+            ds["time_solve"] = ds["time_solve"] + 1.0
         timed.append(ds)
     b = gs.combine(timed, packings=packings)
     xr.testing.assert_identical(gs.deterministic_part(a), gs.deterministic_part(b))
     assert not a["wall_time"].equals(b["wall_time"])
+    assert "time_solve" not in gs.deterministic_part(a)
 
 
 # ----------------------------------------------------------------- Table 2 and report

@@ -24,6 +24,8 @@ def affine_result(packing, method, ks_kn, *, fields=True, kn=1750.0, scale=None)
     out = CalculationOutput(stiffness=C, diagnostics={"wall_time": 0.01 * f})
     if method == "sc":
         out.diagnostics["iterations"] = 7
+    if method == "discrete":
+        out.diagnostics.update(time_solve=0.002 * ks_kn, solver="pardiso")
     names = None
     if fields:
         names, eps = load_cases(d)

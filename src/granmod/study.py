@@ -520,11 +520,14 @@ def combine(
         arr = np.full(shape, "" if is_text else np.nan, dtype=object if is_text else float)
         for k, v in values.items():
             arr[index[k]] = str(v) if is_text else float(v)
-        attrs = {"long_name": long_name, "role": "timing" if name == "wall_time" else "diagnostic"}
+        timing = is_timing(name)
+        attrs = {"long_name": long_name, "role": "timing" if timing else "diagnostic"}
         if name == "wall_time":
             attrs.update(units="s", long_name="wall time of the method's compute()")
-        elif not is_text:
-            attrs["units"] = "1"
+        elif timing:
+            attrs["units"] = "s"
+        else:
+            attrs["units"] = "" if is_text else "1"
         out[name] = xr.DataArray(arr.astype(str) if is_text else arr, dims=GRID_DIMS, attrs=attrs)
 
     # modulus ratio M = estimate / reference
@@ -623,6 +626,11 @@ def combine(
             out[c].attrs.update(long_name=long_name, units="1")
     out.attrs.update(provenance(study=study, config=config, seeds=seeds, first=first))
     return out
+
+
+def is_timing(name: str) -> bool:
+    """Whether a diagnostic is a time measurement (``wall_time``, ``time_*``, ``*_time``)."""
+    return name.startswith("time_") or name.endswith("_time")
 
 
 def git_commit(path: str | Path | None = None) -> str:
