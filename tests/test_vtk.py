@@ -221,6 +221,13 @@ def test_snapshot_of_an_error_field_and_unknown_fields(scene2d, tmp_path):
         title="A · uniform vs discrete",
     )
     assert path.stat().st_size > 10_000
+    # a window of the cell: the data fill the picture
+    path = snapshot_png(
+        p, res["uniform"], tmp_path / "win.png", kind="contacts", region=(1.0, 4.0, 1.0, 4.0)
+    )
+    img, colours = _image_colours(path)
+    assert len(colours) > 100
+    assert np.mean(np.all(img[150:800, 150:1050] > 0.98, axis=2)) < 0.5
     with pytest.raises(ParameterError, match="not available"):
         snapshot_png(p, res["uniform"], tmp_path / "x.png", field="nope")
     with pytest.raises(ParameterError, match="kind"):

@@ -28,6 +28,7 @@ import ctypes.util
 import os
 import re
 from collections.abc import Mapping
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
@@ -78,6 +79,12 @@ def _pad3(v: NDArray[np.float64]) -> NDArray[np.float64]:
     if v.shape[1] == 3:
         return v
     return np.concatenate([v, np.zeros((v.shape[0], 3 - v.shape[1]))], axis=1)
+
+
+@lru_cache(maxsize=2)
+def _rattler_mask(packing: Packing) -> NDArray[np.int8]:
+    """Rattlers of a packing (cached: the same mask goes to every block of a scene)."""
+    return packing.rattlers().astype(np.int8)
 
 
 def _at_load(result: xr.Dataset, var: str, load: str) -> NDArray[np.float64]:
@@ -249,7 +256,7 @@ def cell_fields(
         "particle_id": np.arange(packing.n_particles),
         array_name("radius", L): packing.radii,
         "contact_count": packing.contacts_per_particle,
-        "rattler": packing.rattlers().astype(np.int8),
+        "rattler": _rattler_mask(packing),
     }
     if tessellation is not None:
         out[array_name("laguerre_volume", f"{L}^{d}")] = tessellation.volumes
@@ -303,7 +310,7 @@ def _contact_and_particle_fields(
         "particle_id": np.arange(packing.n_particles),
         array_name("radius", L): packing.radii,
         "contact_count": packing.contacts_per_particle,
-        "rattler": packing.rattlers().astype(np.int8),
+        "rattler": _rattler_mask(packing),
     }
     if result is None:
         return con, par
@@ -359,7 +366,7 @@ def particle_glyphs(
     packing: Packing,
     result: xr.Dataset | None = None,
     load: str = "paper",
-    resolution: int = 24,
+    resolution: int = 16,
 ) -> pv.PolyData:
     """Particles as disks (2D: one polygon per particle, cell data) or spheres (3D glyphs).
 
@@ -374,7 +381,8 @@ def particle_glyphs(
         pts = (x[:, None, :] + r[:, None, None] * ring[None]).reshape(-1, 2)
         ids = np.arange(n * resolution).reshape(n, resolution)
         faces = np.concatenate([np.full((n, 1), resolution), ids], axis=1).ravel()
-        poly = pv.PolyData(_pad3(pts), faces=faces)
+        # float32 points: the disks are for the eye, and this halves the largest block
+        poly = pv.PolyData(_pad3(pts).astype(np.float32), faces=faces)
         for k, v in par.items():
             poly.cell_data[k] = v
         return poly
@@ -429,7 +437,7 @@ def scene_blocks(
     scene: str,
     load: str = "paper",
     tessellation: Tessellation | None = None,
-    glyph_resolution: int = 24,
+    glyph_resolution: int = 16,
 ) -> dict[str, Any]:
     """The datasets of one scene: ``{"box": PolyData, method: {part: dataset}}``.
 
@@ -463,7 +471,7 @@ def write_scene_vtk(
     scene: str,
     load: str = "paper",
     tessellation: Tessellation | None = None,
-    glyph_resolution: int = 24,
+    glyph_resolution: int = 16,
     compression: str | None = "lz4",
 ) -> Path:
     """Write ``<directory>/<scene>.vtm`` and its ``.vtu``/``.vtp`` files; return the ``.vtm``.
@@ -537,15 +545,19 @@ def _headless() -> None:
 
 
 def _force_bands(
-    packing: Packing, values: NDArray[np.float64], width: NDArray[np.float64]
+    packing: Packing,
+    values: NDArray[np.float64],
+    width: NDArray[np.float64],
+    sel: NDArray[np.int64],
 ) -> pv.PolyData:
-    """2D contacts as rectangles of half-width ``width`` (force-chain picture)."""
-    xa = packing.positions[packing.contacts[:, 0]]
-    l = packing.branch_vectors
-    t = l / packing.distances[:, None]
-    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1) * width[:, None]
+    """2D contacts ``sel`` as rectangles of half-width ``width`` (force-chain picture)."""
+    xa = packing.positions[packing.contacts[sel, 0]]
+    l = packing.branch_vectors[sel]
+    t = l / packing.distances[sel, None]
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1) * width[sel, None]
     quad = np.stack([xa - nrm, xa + l - nrm, xa + l + nrm, xa + nrm], axis=1).reshape(-1, 2)
-    m = packing.n_contacts
+    m = sel.size
+    values = values[sel]
     faces = np.concatenate([np.full((m, 1), 4), np.arange(4 * m).reshape(m, 4)], axis=1)
     poly = pv.PolyData(_pad3(quad), faces=faces.ravel())
     poly.cell_data["values"] = values
@@ -564,6 +576,7 @@ def snapshot_plotter(
     reference: xr.Dataset | None = None,
     window_size: tuple[int, int] = (1200, 1000),
     cmap: str | None = None,
+    region: tuple[float, float, float, float] | None = None,
 ) -> tuple[pv.Plotter, NDArray[np.float64], str]:
     """The off-screen plotter of :func:`snapshot_png`, with the plotted values and name.
 
@@ -592,6 +605,21 @@ def snapshot_plotter(
     finite = values[np.isfinite(values)]
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
     clim = (lo, hi) if hi > lo else (lo - max(abs(lo), 1.0) * 1e-9, hi + max(abs(hi), 1.0) * 1e-9)
+    in_p = in_c = None  # particles / contacts drawn in a 2D window
+    if region is not None:
+        if packing.dim != 2:
+            raise ParameterError("region is for 2D snapshots")
+        x0, x1, y0, y1 = (float(v) for v in region)
+
+        def inside(x: NDArray[np.float64]) -> NDArray[np.int64]:
+            ok = (x[:, 0] >= x0) & (x[:, 0] <= x1) & (x[:, 1] >= y0) & (x[:, 1] <= y1)
+            return np.flatnonzero(ok)
+
+        in_p = inside(packing.positions)
+        mid = packing.positions[packing.contacts[:, 0]] + 0.5 * packing.branch_vectors
+        in_c = inside(mid)
+        if in_p.size == 0:
+            raise ParameterError(f"region {region} holds no particle centre")
     pl = pv.Plotter(off_screen=True, window_size=list(window_size))
     pl.set_background("white")
     bar = {
@@ -610,7 +638,9 @@ def snapshot_plotter(
     if kind == "cells":
         grid = cells_grid(tess)
         grid.cell_data[name] = values
-        few = packing.n_particles <= 3000
+        if in_p is not None:
+            grid = grid.extract_cells(in_p)
+        few = (packing.n_particles if in_p is None else in_p.size) <= 3000
         pl.add_mesh(
             grid,
             scalars=name,
@@ -626,11 +656,14 @@ def snapshot_plotter(
         )
     elif packing.dim == 2:
         disks = particle_glyphs(packing, None, load)
+        if in_p is not None:
+            disks = disks.extract_cells(in_p)
         pl.add_mesh(disks, color="#d9d9d9", show_edges=False, lighting=False)
         mag = np.abs(values)
         top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
         width = 0.45 * packing.radii.mean() * (0.1 + 0.9 * mag / top)
-        bands = _force_bands(packing, values, width)
+        sel = np.arange(packing.n_contacts) if in_c is None else in_c
+        bands = _force_bands(packing, values, width, sel)
         bar["title"] = name
         bands.cell_data[name] = bands.cell_data.pop("values")
         pl.add_mesh(
@@ -652,7 +685,8 @@ def snapshot_plotter(
             line_width=3,
             scalar_bar_args=bar,
         )
-    pl.add_mesh(box_outline(packing), color="black", line_width=1.5)
+    if region is None:
+        pl.add_mesh(box_outline(packing), color="black", line_width=1.5)
     # VTK draws a horizontal bar's title over its middle label: draw the title apart, above
     sb = pl.scalar_bars[name]
     sb.SetTitle("")
@@ -664,14 +698,18 @@ def snapshot_plotter(
         font_size=14,
         color="black",
     )
-    _frame_camera(pl, packing)
+    _frame_camera(pl, packing, region)
     return pl, finite, name
 
 
-def _frame_camera(pl: pv.Plotter, packing: Packing) -> None:
-    """Fit the scene between the title (top) and the colour bar (bottom)."""
+def _frame_camera(
+    pl: pv.Plotter, packing: Packing, region: tuple[float, float, float, float] | None
+) -> None:
+    """Fit the scene (or ``region``, 2D) between the title and the colour bar."""
     b = np.array(pl.bounds).reshape(3, 2)
     if packing.dim == 2:
+        if region is not None:
+            b[:2] = np.asarray(region, dtype=float).reshape(2, 2)
         pl.view_xy()
         pl.enable_parallel_projection()
         w, h = b[0, 1] - b[0, 0], b[1, 1] - b[1, 0]
@@ -709,6 +747,7 @@ def snapshot_png(
     reference: xr.Dataset | None = None,
     window_size: tuple[int, int] = (1200, 1000),
     cmap: str | None = None,
+    region: tuple[float, float, float, float] | None = None,
 ) -> Path:
     """Render a PNG of a cell field or of the contact network, off-screen.
 
@@ -735,6 +774,10 @@ def snapshot_png(
         Load case (default ``"paper"``).
     tessellation, reference, window_size, cmap
         Reused tessellation, discrete result (for error fields), pixels, colour map.
+    region : (xmin, xmax, ymin, ymax), optional
+        2D only: frame this window instead of the whole cell (beyond ~10⁴ particles the
+        contacts of the whole cell are thinner than a pixel). The colour range stays the
+        range of all the data.
 
     The colour range is the data's ``[min, max]``; the colour bar title is the array name
     with its unit.
@@ -751,6 +794,7 @@ def snapshot_png(
         reference,
         window_size,
         cmap,
+        region,
     )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
