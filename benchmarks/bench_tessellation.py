@@ -105,6 +105,16 @@ def main(n: int = 100_000, out: str | None = None) -> None:
             region=(0.0, 30.0, 0.0, 30.0),
         )
     print(f"tessellate + write 1 method: {t_tess + t1:.2f} s; 4 methods: {t_tess + t4:.2f} s")
+    # 3D for reference: 20^3 jittered cubic spheres
+    p3, _ = timed("3D packing 20^3 (jittered cubic)", perturbed_hexagonal, 20, 0, dim=3)
+    r3 = synthetic_results(p3, ("discrete",))
+    t3, _ = timed(f"3D laguerre_cells, N = {p3.n_particles}", laguerre_cells, p3)
+    err = abs(t3.total_volume - p3.volume) / p3.volume
+    print(f"  sum of volumes vs cell volume: relative error {err:.1e}")
+    with tempfile.TemporaryDirectory() as scratch:
+        timed(
+            "3D write_scene_vtk, 1 method", write_scene_vtk, p3, r3, scratch, "s3", tessellation=t3
+        )
 
 
 if __name__ == "__main__":
