@@ -237,10 +237,16 @@ def laguerre_tessellation(positions: ArrayLike, radii: ArrayLike, cell: ArrayLik
     spacing = (volume / n) ** (1.0 / d)
     widths = 1.0 / np.linalg.norm(np.linalg.inv(H), axis=1)  # lattice-plane distances
     margin = 2.5 * spacing + 2.0 * float(r.max())
+    largest = 4.0 * float(widths.max()) + 4.0 * float(r.max())
     while True:
         res = _attempt(x, frac, r, H, widths, margin, spacing)
         if res is not None:
             return res
+        if margin > largest:  # pragma: no cover - a cell this large is not a packing
+            raise PackingError(
+                f"Laguerre cells reach beyond {margin:.4g} (cell widths {widths.tolist()}): "
+                "radii too large for the cell"
+            )
         margin *= 1.7
 
 
