@@ -1,0 +1,95 @@
+"""Shared helpers of the estimates tests: random periodic packings and reference cell tensors."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from granmod.contacts import find_contacts
+from granmod.packing import Packing
+
+
+def random_packing_2d(
+    nx: int = 6, ny: int = 4, seed: int = 0, jitter: float = 0.12, gap: float = 0.12
+) -> Packing:
+    """Perturbed hexagonal lattice of polydisperse disks, contacts by ``find_contacts``.
+
+    A lattice of spacing 1 with the centres moved by up to ``jitter`` and radii in
+    ``[0.42, 0.5]``; pairs within ``gap * (R_a + R_b)`` are bonded. Random coordination
+    (about 4-6), some particles with few contacts.
+    """
+    rng = np.random.default_rng(seed)
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    pos = np.stack([(i + 0.5 * (j % 2)).ravel(), (j * np.sqrt(3) / 2).ravel()], 1) + 0.3
+    cell = np.diag([nx, ny * np.sqrt(3) / 2])
+    pos = pos + rng.uniform(-jitter, jitter, pos.shape)
+    radii = rng.uniform(0.42, 0.5, len(pos))
+    con, sh = find_contacts(pos, radii, cell, gap_tolerance=gap)
+    return Packing(pos, radii, cell, con, sh, gap_tolerance=0.5, length_unit="1")
+
+
+def random_packing_3d(n: int = 2, seed: int = 0, jitter: float = 0.08, gap: float = 0.1):
+    """Perturbed fcc lattice of polydisperse spheres (``4 n**3``), ``find_contacts``."""
+    rng = np.random.default_rng(seed)
+    a0 = np.sqrt(2.0)
+    basis = (np.array([[0, 0, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [0.5, 0.5, 0]]) + 0.25) * a0
+    g = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3) * a0
+    pos = (g[:, None] + basis[None]).reshape(-1, 3) + rng.uniform(-jitter, jitter, (4 * n**3, 3))
+    radii = rng.uniform(0.44, 0.5, len(pos))
+    cell = np.eye(3) * n * a0
+    con, sh = find_contacts(pos, radii, cell, gap_tolerance=gap)
+    return Packing(pos, radii, cell, con, sh, gap_tolerance=0.5, length_unit="1")
+
+
+def reference_cell_tensors(packing: Packing, kn: float, ks: float, relax: str):
+    """Cell tensors by the direct definition, one particle at a time (slow, obvious).
+
+    For each particle: list its ends (l to the neighbour, arm r = l R_p/(R_p+R_q)); the
+    relative displacement is ``delta = eps^T l - J q``; ``C = (F - T A^+ T^T)/(2V)``.
+    Returns (C (N, d², d²), G (N, nq, d²)).
+    """
+    d = packing.dim
+    l_all = packing.branch_vectors
+    R = packing.radii
+    vol = packing.particle_volumes * packing.volume / packing.solid_volume
+    Cs, Gs = [], []
+    for p in range(packing.n_particles):
+        ends = []
+        for c, (a, b) in enumerate(packing.contacts):
+            if a == p:
+                ends.append((l_all[c], R[a] / (R[a] + R[b]), R[a]))
+            if b == p:
+                ends.append((-l_all[c], R[b] / (R[a] + R[b]), R[b]))
+        nq = d if relax != "rotation" else (d + (1 if d == 2 else 3))
+        F = np.zeros((d * d, d * d))
+        A = np.zeros((nq, nq))
+        T = np.zeros((d * d, nq))
+        for l, lam, Rp in ends:
+            nvec = l / np.linalg.norm(l)
+            K = kn * np.outer(nvec, nvec) + ks * (np.eye(d) - np.outer(nvec, nvec))
+            # L: (d, d²) with (L eps)_j = eps_kj l_k
+            L = np.zeros((d, d * d))
+            for k in range(d):
+                for j in range(d):
+                    L[j, k * d + j] = l[k]
+            J = np.zeros((d, nq))
+            J[:, :d] = np.eye(d)
+            if relax == "rotation":
+                r = lam * l
+                if d == 2:
+                    J[:, 2] = np.array([-r[1], r[0]]) / Rp  # w x r for w = R w / R
+                else:
+                    for s in range(3):
+                        e = np.zeros(3)
+                        e[s] = 1.0
+                        J[:, 3 + s] = np.cross(e, r) / Rp
+            F += L.T @ K @ L
+            A += J.T @ K @ J
+            T += L.T @ K @ J
+        if relax == "none":
+            G = np.zeros((nq, d * d))
+        else:
+            G = np.linalg.pinv(A, rcond=1e-10, hermitian=True) @ T.T
+        C = (F - T @ G) / (2 * vol[p])
+        Cs.append(C)
+        Gs.append(G)
+    return np.array(Cs), np.array(Gs)
