@@ -1,0 +1,466 @@
+r"""The self-consistent estimate of Misra & Chang (eqns 38-56).
+
+Every cell ``n`` (stiffness ``C^n``, eqn 28) is an ellipsoidal inhomogeneity in the
+effective medium ``C``; its strain is ``eps^n = H^n eps`` (eqn 38) and ``C = <C^n H^n>``
+(eqn 41, ``<.>`` the volume average ``(1/V) sum_n V^n .``), with ``C`` on both sides.
+
+Formulation through the Hill polarisation
+-----------------------------------------
+With the Hill polarisation ``P`` of the cell shape in ``C``
+(:func:`granmod.eshelby.hill_polarization`) the Eshelby tensor is ``E = P C`` (eqn 51:
+``Delta eps^n = P C eps*``). Eqn 52 says
+``C^n eps^n = C (eps^n - eps*)``, i.e. ``C eps* = (C - C^n) eps^n``, so
+``eps^n - eps = Delta eps^n = P (C - C^n) eps^n`` and
+
+.. math::
+
+    H^n = [I + P (C^n - C)]^{-1}
+        = (C^n + C_*)^{-1} (C + C_*), \qquad C_* = P^{-1} - C,
+
+with ``I`` the **full** identity on the non-symmetric strain space (``delta_ik delta_jl``,
+4 or 9 components; the symmetrised ``I`` of eqn 40 would kill the rotational part). The
+second form uses ``I + P X = P (P^{-1} + X)``. This equals eqn 54
+(``I + (C - C^n - C E^{-1})^{-1} (C^n - C)``, where ``C E^{-1} = P^{-1}``) and eqn 56
+(``[E (C^{-1} C^n - I) + I]^{-1}``, where ``E C^{-1} = P``) wherever ``C`` and ``E`` are
+invertible (tested), but needs neither ``C^{-1}`` nor ``E^{-1}``: ``P`` is symmetric
+positive definite on the full space whenever every acoustic tensor is, also when ``C`` is
+singular on antisymmetric strains (``Ks = 0``), and ``C_*`` (Hill's constraint tensor) is
+positive semi-definite, so ``C^n + C_*`` is safely invertible for every cell, void cells
+(``C^n = 0``) included. The fixed-point map is
+
+.. math::
+
+    g(C) = \langle C^n H^n \rangle = P^{-1} - C_* Q P^{-1}, \qquad
+    Q = \langle (C^n + C_*)^{-1} \rangle,
+
+one batched inverse of the ``d² x d²`` matrices per evaluation, and ``<H^n> = Q P^{-1}``,
+so that at the fixed point ``Q = P`` and ``<H^n> = I`` (eqn 39).
+
+Iteration
+---------
+From the uniform-strain start ``<C^n>`` (eqn 34 with the cell tensors used), the iterate is
+kept major-symmetric and the map is accelerated by Anderson mixing (type II, depth
+``memory``) with a restart safeguard, or iterated plainly (``acceleration="none"``). The
+residual is ``|g(C) - C|_F / |C|_F`` of the returned ``C``; it must fall below ``tol``
+within ``max_iter`` evaluations of ``g``, or :class:`~granmod.errors.ConvergenceError` is
+raised.
+
+``Ks = 0``: every cell tensor vanishes on antisymmetric strains; the solver then works on
+the symmetric strain space (cell tensors and iterate projected with
+:func:`granmod.tensors.symmetric_projector`; ``H^n`` is the identity on antisymmetric
+strains). As ``Ks/Kn -> 0`` the result tends to that one continuously (``P``, ``C_*`` and
+``H^n`` are smooth in ``C``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..cells import PINV_RTOL, bl_inverse, cell_tensors
+from ..errors import ConvergenceError, GranmodError, ParameterError, SolverError
+from ..packing import Packing
+from ..results import CalculationOutput
+from ..tensors import symmetric_projector
+from .base import Calculator
+from .estimates import cell_diagnostics, estimate_fields
+
+#: Relative size of the antisymmetric response below which cell tensors count as frictionless.
+SYMMETRIC_RTOL = 1e-12
+#: An iterate whose smallest stiffness on symmetric strains falls below this fraction of the
+#: start's largest has collapsed (no positive definite self-consistent solution).
+COLLAPSE_RTOL = 1e-10
+#: Evaluations without a new best residual after which the iteration counts as stagnated.
+STAGNATION = 50
+
+
+@dataclass
+class SelfConsistentResult:
+    """Outcome of :func:`self_consistent`.
+
+    Attributes
+    ----------
+    stiffness : (d², d²) array
+        The self-consistent effective tensor ``C`` (eqn 56), major-symmetric.
+    polarization : (d², d²) array
+        Hill polarisation ``P`` of the cell shape in ``C``.
+    iterations : int
+        Evaluations of the fixed-point map after the start.
+    residual : float
+        ``|g(C) - C|_F / |C|_F`` at the returned ``C``.
+    mean_concentration_error : float
+        ``|<H^n> - I|_F`` at the returned ``C`` (eqn 39).
+    symmetric_space : bool
+        Whether the solve ran on the symmetric strain space (frictionless cells).
+    history : list of float
+        Residual of every iterate.
+    """
+
+    stiffness: NDArray[np.float64]
+    polarization: NDArray[np.float64]
+    iterations: int
+    residual: float
+    mean_concentration_error: float
+    symmetric_space: bool
+    acceleration: str
+    history: list[float] = field(default_factory=list)
+    _cells: NDArray[np.float64] | None = field(default=None, repr=False)
+
+    @property
+    def constraint(self) -> NDArray[np.float64]:
+        """Hill's constraint tensor ``C_* = P^-1 - C``."""
+        return np.linalg.inv(self.polarization) - self.stiffness
+
+    def concentration(self, cell_stiffness: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Concentration tensors ``H^n = (C^n + C_*)^-1 (C + C_*)`` (eqn 54), (N, d², d²)."""
+        Cn = self._cells if cell_stiffness is None else _bl(np.asarray(cell_stiffness, float))
+        if Cn is None:  # pragma: no cover
+            raise GranmodError("no cell tensors stored: pass cell_stiffness")
+        Pinv = np.linalg.inv(self.polarization)
+        Minv = bl_inverse(Cn + (Pinv - self.stiffness)[:, :, None])
+        H = np.einsum("abn,bc->nac", Minv, Pinv, optimize=True)
+        return H
+
+
+def _bl(C: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.ascontiguousarray(np.moveaxis(C, 0, -1))
+
+
+def _default_polarization(
+    semi_axes: ArrayLike | None, n_quad: int | None
+) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    from ..eshelby import hill_polarization
+
+    def pol(C: NDArray[np.float64]) -> NDArray[np.float64]:
+        return hill_polarization(C, semi_axes, n_quad=n_quad)
+
+    return pol
+
+
+class _Map:
+    """The fixed-point map ``g`` on major-symmetric tensors (upper-triangle parameters)."""
+
+    def __init__(self, Cn_bl, w, pol, S):
+        self.Cn = Cn_bl
+        self.w = w
+        self.pol = pol
+        self.S = S
+        k = Cn_bl.shape[0]
+        self.iu = np.triu_indices(k)
+        self.k = k
+
+    def matrix(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        C = np.zeros((self.k, self.k))
+        C[self.iu] = x
+        C = C + np.triu(C, 1).T
+        return C if self.S is None else self.S @ C @ self.S
+
+    def vector(self, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        return (0.5 * (C + C.T))[self.iu]
+
+    def __call__(self, C: NDArray[np.float64]):
+        """``g(C)``, ``P`` and ``<H> - I`` for a symmetric ``C``."""
+        P = self.pol(C)
+        Pinv = np.linalg.inv(P)
+        Pinv = 0.5 * (Pinv + Pinv.T)
+        Cstar = Pinv - C
+        if self.S is not None:
+            Cstar = 0.5 * (Cstar + Cstar.T)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            Minv = bl_inverse(self.Cn + Cstar[:, :, None])
+        Q = Minv @ self.w
+        if not np.all(np.isfinite(Q)):
+            raise SolverError("self-consistent: C^n + C_* is not invertible for some cell")
+        Q = 0.5 * (Q + Q.T)
+        g = Pinv - Cstar @ Q @ Pinv
+        Hmean = Q @ Pinv
+        return g, P, Hmean - np.eye(self.k)
+
+
+def self_consistent(
+    cell_stiffness: ArrayLike,
+    cell_volumes: ArrayLike,
+    *,
+    semi_axes: ArrayLike | None = None,
+    tol: float = 1e-10,
+    max_iter: int = 200,
+    acceleration: str = "anderson",
+    memory: int = 5,
+    initial: ArrayLike | None = None,
+    symmetric_space: bool | None = None,
+    polarization: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
+    n_quad: int | None = None,
+) -> SelfConsistentResult:
+    """Solve eqn 56 for given cell tensors and volumes (module docstring).
+
+    Parameters
+    ----------
+    cell_stiffness : (N, d², d²) array_like
+        Major-symmetric, positive semi-definite cell tensors on the non-symmetric strain
+        space (eqn 28, or any synthetic set: a two-phase composite, ...).
+    cell_volumes : (N,) array_like
+        Positive weights ``V^n`` (only ratios matter).
+    semi_axes : array_like, optional
+        Semi-axes of the cell shape along the coordinate axes; circle/sphere by default.
+    tol : float
+        Relative residual to reach (default ``1e-10``).
+    max_iter : int
+        Largest number of map evaluations.
+    acceleration : {"anderson", "none"}
+        Anderson mixing or plain fixed-point iteration.
+    memory : int
+        Depth of the Anderson history.
+    initial : (d², d²) array_like, optional
+        Starting tensor; default the uniform-strain average ``<C^n>``.
+    symmetric_space : bool, optional
+        Work on symmetric strains (``Ks = 0``); default: detected from the cell tensors
+        (antisymmetric response below ``1e-12`` of the largest entry).
+    polarization : callable, optional
+        ``C -> P``; default :func:`granmod.eshelby.hill_polarization` with ``semi_axes`` and
+        ``n_quad``.
+    n_quad : int, optional
+        Fixed quadrature order of the default polarisation (adaptive when omitted).
+
+    Returns
+    -------
+    SelfConsistentResult
+
+    Raises
+    ------
+    ConvergenceError
+        The residual did not fall below ``tol`` in ``max_iter`` evaluations.
+
+    Examples
+    --------
+    >>> from granmod.tensors import isotropic_stiffness, full_to_voigt_stiffness, isotropic_moduli
+    >>> C0 = isotropic_stiffness(2, 2.0, 1.0)
+    >>> r = self_consistent([C0, 0 * C0], [0.9, 0.1])    # 10 % circular holes
+    >>> E = isotropic_moduli(full_to_voigt_stiffness(r.stiffness)).youngs
+    >>> round(E / isotropic_moduli(full_to_voigt_stiffness(C0)).youngs, 9)   # 1 - 3 phi
+    0.7
+    """
+    Cn = np.asarray(cell_stiffness, dtype=float)
+    if Cn.ndim != 3 or Cn.shape[1] != Cn.shape[2] or Cn.shape[1] not in (4, 9):
+        raise ParameterError(f"cell_stiffness must be (N, 4, 4) or (N, 9, 9), got {Cn.shape}")
+    n, k = Cn.shape[0], Cn.shape[1]
+    d = math.isqrt(k)
+    v = np.asarray(cell_volumes, dtype=float)
+    if v.shape != (n,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ParameterError(f"cell_volumes must be {n} positive numbers, got shape {v.shape}")
+    if not np.all(np.isfinite(Cn)):
+        raise ParameterError("cell_stiffness has non-finite entries")
+    if acceleration not in ("anderson", "none"):
+        raise ParameterError(f"acceleration must be 'anderson' or 'none', got {acceleration!r}")
+    if not (0 < tol < 1):
+        raise ParameterError(f"tol must be in (0, 1), got {tol}")
+    if int(max_iter) < 1 or int(memory) < 1:
+        raise ParameterError(f"max_iter and memory must be >= 1, got {max_iter}, {memory}")
+    w = v / v.sum()
+    scale = float(np.abs(Cn).max())
+    if scale == 0:
+        raise ParameterError("every cell tensor is zero: no effective medium")
+    Cn = 0.5 * (Cn + np.swapaxes(Cn, 1, 2))
+    S = symmetric_projector(d)
+    if symmetric_space is None:
+        asym = float(np.abs(Cn - S @ Cn @ S).max())
+        symmetric_space = asym <= SYMMETRIC_RTOL * scale
+    if symmetric_space:
+        Cn = S @ Cn @ S
+    Cn_bl = _bl(Cn)
+    pol = polarization or _default_polarization(semi_axes, n_quad)
+    g = _Map(Cn_bl, w, pol, S if symmetric_space else None)
+
+    C0 = np.einsum("n,nab->ab", w, Cn) if initial is None else np.asarray(initial, float)
+    x = g.vector(C0)
+    history: list[float] = []
+
+    # orthonormal basis of the symmetric strains: the physical stiffness lives there
+    Vs = np.linalg.eigh(S)[1][:, -(d * (d + 1)) // 2 :]
+    lam0 = float(np.linalg.eigvalsh(Vs.T @ C0 @ Vs).max())
+
+    def evaluate(x: NDArray[np.float64]):
+        C = g.matrix(x)
+        lam = float(np.linalg.eigvalsh(Vs.T @ C @ Vs).min())
+        if not lam > COLLAPSE_RTOL * lam0:
+            raise ConvergenceError(
+                f"the iterate has lost its stiffness on symmetric strains (smallest "
+                f"eigenvalue {lam:.3g}, start {lam0:.3g}): no positive definite solution"
+            )
+        gC, P, dH = g(C)
+        res = float(np.linalg.norm(gC - C) / np.linalg.norm(C))
+        return C, gC, P, dH, res
+
+    def failed(exc: Exception, it: int) -> ConvergenceError:
+        return ConvergenceError(
+            f"self-consistent iteration ({acceleration}) failed at iteration {it}: the "
+            f"effective medium has become (nearly) singular, e.g. an under-coordinated "
+            f"network losing its stiffness (largest |C| {np.abs(C).max():.3g}, cell tensors "
+            f"up to {scale:.3g}): {exc}"
+        )
+
+    _recoverable = (ParameterError, SolverError, ConvergenceError, np.linalg.LinAlgError)
+
+    def finish(C, P, dH, res, it):
+        return SelfConsistentResult(
+            stiffness=C,
+            polarization=P,
+            iterations=it,
+            residual=res,
+            mean_concentration_error=float(np.linalg.norm(dH)),
+            symmetric_space=bool(symmetric_space),
+            acceleration=acceleration,
+            history=history,
+            _cells=Cn_bl,
+        )
+
+    C = g.matrix(x)
+    try:
+        C, gC, P, dH, res = evaluate(x)
+    except _recoverable as exc:
+        raise failed(exc, 0) from exc
+    history.append(res)
+    best = (res, x, gC)
+    it_best = 0
+    X: list[NDArray[np.float64]] = []
+    Gx: list[NDArray[np.float64]] = []
+    it = 0
+    while res >= tol:
+        if it >= max_iter:
+            raise ConvergenceError(
+                f"self-consistent iteration ({acceleration}) did not reach tol={tol:g} in "
+                f"{max_iter} evaluations: residual {res:.3g} (best {best[0]:.3g})"
+            )
+        gx = g.vector(gC)
+        extrapolated = False
+        if acceleration == "none":
+            x_new = gx
+        else:
+            X.append(x)
+            Gx.append(gx)
+            if len(X) > memory + 1:
+                X.pop(0)
+                Gx.pop(0)
+            if len(X) == 1:
+                x_new = gx
+            else:
+                F = np.array(Gx) - np.array(X)  # residuals, (m+1, p)
+                dF = np.diff(F, axis=0).T
+                dG = np.diff(np.array(Gx), axis=0).T
+                gamma = np.linalg.lstsq(dF, F[-1], rcond=None)[0]
+                x_new = gx - dG @ gamma
+                extrapolated = True
+        it += 1
+        try:
+            C, gC, P, dH, res = evaluate(x_new)
+        except _recoverable as exc:
+            if not extrapolated:
+                raise failed(exc, it) from exc
+            # the extrapolation left the admissible set: restart from the best iterate
+            X.clear()
+            Gx.clear()
+            x_new = g.vector(best[2])
+            try:
+                C, gC, P, dH, res = evaluate(x_new)
+            except _recoverable as exc2:
+                raise failed(exc2, it) from exc2
+        history.append(res)
+        if acceleration == "anderson" and res > 10.0 * best[0] and X:
+            X.clear()
+            Gx.clear()
+        x = x_new
+        if res < best[0]:
+            best = (res, x, gC)
+            it_best = it
+        elif it - it_best > STAGNATION:
+            raise ConvergenceError(
+                f"self-consistent iteration ({acceleration}) stagnated: no progress in "
+                f"{STAGNATION} evaluations, residual {res:.3g} (best {best[0]:.3g}); the "
+                "effective stiffness may be tending to zero (no positive solution)"
+            )
+    return finish(C, P, dH, res, it)
+
+
+class SelfConsistentCalculator(Calculator):
+    """Self-consistent estimate (eqn 56) with its cell fields.
+
+    Parameters
+    ----------
+    law : LinearContactLaw
+    semi_axes : sequence of float, optional
+        Cell shape (semi-axes along x, y[, z]); circle/sphere by default (the paper).
+    tol : float
+        Relative residual of the fixed point (default ``1e-10``).
+    max_iter : int
+        Largest number of iterations (a :class:`~granmod.errors.ConvergenceError` beyond).
+    acceleration : {"anderson", "none"}
+    relax_rotation : bool
+        Cell tensors that also relax the particle rotation (see ``local``).
+    cell_volume : {"paper", "laguerre"}
+    pinv_rtol : float
+        Eigenvalue cut of the pseudo-inverse in the cell tensors.
+    n_quad : int, optional
+        Fixed quadrature order of the Hill polarisation (adaptive by default).
+
+    Fields: ``concentration`` ``H^n`` (eqn 54), ``cell_stiffness`` (eqn 28), and per load
+    case ``cell_strain`` (eqn 38), ``cell_stress`` (eqn 26), contact relative displacements
+    (eqn 23 from both cells, their mean oriented ``a -> b``), forces and their parts.
+    Diagnostics: ``iterations``, ``residual``, ``mean_concentration_error``
+    (``|<H> - I|_F``), ``tolerance``, ``acceleration``, ``symmetric_space``.
+    """
+
+    name: ClassVar[str] = "sc"
+    default_parameters: ClassVar[dict[str, Any]] = {
+        "semi_axes": None,
+        "tol": 1e-10,
+        "max_iter": 200,
+        "acceleration": "anderson",
+        "relax_rotation": False,
+        "cell_volume": "paper",
+        "pinv_rtol": PINV_RTOL,
+        "n_quad": None,
+    }
+
+    def calculate(
+        self, packing: Packing, strains: NDArray[np.float64] | None
+    ) -> CalculationOutput:
+        prm = self.parameters
+        cells = cell_tensors(
+            packing,
+            self.law,
+            relax="rotation" if prm["relax_rotation"] else "translation",
+            cell_volume=prm["cell_volume"],
+            pinv_rtol=prm["pinv_rtol"],
+        )
+        sc = self_consistent(
+            cells.stiffness,
+            cells.volumes,
+            semi_axes=prm["semi_axes"],
+            tol=prm["tol"],
+            max_iter=prm["max_iter"],
+            acceleration=prm["acceleration"],
+            symmetric_space=True if self.law.frictionless else None,
+            n_quad=prm["n_quad"],
+        )
+        diag = {
+            **cell_diagnostics(cells),
+            "iterations": sc.iterations,
+            "residual": sc.residual,
+            "mean_concentration_error": sc.mean_concentration_error,
+            "tolerance": float(prm["tol"]),
+            "acceleration": prm["acceleration"],
+            "symmetric_space": sc.symmetric_space,
+        }
+        fields: dict[str, NDArray[np.float64]] = {}
+        if strains is not None:
+            H = sc.concentration()
+            n, d = packing.n_particles, packing.dim
+            L = strains.shape[0]
+            e = np.einsum("nab,Lb->Lna", H, strains.reshape(L, d * d), optimize=True)
+            fields = estimate_fields(packing, cells, strains, e.reshape(L, n, d, d))
+            fields["concentration"] = H
+        return CalculationOutput(sc.stiffness, fields, diag)
