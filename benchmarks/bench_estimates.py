@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from granmod.calculators.selfconsistent import self_consistent
 from granmod.cells import cell_tensors
 from granmod.laws import LinearContactLaw
 from granmod.packing import Packing
@@ -68,12 +69,29 @@ def fcc_network(n: int, keep: float = 0.75, jitter: float = 0.02, seed: int = 0)
 
 
 def best(f, repeat):
-    ts = []
+    """Best wall and CPU time of ``repeat`` runs, and the last result."""
+    ts, cs = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = f()
         ts.append(time.perf_counter() - t)
-    return min(ts), out
+        cs.append(time.process_time() - c)
+    return min(ts), min(cs), out
+
+
+def bench_sc(label, cells, repeat):
+    for acc in ("anderson", "none"):
+        t, c, r = best(
+            lambda acc=acc: self_consistent(
+                cells.stiffness, cells.volumes, acceleration=acc, max_iter=2000
+            ),
+            repeat,
+        )
+        print(
+            f"  sc {label:10s} {acc:9s} {t:7.3f} s wall {c:7.3f} s cpu  iterations "
+            f"{r.iterations:4d}  residual {r.residual:.1e}  |<H>-I| "
+            f"{r.mean_concentration_error:.1e}"
+        )
 
 
 def main() -> None:
@@ -84,16 +102,25 @@ def main() -> None:
     n2 = 100 if args.quick else 1000
     n3 = 10 if args.quick else 30  # 4 n^3 spheres: 30 -> 108 000
     law = LinearContactLaw.from_ratio(1.0, 0.1)
-    p2 = triangular_network(n2)
-    print(f"2D network: N = {p2.n_particles}, z = {p2.coordination:.2f}")
-    for relax in ("none", "translation", "rotation"):
-        t, ct = best(lambda relax=relax: cell_tensors(p2, law, relax=relax), args.repeat)
-        print(f"  cell tensors relax={relax:12s} {t:7.3f} s  singular {ct.n_singular}")
-    p3 = fcc_network(n3)
-    print(f"3D network: N = {p3.n_particles}, z = {p3.coordination:.2f}")
-    for relax in ("none", "translation", "rotation"):
-        t, ct = best(lambda relax=relax: cell_tensors(p3, law, relax=relax), args.repeat)
-        print(f"  cell tensors relax={relax:12s} {t:7.3f} s  singular {ct.n_singular}")
+    for label, p in (("2D", triangular_network(n2)), ("3D", fcc_network(n3))):
+        print(f"{label} network: N = {p.n_particles}, z = {p.coordination:.2f}")
+        cells = {}
+        for relax in ("none", "translation", "rotation"):
+            t, c, ct = best(
+                lambda relax=relax, p=p: cell_tensors(p, law, relax=relax), args.repeat
+            )
+            cells[relax] = ct
+            print(
+                f"  cell tensors relax={relax:12s} {t:7.3f} s wall {c:7.3f} s cpu  "
+                f"singular {ct.n_singular}"
+            )
+        for ratio in (0.1, 0.0):
+            ct = (
+                cells["translation"]
+                if ratio
+                else cell_tensors(p, LinearContactLaw.from_ratio(1.0, 0.0))
+            )
+            bench_sc(f"Ks/Kn={ratio:g}", ct, args.repeat)
 
 
 if __name__ == "__main__":

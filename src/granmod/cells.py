@@ -71,13 +71,15 @@ PINV_RTOL = 1e-10
 # Stacks of small matrices are kept "batch last", (k, k, N): every elementary step is then a
 # long vector operation (numpy's batched LAPACK/matmul on (N, k, k) pays a per-matrix
 # overhead that dominates for k <= 9: 0.5-1 s per operation at N = 10**6).
-def bl_inverse(a: NDArray[np.float64]) -> NDArray[np.float64]:
+def bl_inverse(a: NDArray[np.float64], overwrite: bool = False) -> NDArray[np.float64]:
     """Inverse of a batch-last stack ``(k, k, N)`` of symmetric positive definite matrices.
 
-    Gauss-Jordan elimination without pivoting (stable for SPD matrices), in place on a copy.
-    A non-positive pivot gives ``inf``/``nan``: the caller checks.
+    Gauss-Jordan elimination without pivoting (stable for SPD matrices), in place on a copy
+    (or on ``a`` itself with ``overwrite``). A non-positive pivot gives ``inf``/``nan``: the
+    caller checks.
     """
-    a = np.array(a, dtype=float, copy=True)
+    if not overwrite:
+        a = np.array(a, dtype=float, copy=True)
     k = a.shape[0]
     for p in range(k):
         piv = a[p, p].copy()

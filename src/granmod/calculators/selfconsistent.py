@@ -122,9 +122,38 @@ class SelfConsistentResult:
         if Cn is None:  # pragma: no cover
             raise GranmodError("no cell tensors stored: pass cell_stiffness")
         Pinv = np.linalg.inv(self.polarization)
-        Minv = bl_inverse(Cn + (Pinv - self.stiffness)[:, :, None])
-        H = np.einsum("abn,bc->nac", Minv, Pinv, optimize=True)
+        Cstar = Pinv - self.stiffness
+        k, n = Cn.shape[0], Cn.shape[-1]
+        H = np.empty((n, k, k))
+        for s in range(0, n, BLOCK):
+            e = min(s + BLOCK, n)
+            Minv = bl_inverse(Cn[..., s:e] + Cstar[:, :, None], overwrite=True)
+            H[s:e] = np.einsum("abn,bc->nac", Minv, Pinv)
         return H
+
+
+#: Cells per block in the batched inversions (the block's matrices stay in cache).
+BLOCK = 4096
+
+
+def mean_inverse(
+    Cn_bl: NDArray[np.float64], Cstar: NDArray[np.float64], w: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``Q = sum_n w_n (C^n + C_*)^-1`` for batch-last cell tensors ``(k, k, N)``.
+
+    Block by block, so that each block's matrices are inverted in cache (one pass over the
+    cell tensors per call).
+    """
+    k, n = Cn_bl.shape[0], Cn_bl.shape[-1]
+    Q = np.zeros((k, k))
+    buf = np.empty((k, k, min(BLOCK, n)))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for s in range(0, n, BLOCK):
+            e = min(s + BLOCK, n)
+            M = buf[..., : e - s]
+            np.add(Cn_bl[..., s:e], Cstar[:, :, None], out=M)
+            Q += bl_inverse(M, overwrite=True) @ w[s:e]
+    return Q
 
 
 def _bl(C: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -171,9 +200,7 @@ class _Map:
         Cstar = Pinv - C
         if self.S is not None:
             Cstar = 0.5 * (Cstar + Cstar.T)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            Minv = bl_inverse(self.Cn + Cstar[:, :, None])
-        Q = Minv @ self.w
+        Q = mean_inverse(self.Cn, Cstar, self.w)
         if not np.all(np.isfinite(Q)):
             raise SolverError("self-consistent: C^n + C_* is not invertible for some cell")
         Q = 0.5 * (Q + Q.T)
@@ -261,21 +288,29 @@ def self_consistent(
     if int(max_iter) < 1 or int(memory) < 1:
         raise ParameterError(f"max_iter and memory must be >= 1, got {max_iter}, {memory}")
     w = v / v.sum()
-    scale = float(np.abs(Cn).max())
+    Cn_bl = _bl(Cn)  # (k, k, N): every later pass runs on long contiguous vectors
+    scale = float(np.abs(Cn_bl).max())
     if scale == 0:
         raise ParameterError("every cell tensor is zero: no effective medium")
-    Cn = 0.5 * (Cn + np.swapaxes(Cn, 1, 2))
+    asym = float(np.abs(Cn_bl - np.swapaxes(Cn_bl, 0, 1)).max())
+    if asym > 1e-10 * scale:
+        raise ParameterError(f"cell_stiffness must be major-symmetric: max|C - C.T| = {asym:.3g}")
     S = symmetric_projector(d)
+    W = np.linalg.eigh(S)[1][:, : k - (d * (d + 1)) // 2]  # orthonormal antisymmetric basis
+    CW = np.einsum("abn,bw->awn", Cn_bl, W, optimize=True)
     if symmetric_space is None:
-        asym = float(np.abs(Cn - S @ Cn @ S).max())
-        symmetric_space = asym <= SYMMETRIC_RTOL * scale
-    if symmetric_space:
-        Cn = S @ Cn @ S
-    Cn_bl = _bl(Cn)
+        symmetric_space = float(np.abs(CW).max()) <= SYMMETRIC_RTOL * scale
+    if symmetric_space:  # C <- S C S with S = I - W W^T
+        WCW = np.einsum("av,awn->vwn", W, CW, optimize=True)
+        Cn_bl -= np.einsum("awn,bw->abn", CW, W, optimize=True)
+        Cn_bl -= np.einsum("aw,bwn->abn", W, CW, optimize=True)
+        Cn_bl += np.einsum("av,vwn,bw->abn", W, WCW, W, optimize=True)
+    del Cn  # only the batch-last copy is used below
     pol = polarization or _default_polarization(semi_axes, n_quad)
     g = _Map(Cn_bl, w, pol, S if symmetric_space else None)
 
-    C0 = np.einsum("n,nab->ab", w, Cn) if initial is None else np.asarray(initial, float)
+    C0 = Cn_bl @ w if initial is None else np.asarray(initial, float)
+    C0 = 0.5 * (C0 + C0.T)
     x = g.vector(C0)
     history: list[float] = []
 
