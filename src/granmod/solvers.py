@@ -1,0 +1,360 @@
+"""Sparse symmetric positive (semi-)definite systems: factorise once, solve many right-hand sides.
+
+Generic and method-agnostic: a matrix is passed as its **upper triangle** in CSR form
+(diagonal included, every diagonal entry stored); :func:`factorize` returns a
+:class:`Factorization` whose :meth:`~Factorization.solve` takes a block of right-hand sides,
+and :func:`solve_consistent` solves a possibly singular but consistent system ``A x = b`` to a
+relative residual, using a factorisation of a regularised ``A + tau diag(A)`` as
+preconditioner of conjugate gradients (the residual of every column is checked and reported).
+
+Backends, chosen by measurement on this machine (DESIGN.md "Sparse solver notes",
+docs/benchmarks.md "Discrete solver"):
+
+``"pardiso"``
+    Intel MKL PARDISO through pypardiso: real symmetric positive definite (``mtype = 2``),
+    upper triangle only, METIS nested-dissection ordering, **iterative refinement off**
+    (``iparm(8) = 0``; pypardiso's defaults refine twice and make every solve 2.6-4x slower
+    for the same residual). The symbolic analysis is kept: :meth:`Factorization.refactor`
+    redoes only the numerical factorisation for new values on the same pattern.
+``"superlu"``
+    scipy SuperLU with ``permc_spec="MMD_AT_PLUS_A"``, ``diag_pivot_thresh=0`` and
+    ``SymmetricMode``: the fallback when pypardiso is missing (a :class:`GranmodWarning` is
+    emitted). About 3-20x slower than PARDISO here.
+``"splu_default"``
+    scipy ``splu`` with its default (COLAMD) ordering: the benchmark reference only.
+``"auto"``
+    ``"pardiso"`` if importable, else ``"superlu"`` with a warning.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import NDArray
+
+from .errors import GranmodWarning, ParameterError, SolverError
+
+SOLVERS = ("auto", "pardiso", "superlu", "splu_default")
+
+
+@functools.lru_cache(maxsize=1)
+def _pardiso_prototype() -> Any:
+    """A PyPardisoSolver, created once: its constructor searches the file system for mkl_rt."""
+    try:
+        import pypardiso
+
+        return pypardiso.PyPardisoSolver(mtype=2)
+    except Exception:  # ImportError, OSError, missing mkl_rt
+        return None
+
+
+def pardiso_available() -> bool:
+    """Whether MKL PARDISO (pypardiso and its ``mkl_rt`` library) can be loaded."""
+    return _pardiso_prototype() is not None
+
+
+def _new_pardiso() -> Any:
+    """A fresh PARDISO handle sharing the loaded library of the prototype."""
+    ps = copy.copy(_pardiso_prototype())
+    ps.pt = np.zeros(64, dtype=ps._pt_type[1])
+    ps.iparm = np.zeros(64, dtype=np.int32)
+    ps.perm = np.zeros(0, dtype=np.int32)
+    ps.set_matrix_type(2)
+    return ps
+
+
+def sym_matvec(upper: sp.csr_matrix, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``A @ x`` for the symmetric ``A`` stored as its upper triangle ``upper``."""
+    return upper @ x + upper.T @ x - upper.diagonal().reshape((-1,) + (1,) * (x.ndim - 1)) * x
+
+
+def full_from_upper(upper: sp.csr_matrix) -> sp.csr_matrix:
+    """The full symmetric matrix from its upper triangle."""
+    return (upper + upper.T - sp.diags(upper.diagonal())).tocsr()
+
+
+@dataclass
+class Factorization:
+    """A factorised symmetric positive definite matrix (backend-specific internals).
+
+    Attributes
+    ----------
+    name : str
+        Backend name (``"pardiso"``, ``"superlu"``, ``"splu_default"``).
+    n : int
+        Matrix size.
+    info : dict
+        Backend statistics (e.g. ``factor_nnz``, ``factor_memory_mib``).
+    """
+
+    name: str
+    n: int
+    info: dict[str, Any] = field(default_factory=dict)
+    _impl: Any = None
+    _upper: sp.csr_matrix | None = None
+
+    def solve(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Solve ``A x = b`` for one (n,) or several (n, k) right-hand sides."""
+        b = np.asarray(b, dtype=float)
+        if b.shape[0] != self.n:
+            raise ParameterError(f"right-hand side has {b.shape[0]} rows for a {self.n} matrix")
+        if self.name == "pardiso":
+            return _pardiso_call(self._impl, self._upper, 33, b)
+        x = self._impl.solve(np.asfortranarray(b))
+        return np.ascontiguousarray(x)
+
+    def refactor(self, upper: sp.csr_matrix) -> None:
+        """New numerical values on the same sparsity pattern (PARDISO keeps its analysis)."""
+        upper = _check_upper(upper)
+        if upper.shape[0] != self.n:
+            raise ParameterError(f"refactor: matrix size {upper.shape[0]} != {self.n}")
+        if self.name == "pardiso":
+            old = self._upper
+            if old is None or not (
+                np.array_equal(old.indptr, upper.indptr)
+                and np.array_equal(old.indices, upper.indices)
+            ):
+                raise ParameterError("refactor: the sparsity pattern changed")
+            self._upper = upper
+            _pardiso_call(self._impl, upper, 22, np.zeros((self.n, 1)))
+        else:
+            new = factorize(upper, self.name)
+            self._impl, self.info = new._impl, new.info
+
+    def free(self) -> None:
+        """Release the factor (PARDISO's internal memory)."""
+        if self.name == "pardiso" and self._impl is not None:
+            try:
+                _pardiso_call(self._impl, self._upper, -1, np.zeros((self.n, 1)))
+            except Exception:  # pragma: no cover - best effort on teardown
+                pass
+        self._impl = None
+
+    def __del__(self) -> None:  # pragma: no cover - garbage collection
+        try:
+            self.free()
+        except Exception:
+            pass
+
+
+def _check_upper(upper: sp.spmatrix) -> sp.csr_matrix:
+    upper = sp.csr_matrix(upper, dtype=float)
+    if upper.shape[0] != upper.shape[1]:
+        raise ParameterError(f"matrix must be square, got {upper.shape}")
+    upper.sum_duplicates()
+    upper.sort_indices()
+    return upper
+
+
+#: PARDISO control parameters (1-based index -> value); everything not listed is 0.
+PARDISO_IPARM: dict[int, int] = {
+    1: 1,  # use the values below, not the defaults
+    2: 2,  # METIS nested-dissection ordering
+    8: 0,  # no iterative refinement (done by solve_consistent, only when needed)
+    10: 13,  # pivot perturbation 1e-13 (only used for indefinite types)
+    18: -1,  # report the number of non-zeros of the factor in iparm(18)
+}
+
+
+def _pardiso_call(solver: Any, A: sp.csr_matrix, phase: int, b: NDArray[np.float64]):
+    solver.set_phase(phase)
+    try:
+        x = solver._call_pardiso(A, np.asfortranarray(b))
+    except Exception as exc:  # PyPardisoError: -4 zero pivot = not positive definite
+        raise SolverError(f"PARDISO phase {phase} failed: {exc}") from None
+    return x
+
+
+def factorize(upper: sp.spmatrix, solver: str = "auto") -> Factorization:
+    """Factorise the symmetric positive definite matrix whose upper triangle is ``upper``.
+
+    Parameters
+    ----------
+    upper : (n, n) sparse matrix
+        Upper triangle (diagonal included) of the matrix.
+    solver : str
+        One of :data:`SOLVERS`.
+
+    Returns
+    -------
+    Factorization
+
+    Raises
+    ------
+    SolverError
+        If the factorisation fails (e.g. the matrix is not positive definite for PARDISO).
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp
+    >>> f = factorize(sp.csr_matrix([[2.0, 1.0], [0.0, 2.0]]), "superlu")
+    >>> f.solve(np.array([3.0, 3.0])).round(12).tolist()
+    [1.0, 1.0]
+    """
+    if solver not in SOLVERS:
+        raise ParameterError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    upper = _check_upper(upper)
+    n = upper.shape[0]
+    if solver == "auto":
+        if pardiso_available():
+            solver = "pardiso"
+        else:
+            warnings.warn(
+                "pypardiso (MKL PARDISO) is not available: falling back to scipy SuperLU, "
+                "which is several times slower on large networks (pip install pypardiso)",
+                GranmodWarning,
+                stacklevel=2,
+            )
+            solver = "superlu"
+    if solver == "pardiso":
+        ps = _new_pardiso()
+        for i, v in PARDISO_IPARM.items():
+            ps.iparm[i - 1] = v
+        if np.any(np.diff(upper.indptr) == 0):
+            raise SolverError("PARDISO: the matrix has an empty row (a DOF without stiffness)")
+        # ia/ja are converted by pypardiso on every call; analysis + factorisation here
+        _pardiso_call(ps, upper, 12, np.zeros((n, 1)))
+        it = ps.iparm
+        info = {
+            "factor_nnz": int(it[17]),
+            "factor_memory_mib": max(int(it[14]), int(it[15]) + int(it[16])) / 1024.0,
+        }
+        return Factorization("pardiso", n, info, ps, upper)
+    full = full_from_upper(upper).tocsc()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", sp.SparseEfficiencyWarning)
+            if solver == "superlu":
+                lu = spla.splu(
+                    full,
+                    permc_spec="MMD_AT_PLUS_A",
+                    diag_pivot_thresh=0.0,
+                    options={"SymmetricMode": True},
+                )
+            else:
+                lu = spla.splu(full)
+    except RuntimeError as exc:
+        raise SolverError(f"SuperLU factorisation failed: {exc}") from None
+    info = {"factor_nnz": int(lu.L.nnz + lu.U.nnz)}
+    return Factorization(solver, n, info, lu, None)
+
+
+@dataclass
+class SolveReport:
+    """Outcome of :func:`solve_consistent`.
+
+    Attributes
+    ----------
+    x : (n, k) array
+        Solutions.
+    residual : (k,) array
+        Relative residual ``|b - A x| / scale`` of every column (recomputed at the end).
+    iterations : int
+        Conjugate-gradient iterations after the first preconditioned solve (0: the factor
+        alone reached the tolerance).
+    n_solves : int
+        Block solves with the factorisation.
+    time : float
+        Wall time (s).
+    """
+
+    x: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    iterations: int
+    n_solves: int
+    time: float
+
+
+def solve_consistent(
+    upper: sp.csr_matrix,
+    factor: Factorization,
+    b: NDArray[np.float64],
+    *,
+    scale: NDArray[np.float64] | None = None,
+    rtol: float = 1e-13,
+    maxiter: int = 200,
+) -> SolveReport:
+    """Solve the symmetric positive semi-definite, consistent system ``A x = b``.
+
+    ``factor`` factorises a nearby positive definite matrix (``A`` itself, or ``A`` plus a
+    tiny tether ``tau diag(A)`` when ``A`` is singular). The first solve ``x = M^-1 b`` is
+    refined by preconditioned conjugate gradients on ``A`` itself (``M^-1`` as the fixed
+    preconditioner), column by column but vectorised, until the relative residual of every
+    column is below ``rtol`` or stagnates. On a consistent semi-definite system CG never
+    excites the null space (beyond round-off), and converges to a solution; eigenvalues of
+    ``M^-1 A`` are ``lambda / (lambda + tau)``, clustered at 1 except for the few soft modes
+    with ``lambda <~ tau``, which CG removes in a few iterations each.
+
+    Parameters
+    ----------
+    upper : (n, n) sparse CSR
+        Upper triangle of ``A``.
+    factor : Factorization
+        Factorisation of the preconditioner ``M``.
+    b : (n,) or (n, k) array
+        Right-hand sides.
+    scale : (k,) array, optional
+        Residual scale of every column (default ``|b|``); a column whose scale is 0 has
+        residual 0 when ``b`` is 0.
+    rtol : float
+        Target relative residual.
+    maxiter : int
+        Largest number of CG iterations.
+
+    Returns
+    -------
+    SolveReport
+        The caller decides what residual is acceptable (see ``SolveReport.residual``).
+    """
+    t0 = time.perf_counter()
+    b = np.asarray(b, dtype=float)
+    one = b.ndim == 1
+    B = b[:, None] if one else b
+    k = B.shape[1]
+    sc = np.linalg.norm(B, axis=0) if scale is None else np.asarray(scale, float).copy()
+    sc = np.where(sc > 0, sc, 1.0)  # b = 0: absolute residual (0 for x = 0)
+    x = factor.solve(B)
+    n_solves = 1
+    r = B - sym_matvec(upper, x)
+    res = np.linalg.norm(r, axis=0) / sc
+    it = 0
+    active = res > rtol
+    if np.any(active):
+        z = factor.solve(r)
+        n_solves += 1
+        p = z.copy()
+        rz = np.einsum("ij,ij->j", r, z)
+        best = res.copy()
+        stall = np.zeros(k, int)
+        while np.any(active) and it < maxiter:
+            it += 1
+            q = sym_matvec(upper, p)
+            pq = np.einsum("ij,ij->j", p, q)
+            ok = active & (pq > 0) & (rz > 0)
+            alpha = np.where(ok, rz / np.where(ok, pq, 1.0), 0.0)
+            x += alpha * p
+            r -= alpha * q
+            res = np.linalg.norm(r, axis=0) / sc
+            improved = res < 0.5 * best
+            stall = np.where(improved, 0, stall + 1)
+            best = np.minimum(best, res)
+            active = ok & (res > rtol) & (stall < 25)
+            if not np.any(active):
+                break
+            z = factor.solve(r)
+            n_solves += 1
+            rz_new = np.einsum("ij,ij->j", r, z)
+            beta = np.where(active, rz_new / np.where(rz > 0, rz, 1.0), 0.0)
+            p = z + beta * p
+            rz = rz_new
+        r = B - sym_matvec(upper, x)
+        res = np.linalg.norm(r, axis=0) / sc
+    return SolveReport(x[:, 0] if one else x, res, it, n_solves, time.perf_counter() - t0)
