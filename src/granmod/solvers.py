@@ -43,6 +43,8 @@ from numpy.typing import NDArray
 from .errors import GranmodWarning, ParameterError, SolverError
 
 SOLVERS = ("auto", "pardiso", "superlu", "splu_default")
+#: Largest conjugate-gradient step of :func:`solve_consistent` (null-space breakdown guard).
+MAX_STEP = 1e8
 
 
 @functools.lru_cache(maxsize=1)
@@ -338,7 +340,10 @@ def solve_consistent(
             it += 1
             q = sym_matvec(upper, p)
             pq = np.einsum("ij,ij->j", p, q)
-            ok = active & (pq > 0) & (rz > 0)
+            # M^-1 A has its range eigenvalues lambda / (lambda + tau) in (0, 1]: CG steps
+            # alpha >> 1 / that mean a search direction in the (numerical) null space, from
+            # round-off; such a column has reached its floor and stops
+            ok = active & (pq > 0) & (rz > 0) & (rz < MAX_STEP * np.abs(pq))
             alpha = np.where(ok, rz / np.where(ok, pq, 1.0), 0.0)
             x += alpha * p
             r -= alpha * q

@@ -276,7 +276,7 @@ def _assemble(N, a, b, Kc, Sa, Sb, has_t, has_r, d, rdim):
 def _scatter(dof_a, dof_b, va, vb, ndof):
     """Sum per-contact DOF vectors ``va`` (Mc, p, q) at ``dof_a`` and ``vb`` at ``dof_b``."""
     idx = np.concatenate([dof_a, dof_b]).ravel()
-    val = np.concatenate([va, vb]).reshape(idx.size, -1)
+    val = np.concatenate([va, vb]).reshape(idx.size, va.shape[-1])
     ok = idx >= 0
     idx, val = idx[ok], val[ok]
     return np.stack(
@@ -661,7 +661,9 @@ class DiscreteCalculator(Calculator):
         Sb = _arm_matrices(rb, radii[b], rdim)
         upper, _ = _assemble(N, a, b, Kc, Sa, Sb, active, has_r, d, rdim)
         K = solvers.full_from_upper(upper).toarray()
-        s = 1.0 / np.sqrt(np.diag(K))
+        dg = np.diag(K)
+        s = np.zeros_like(dg)
+        s[dg > 0] = 1.0 / np.sqrt(dg[dg > 0])  # a zero row is a floppy mode by itself
         # rank-revealing (pivoted) Cholesky of the Jacobi-scaled matrix, n^3/3 flops
         _, _, rank, _ = dpstrf(K * s[:, None] * s[None, :], tol=1e-12)
         return K.shape[0] - int(rank) - d, True

@@ -1,0 +1,367 @@
+"""The discrete network solve: analytic lattices, bounds, symmetries, null spaces, conditioning."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from granmod import solvers
+from granmod.calculators.discrete import DiscreteCalculator
+from granmod.contacts import find_contacts
+from granmod.errors import GranmodWarning, MechanismWarning, PhysicalRangeWarning
+from granmod.lattices import fcc, hexagonal, simple_cubic, square
+from granmod.laws import LinearContactLaw
+from granmod.packing import Packing
+from granmod.results import summary
+from granmod.tensors import (
+    full_to_voigt_stiffness,
+    rotate_stiffness,
+    rotation_matrix,
+    symmetric_projector,
+)
+
+SQ3 = np.sqrt(3.0)
+
+
+def run(packing, kn=1.0, ks=0.5, fields=True, loads=None, **params):
+    law = LinearContactLaw(np.asarray(kn, float), np.asarray(ks, float))
+    return DiscreteCalculator(law, **params).compute(packing, fields=fields, loads=loads).result
+
+
+def uniform_stiffness(packing, kn=1.0, ks=0.5):
+    """(1/V) sum_c l_i K_jl l_k on the full strain space, computed directly."""
+    law = LinearContactLaw(np.asarray(kn, float), np.asarray(ks, float))
+    K = law.tensors(packing)
+    l = packing.branch_vectors
+    d = packing.dim
+    C = np.einsum("ci,cjl,ck->ijkl", l, K, l) / packing.volume
+    return C.reshape(d * d, d * d)
+
+
+def random_packing(seed=0, n_side=8, dim=2, jitter=0.15, remove=0.0):
+    """Disks/spheres at jittered lattice sites, contacts from geometry (find_contacts)."""
+    rng = np.random.default_rng(seed)
+    if dim == 2:
+        base = hexagonal(n_side, n_side // 2)
+    else:
+        base = fcc(n_side // 4 + 1)
+    a = 2.0 * base.radii[0]
+    pos = base.positions + jitter * a * rng.uniform(-1, 1, base.positions.shape)
+    radii = base.radii * (1 + 0.1 * rng.uniform(-1, 1, base.n_particles))
+    con, sh = find_contacts(pos, radii, base.cell, gap_tolerance=0.2)
+    frac = np.linalg.solve(base.cell, pos.T).T
+    x = (frac - np.floor(frac)) @ base.cell.T
+    l = x[con[:, 1]] + sh @ base.cell.T - x[con[:, 0]]
+    gap = np.linalg.norm(l, axis=1) / (radii[con[:, 0]] + radii[con[:, 1]]) - 1
+    keep = (np.abs(gap) < 0.24) & (rng.random(len(con)) >= remove)
+    return Packing(x, radii, base.cell, con[keep], sh[keep], length_unit="1")
+
+
+# ------------------------------------------------------------------ analytic lattices
+@pytest.mark.parametrize("ks", [0.0, 0.3])
+def test_hexagonal_lattice_exact(ks):
+    ds = run(hexagonal(3, 2), kn=2.0, ks=ks)
+    assert float(ds.bulk_modulus) == pytest.approx(SQ3 / 2 * 2.0, rel=1e-12)
+    assert float(ds.shear_modulus) == pytest.approx(SQ3 / 4 * (2.0 + ks), rel=1e-12)
+    Cv = ds.stiffness_voigt.values
+    assert Cv[0, 0] == pytest.approx(Cv[1, 1], rel=1e-12)
+    assert Cv[2, 2] == pytest.approx(SQ3 / 4 * (2.0 + ks), rel=1e-12)  # isotropic
+    assert not ds.n_zero_modes
+    assert ds.carries_shear
+    assert ds.carries_compression
+
+
+def test_square_lattice_with_rotations_exact():
+    ds = run(square(4, 4), kn=3.0, ks=0.4)
+    Cv = ds.stiffness_voigt.values
+    np.testing.assert_allclose(Cv, np.diag([3.0, 3.0, 0.2]), atol=1e-13)
+    # the only floppy mode of an even square lattice with free rotations: counter-rotating
+    # neighbours (gears), which move no contact point
+    assert ds.n_floppy_modes == 1
+    assert ds.floppy_modes_exact
+
+
+def test_square_lattice_frictionless_has_exactly_zero_shear():
+    with pytest.warns(MechanismWarning, match="xy"):
+        ds = run(square(3, 3), kn=3.0, ks=0.0)
+    Cv = ds.stiffness_voigt.values
+    assert Cv[2, 2] == 0.0
+    assert Cv[0, 2] == 0.0
+    assert Cv[1, 2] == 0.0
+    assert Cv[0, 0] == pytest.approx(3.0, rel=1e-14)
+    assert Cv[0, 1] == 0.0
+    assert ds.n_zero_modes == 1
+    assert not ds.carries_shear
+    assert ds.carries_compression
+    assert ds.n_floppy_modes == 2 * 3 - 2  # rows and columns slide
+    assert ds.n_rotational_dof == 0  # Ks = 0: rotations not modelled
+
+
+@pytest.mark.parametrize("lattice", [simple_cubic, fcc])
+def test_cubic_lattices_equal_uniform_strain(lattice):
+    p = lattice(2)
+    ds = run(p, ks=0.3)
+    Cu = full_to_voigt_stiffness(uniform_stiffness(p, ks=0.3))
+    np.testing.assert_allclose(ds.stiffness_voigt.values, Cu, atol=1e-13 * np.abs(Cu).max())
+
+
+# ------------------------------------------------------------- bounds and symmetries
+@pytest.mark.parametrize(("dim", "ks"), [(2, 0.5), (2, 0.0), (3, 0.2)])
+def test_discrete_below_uniform_strain(dim, ks):
+    p = random_packing(seed=dim, dim=dim)
+    C = run(p, ks=ks, fields=False).stiffness.values
+    Cu = uniform_stiffness(p, ks=ks)
+    gap = np.linalg.eigvalsh(Cu - C)
+    assert gap.min() >= -1e-12 * np.abs(Cu).max()
+    assert np.linalg.eigvalsh(C).min() >= -1e-12 * np.abs(C).max()
+    assert gap.max() > 1e-3 * np.abs(Cu).max()  # random: fluctuations matter
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_mean_stress_symmetric_energy_and_stiffness_agree(dim):
+    p = random_packing(seed=10 + dim, dim=dim)
+    ds = run(p, ks=0.3)
+    d = dim
+    sig = ds.mean_stress.values
+    scale = np.abs(sig).max()
+    assert np.abs(sig - sig.transpose(0, 2, 1)).max() <= 1e-13 * scale
+    eps = ds.applied_strain.values.reshape(-1, d * d)
+    C = ds.stiffness.values
+    np.testing.assert_allclose(sig.reshape(-1, d * d), eps @ C.T, atol=1e-12 * scale)
+    # 1/2 eps:C:eps V = total spring energy
+    energy = 0.5 * np.einsum("Li,ij,Lj->L", eps, C, eps) * p.volume
+    np.testing.assert_allclose(ds.energy.values, energy, rtol=1e-12)
+    # eqn 30: the volume average of the cell stresses is the mean stress
+    V = ds.cell_volume.values
+    assert V.sum() == pytest.approx(p.volume, rel=1e-12)
+    avg = np.einsum("n,Lnij->Lij", V, ds.cell_stress.values) / p.volume
+    np.testing.assert_allclose(avg, sig, atol=1e-13 * scale)
+    assert ds.stress_energy_mismatch < 1e-10
+    assert ds.antisymmetric_residual < 1e-12
+
+
+def test_fields_linear_in_strain():
+    p = random_packing(seed=4)
+    rng = np.random.default_rng(1)
+    e1, e2 = rng.normal(size=(2, 2, 2))
+    loads = (["a", "b", "c"], np.stack([e1, e2, e1 - 3 * e2]))
+    ds = run(p, ks=0.2, loads=loads)
+    for name in ("displacement", "rotation", "contact_force", "cell_stress", "mean_stress"):
+        v = ds[name].values
+        np.testing.assert_allclose(v[2], v[0] - 3 * v[1], atol=1e-12 * np.abs(v).max())
+    # forces balance on every particle (eqn 8)
+    f = ds.contact_force.values
+    a, b = p.contacts.T
+    net = np.zeros((3, p.n_particles, 2))
+    np.add.at(net, (slice(None), a), f)
+    np.add.at(net, (slice(None), b), -f)
+    assert np.abs(net).max() <= 1e-12 * np.abs(f).max()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_stiffness_rotates_with_packing(dim):
+    p = random_packing(seed=20 + dim, dim=dim)
+    Q = rotation_matrix(dim, 0.37 if dim == 2 else [0.3, -0.5, 0.8])
+    C = run(p, ks=0.4, fields=False).stiffness.values
+    Cr = run(p.rotated(Q), ks=0.4, fields=False).stiffness.values
+    np.testing.assert_allclose(Cr, rotate_stiffness(C, Q), atol=1e-12 * np.abs(C).max())
+
+
+def test_invariant_to_stored_image_orientation_and_numbering():
+    p = random_packing(seed=5)
+    ref = run(p, ks=0.3)
+    rng = np.random.default_rng(0)
+    # store particle 3 one lattice vector away (the packing wraps it back and adjusts the
+    # shifts), reverse half of the contacts, renumber the particles
+    pos = p.positions.copy()
+    pos[3] += p.cell[:, 0]
+    sh = p.shifts.copy()
+    sh[p.contacts[:, 1] == 3] -= [1, 0]
+    sh[p.contacts[:, 0] == 3] += [1, 0]
+    con = p.contacts.copy()
+    flip = rng.random(len(con)) < 0.5
+    con[flip] = con[flip, ::-1]
+    sh[flip] = -sh[flip]
+    perm = rng.permutation(p.n_particles)  # new index of old particle i is inv[i]
+    inv = np.argsort(perm)
+    with pytest.warns(GranmodWarning, match="wrapped"):
+        q = Packing(pos[perm], p.radii[perm], p.cell, inv[con], sh, length_unit="1")
+    np.testing.assert_allclose(q.branch_vectors[~flip], p.branch_vectors[~flip], atol=1e-12)
+    ds = run(q, ks=0.3)
+    C0 = ref.stiffness.values
+    np.testing.assert_allclose(ds.stiffness.values, C0, atol=1e-12 * np.abs(C0).max())
+    s0 = ref.cell_stress.values
+    np.testing.assert_allclose(ds.cell_stress.values[:, inv], s0, atol=1e-11 * np.abs(s0).max())
+
+
+def test_same_stiffness_from_tiling():
+    p = random_packing(seed=6, n_side=6)
+    C = run(p, ks=0.3, fields=False).stiffness.values
+    Ct = run(p.tiled(2), ks=0.3, fields=False).stiffness.values
+    np.testing.assert_allclose(Ct, C, atol=1e-12 * np.abs(C).max())
+
+
+# ----------------------------------------------------------------------- null spaces
+def _with_extras(p):
+    """``p`` plus an isolated particle, a dangling chain, a finite triangle and a pair."""
+    r = 0.5 * p.radii.mean()
+    c = p.cell
+    host = 0
+    x0 = p.positions[host]
+    n0 = p.n_particles
+    d = np.array([1.0, 0.0]) * (p.radii[host] + r)
+    extra = [
+        c @ [0.5, 0.5],  # n0: isolated
+        x0 + d,  # n0+1: single contact on the host
+        x0 + d + [2 * r, 0.0],  # n0+2: chain end (single contact on n0+1)
+        c @ [0.3, 0.6],  # n0+3..5: a triangle bonded only to itself (finite cluster)
+        c @ [0.3, 0.6] + [2 * r, 0],
+        c @ [0.3, 0.6] + [r, SQ3 * r],
+    ]
+    extra = np.array(extra)
+    frac = np.linalg.solve(c, extra.T).T
+    wrap = np.floor(frac).astype(int)
+    extra = extra - wrap @ c.T
+    pos = np.vstack([p.positions, extra])
+    radii = np.concatenate([p.radii, np.full(len(extra), r)])
+    new = [[host, n0 + 1], [n0 + 1, n0 + 2], [n0 + 3, n0 + 4], [n0 + 4, n0 + 5], [n0 + 3, n0 + 5]]
+    w = np.vstack([np.zeros((n0, 2), int), wrap])
+    new = np.array(new)
+    new_sh = w[new[:, 1]] - w[new[:, 0]]  # unwrapped positions were x + H w
+    con = np.vstack([p.contacts, new])
+    sh = np.vstack([p.shifts, new_sh])
+    return Packing(pos, radii, c, con, sh, length_unit="1"), n0
+
+
+@pytest.mark.parametrize("ks", [0.4, 0.0])
+def test_rattlers_chains_and_finite_clusters_carry_nothing(ks):
+    p = random_packing(seed=7)
+    q, _n0 = _with_extras(p)
+    ref = run(p, ks=ks)
+    ds = run(q, ks=ks)
+    C0 = ref.stiffness.values
+    np.testing.assert_allclose(ds.stiffness.values, C0, atol=1e-12 * np.abs(C0).max())
+    # frictionless: the triangle's particles (2 contacts each) are pruned one by one already
+    assert ds.n_cluster_particles == (3 if ks > 0 else 0)
+    assert ds.n_rattlers + ds.n_cluster_particles == ref.n_rattlers + 6
+    f = ds.contact_force.values[:, p.n_contacts :]
+    assert np.all(f == 0.0)
+    # the minimiser is exact there too: extra contacts are not stretched
+    dn = ds.normal_displacement.values[:, p.n_contacts :]
+    assert np.abs(dn).max() <= 1e-12 * np.abs(ref.normal_displacement.values).max()
+    if ks > 0:
+        dt = ds.tangential_displacement.values[:, p.n_contacts :]
+        assert np.abs(dt).max() <= 1e-12 * np.abs(ref.tangential_displacement.values).max()
+
+
+def test_disconnected_periodic_networks_add():
+    p = random_packing(seed=8)
+    q = random_packing(seed=9)
+    both = Packing(
+        np.vstack([p.positions, q.positions]),
+        np.concatenate([p.radii, q.radii]),
+        p.cell,
+        np.vstack([p.contacts, q.contacts + p.n_particles]),
+        np.vstack([p.shifts, q.shifts]),
+        length_unit="1",
+    )
+    C = run(both, ks=0.3, fields=False).stiffness.values
+    Cp = run(p, ks=0.3, fields=False).stiffness.values
+    Cq = run(q, ks=0.3, fields=False).stiffness.values
+    np.testing.assert_allclose(C, Cp + Cq, atol=1e-12 * np.abs(C).max())
+    assert run(both, ks=0.3, fields=False).n_periodic_pieces == 2
+
+
+def test_underconstrained_frictionless_network_warns_and_stays_exact():
+    p = random_packing(seed=11, remove=0.2)  # z = 4 with rattlers: floppy without Ks
+    with pytest.warns(MechanismWarning):
+        ds = run(p, ks=0.0)
+    C = ds.stiffness_voigt.values
+    w, v = np.linalg.eigh(C)
+    assert w.min() >= -1e-14 * abs(w).max()
+    assert ds.n_zero_modes >= 1
+    zero = v[:, np.abs(w) <= 1e-14 * abs(w).max()]
+    assert np.abs(C @ zero).max() <= 1e-14 * abs(w).max()
+    assert ds.max_residual < 1e-10
+    # small Ks makes the mechanisms stiff again, continuously
+    C_small = run(p, ks=1e-9, fields=False).stiffness_voigt.values
+    assert np.abs(C_small - C).max() <= 1e-3 * np.abs(C).max()
+
+
+def test_nothing_load_bearing_gives_zero_stiffness():
+    p = random_packing(seed=12, remove=0.9)
+    with pytest.warns(MechanismWarning):
+        ds = run(p, ks=0.3)
+    assert np.all(ds.stiffness.values == 0.0)
+    assert not ds.carries_compression
+    assert not ds.carries_shear
+    assert np.all(ds.contact_force.values == 0.0)
+
+
+# -------------------------------------------------------------------- conditioning
+def test_extreme_stiffness_ratios_keep_accuracy():
+    sq = run(square(2, 2), kn=1.0, ks=1e-12).stiffness_voigt.values
+    assert sq[2, 2] == pytest.approx(0.5e-12, rel=1e-10)
+    p = random_packing(seed=13)
+    C0 = run(p, ks=0.0, fields=False).stiffness_voigt.values
+    for ratio in (1e-12, 1e3):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", PhysicalRangeWarning)  # Ks/Kn > 1 is flagged
+            ds = run(p, ks=ratio, fields=False)
+            Cu = full_to_voigt_stiffness(uniform_stiffness(p, ks=ratio))
+        assert ds.max_residual < 1e-10
+        C = ds.stiffness_voigt.values
+        assert np.linalg.eigvalsh(Cu - C).min() >= -1e-12 * np.abs(Cu).max()
+    C12 = run(p, ks=1e-12, fields=False).stiffness_voigt.values
+    C8 = run(p, ks=1e-8, fields=False).stiffness_voigt.values
+    d12, d8 = np.abs(C12 - C0).max(), np.abs(C8 - C0).max()
+    assert d12 <= 1e-4 * np.abs(C0).max()
+    assert d12 < d8
+
+
+def test_per_contact_stiffnesses():
+    p = random_packing(seed=14)
+    m = p.n_contacts
+    C = run(p, kn=np.full(m, 2.0), ks=np.full(m, 0.6), fields=False).stiffness.values
+    Cs = run(p, kn=1.0, ks=0.3, fields=False).stiffness.values
+    np.testing.assert_allclose(C, 2 * Cs, atol=1e-12 * np.abs(C).max())
+    rng = np.random.default_rng(0)
+    kn = rng.uniform(0.5, 2.0, m)
+    ks = kn * rng.uniform(0.0, 0.5, m)
+    ks[::3] = 0.0  # some frictionless contacts among frictional ones
+    ds = run(p, kn=kn, ks=ks)
+    Cu = uniform_stiffness(p, kn=kn, ks=ks)
+    assert np.linalg.eigvalsh(Cu - ds.stiffness.values).min() >= -1e-12 * np.abs(Cu).max()
+    sig = ds.mean_stress.values
+    assert np.abs(sig - sig.transpose(0, 2, 1)).max() <= 1e-13 * np.abs(sig).max()
+
+
+def test_backends_agree_and_fallback_warns(monkeypatch):
+    p = random_packing(seed=15)
+    Cp = run(p, ks=0.2, fields=False, solver="pardiso")
+    Cl = run(p, ks=0.2, fields=False, solver="superlu")
+    np.testing.assert_allclose(
+        Cl.stiffness.values, Cp.stiffness.values, atol=1e-12 * np.abs(Cp.stiffness.values).max()
+    )
+    assert Cp.solver == "pardiso"
+    assert Cl.solver == "superlu"
+    monkeypatch.setattr(solvers, "pardiso_available", lambda: False)
+    with pytest.warns(GranmodWarning, match="SuperLU"):
+        ds = run(p, ks=0.2, fields=False)
+    assert ds.solver == "superlu"
+
+
+def test_summary_is_json_with_diagnostics():
+    ds = run(random_packing(seed=16), ks=0.1)
+    s = json.loads(json.dumps(summary(ds)))
+    assert np.array(s["stiffness_voigt"]).shape == (3, 3)
+    diag = s["diagnostics"]
+    for key in ("n_rattlers", "n_floppy_modes", "carries_compression", "carries_shear",
+                "max_residual", "solver", "time_factorisation"):  # fmt: skip
+        assert key in diag
+    P = symmetric_projector(2)
+    C = ds.stiffness.values
+    np.testing.assert_allclose(P @ C @ P, C, atol=1e-15 * np.abs(C).max())
