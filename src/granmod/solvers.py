@@ -159,8 +159,9 @@ def _check_upper(upper: sp.spmatrix) -> sp.csr_matrix:
 #: PARDISO control parameters (1-based index -> value); everything not listed is 0.
 PARDISO_IPARM: dict[int, int] = {
     1: 1,  # use the values below, not the defaults
-    2: 2,  # METIS nested-dissection ordering
+    2: 3,  # METIS nested-dissection ordering, OpenMP-parallel version
     8: 0,  # no iterative refinement (done by solve_consistent, only when needed)
+    24: 1,  # two-level parallel factorisation
     10: 13,  # pivot perturbation 1e-13 (only used for indefinite types)
     18: -1,  # report the number of non-zeros of the factor in iparm(18)
 }

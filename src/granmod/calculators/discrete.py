@@ -236,38 +236,30 @@ def _assemble(N, a, b, Kc, Sa, Sb, has_t, has_r, d, rdim):
     if rdim:
         rmask = np.broadcast_to(has_r[:, None], (N, rdim))
         dof[:, d:] = np.where(rmask, off[:-1, None] + nt[:, None] + np.arange(rdim), -1)
-    KSa = Kc @ Sa
+    idx_t = np.int32 if ndof < 2**31 - 1 else np.int64
+    dof = dof.astype(idx_t)
     KSb = Kc @ Sb
-    Kaa = np.einsum("cip,ciq->cpq", Sa, KSa, optimize=True)
-    Kbb = np.einsum("cip,ciq->cpq", Sb, KSb, optimize=True)
-    Kab = -np.einsum("cip,ciq->cpq", Sa, KSb, optimize=True)
+    Kaa = Sa.transpose(0, 2, 1) @ (Kc @ Sa)
+    Kbb = Sb.transpose(0, 2, 1) @ KSb
+    Kab = -(Sa.transpose(0, 2, 1) @ KSb)
     selfc = a == b
     iu, ju = np.triu_indices(p)
-    diag = np.zeros((N, iu.size))
+    diag = np.empty((N, iu.size))
     for e, (i, j) in enumerate(zip(iu, ju, strict=True)):
         v = np.bincount(a, Kaa[:, i, j], minlength=N) + np.bincount(b, Kbb[:, i, j], minlength=N)
         if selfc.any():
             v += np.bincount(a[selfc], Kab[selfc, i, j] + Kab[selfc, j, i], minlength=N)
         diag[:, e] = v
-    rows = [dof[:, iu].ravel()]
-    cols = [dof[:, ju].ravel()]
-    vals = [diag.ravel()]
-    ns = ~selfc
-    fwd = a[ns] < b[ns]
-    lo = np.where(fwd, a[ns], b[ns])
-    hi = np.where(fwd, b[ns], a[ns])
-    blk = np.where(fwd[:, None, None], Kab[ns], Kab[ns].transpose(0, 2, 1))
-    rows.append(np.broadcast_to(dof[lo][:, :, None], blk.shape).ravel())
-    cols.append(np.broadcast_to(dof[hi][:, None, :], blk.shape).ravel())
-    vals.append(blk.ravel())
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    v = np.concatenate(vals)
+    ns = np.flatnonzero(~selfc)
+    fwd = (a[ns] < b[ns])[:, None, None]
+    da = dof[a[ns]][:, :, None]  # row index of entry (i, j) of K_ab when a < b
+    db = dof[b[ns]][:, None, :]
+    # a > b: the upper-triangle block is K_ab^T, i.e. entry (i, j) goes to (dof_b j, dof_a i)
+    r = np.concatenate([dof[:, iu].ravel(), np.where(fwd, da, db).ravel()])
+    c = np.concatenate([dof[:, ju].ravel(), np.where(fwd, db, da).ravel()])
+    v = np.concatenate([diag.ravel(), Kab[ns].ravel()])
     ok = (r >= 0) & (c >= 0)
-    idx_t = np.int32 if ndof < 2**31 - 1 else np.int64
-    upper = sp.coo_matrix(
-        (v[ok], (r[ok].astype(idx_t), c[ok].astype(idx_t))), shape=(ndof, ndof)
-    ).tocsr()
+    upper = sp.coo_matrix((v[ok], (r[ok], c[ok])), shape=(ndof, ndof)).tocsr()
     upper.sum_duplicates()
     upper.sort_indices()
     return upper, dof

@@ -1,0 +1,145 @@
+"""Benchmark of the discrete network solve (run by hand; numbers go to docs/benchmarks.md).
+
+Synthetic periodic networks (:func:`granmod.synthetic.lattice_network`: perturbed triangular
+lattice with bonds removed to z = 4.5 in 2D, perturbed fcc with bonds removed to z = 6.5 in
+3D). Every size runs in a fresh subprocess so that the peak resident memory
+(``resource.getrusage``) is that of one case. Reported: time split of the calculator
+(assembly incl. null-space handling, factorisation, solves of all load cases, field recovery),
+wall time, peak memory, residual; optionally the same matrix factorised by scipy ``splu``
+with its default ordering in the same process (``--compare``); the growth exponent of the
+total time with N.
+
+Examples
+--------
+python benchmarks/bench_discrete.py --dim 2 --n 10000 100000 1000000 --compare 100000
+python benchmarks/bench_discrete.py --dim 3 --n 10000 100000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+
+
+def one_case(n: int, dim: int, ks_kn: float, compare: bool, solver: str) -> dict:
+    from granmod import solvers
+    from granmod.calculators.discrete import DiscreteCalculator
+    from granmod.laws import LinearContactLaw
+    from granmod.synthetic import lattice_network
+
+    warnings.simplefilter("ignore")
+    solvers.pardiso_available()  # load mkl_rt once, outside the timings
+    t0 = time.perf_counter()
+    p = lattice_network(n, dim, seed=1)
+    t_build = time.perf_counter() - t0
+    law = LinearContactLaw.from_ratio(1.0, ks_kn)
+    captured = {}
+    orig = solvers.solve_consistent
+
+    def grab(upper, factor, b, **kw):
+        captured["upper"], captured["b"] = upper, b
+        return orig(upper, factor, b, **kw)
+
+    solvers.solve_consistent = grab
+    t0 = time.perf_counter()
+    ds = DiscreteCalculator(law, solver=solver).compute(p).result
+    wall = time.perf_counter() - t0
+    solvers.solve_consistent = orig
+    out = {
+        "n_particles": p.n_particles,
+        "dim": dim,
+        "z": p.coordination,
+        "ks_kn": ks_kn,
+        "n_dof": int(ds["n_dof"]),
+        "build": t_build,
+        "assembly": float(ds["time_assembly"]),
+        "factorisation": float(ds["time_factorisation"]),
+        "solve": float(ds["time_solve"]),
+        "fields": float(ds["time_fields"]),
+        "total": wall,
+        "refinement_iterations": int(ds["refinement_iterations"]),
+        "max_residual": float(ds["max_residual"]),
+        "factor_nnz": int(ds["factor_nnz"]),
+        "solver": str(ds["solver"].values),
+        "n_rattlers": int(ds["n_rattlers"]),
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+    if compare:
+        import scipy.sparse as sp
+
+        U = captured["upper"]
+        M = U + sp.diags(float(ds["tether"]) * U.diagonal(), format="csr")
+        for name in ("pardiso", "superlu", "splu_default"):
+            t0 = time.perf_counter()
+            f = solvers.factorize(M, name)
+            t1 = time.perf_counter()
+            x = f.solve(captured["b"])
+            t2 = time.perf_counter()
+            r = np.linalg.norm(solvers.sym_matvec(U, x) - captured["b"]) / np.linalg.norm(
+                captured["b"]
+            )
+            f.free()
+            out[f"cmp_{name}"] = {"factorise": t1 - t0, "solve": t2 - t1, "residual": r}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[10_000, 100_000])
+    ap.add_argument("--dim", type=int, default=2, choices=(2, 3))
+    ap.add_argument("--ks-kn", type=float, default=0.1)
+    ap.add_argument("--solver", default="auto")
+    ap.add_argument("--compare", type=int, nargs="*", default=[],
+                    help="sizes at which PARDISO, SuperLU (MMD) and splu default are compared")
+    ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.single:
+        res = one_case(args.n[0], args.dim, args.ks_kn, bool(args.compare), args.solver)
+        print("RESULT " + json.dumps(res))
+        return
+    rows = []
+    for n in args.n:
+        cmd = [sys.executable, __file__, "--single", "--n", str(n), "--dim", str(args.dim),
+               "--ks-kn", str(args.ks_kn), "--solver", args.solver]
+        if n in args.compare:
+            cmd += ["--compare", str(n)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+        if not line:
+            print(proc.stdout, proc.stderr, file=sys.stderr)
+            continue
+        r = json.loads(line[0][7:])
+        rows.append(r)
+        print(
+            f"{args.dim}D N={r['n_particles']:>8d} dof={r['n_dof']:>8d} z={r['z']:.2f} "
+            f"assembly {r['assembly']:6.2f}  factor {r['factorisation']:6.2f}  "
+            f"solve {r['solve']:6.2f}  fields {r['fields']:6.2f}  total {r['total']:7.2f} s  "
+            f"peak {r['peak_rss_mib']:7.0f} MiB  res {r['max_residual']:.1e} "
+            f"({r['refinement_iterations']} CG)",
+            flush=True,
+        )
+        for name in ("pardiso", "superlu", "splu_default"):
+            c = r.get(f"cmp_{name}")
+            if c:
+                print(f"    same matrix, {name:13s}: factorise {c['factorise']:7.2f} s, "
+                      f"solve {c['solve']:6.2f} s, residual {c['residual']:.1e}")
+        if "cmp_splu_default" in r:
+            a = r["cmp_pardiso"]["factorise"] + r["cmp_pardiso"]["solve"]
+            b = r["cmp_splu_default"]["factorise"] + r["cmp_splu_default"]["solve"]
+            print(f"    splu default / PARDISO (factorise + solve): {b / a:.1f}x")
+    if len(rows) >= 2:
+        n = np.log([r["n_particles"] for r in rows])
+        t = np.log([r["total"] for r in rows])
+        print(f"growth exponent of the total time: {np.polyfit(n, t, 1)[0]:.2f}")
+    print(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()
