@@ -151,3 +151,13 @@ def test_components():
     assert component(t, "gamma_xy") == 3.0
     with pytest.raises(ParameterError, match="component"):
         component(t, "xz")
+
+
+def test_discrete_results_analysed_alike():
+    """The discrete dataset has the same variables: histograms and eqn 75 work on it."""
+    p = random_packing_2d(seed=4, jitter=0.1, gap=0.2)
+    ds = compute_moduli(p, "discrete", kn=1.0, ks_kn=0.1)
+    c = fourier_coefficients(ds, p)
+    assert c["C"] == pytest.approx(float(ds["normal_displacement"].sel(load="paper").mean()))
+    h = cell_histograms(ds, "cell_stress")
+    np.testing.assert_allclose(h["percent"].sum("bin"), 100.0)

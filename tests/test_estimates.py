@@ -156,3 +156,47 @@ def test_no_warning_in_physical_range():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         compute_moduli(hexagonal(), "local", kn=1.0, ks_kn=1.0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_laguerre_cell_volumes(dim):
+    """Laguerre volumes sum to V; eqn 34 does not depend on them, the cell stresses and the
+    self-consistent estimate do."""
+    p = random_packing_2d(seed=15, jitter=0.1, gap=0.2) if dim == 2 else random_packing_3d(seed=16)
+    law = LinearContactLaw(1.0, 0.2)
+    res = {}
+    for cv in ("paper", "laguerre"):
+        for m in ("local", "sc"):
+            res[m, cv] = get_calculator(m, law, cell_volume=cv).compute(p).result
+    v = res["local", "laguerre"]["cell_volume"].values
+    assert v.sum() == pytest.approx(p.volume, rel=1e-12)
+    assert not np.allclose(v, res["local", "paper"]["cell_volume"].values, rtol=1e-3)
+    np.testing.assert_allclose(
+        res["local", "laguerre"]["stiffness"].values,
+        res["local", "paper"]["stiffness"].values,
+        atol=1e-13,
+    )
+    assert float(res["sc", "laguerre"]["residual"]) < 1e-10
+    diff = res["sc", "laguerre"]["stiffness"].values - res["sc", "paper"]["stiffness"].values
+    assert np.abs(diff).max() > 1e-4 * np.abs(res["sc", "paper"]["stiffness"].values).max()
+
+
+@pytest.mark.parametrize("lattice", sorted(LATTICES))
+def test_every_method_equals_discrete_on_lattices(lattice):
+    p = LATTICES[lattice]()
+    law = LinearContactLaw(KN, KS)
+    ref = get_calculator("discrete", law).compute(p, fields=False).stiffness_voigt
+    for method in ("uniform", "local", "sc"):
+        Cv = get_calculator(method, law).compute(p, fields=False).stiffness_voigt
+        np.testing.assert_allclose(Cv, ref, atol=1e-10)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("ks", [0.0, 0.1])
+def test_uniform_above_discrete(dim, ks):
+    """The uniform-strain estimate bounds the exact (discrete) stiffness from above."""
+    p = random_packing_2d(seed=17, jitter=0.1, gap=0.2) if dim == 2 else random_packing_3d(seed=18)
+    law = LinearContactLaw(1.0, ks)
+    Cd = get_calculator("discrete", law).compute(p, fields=False).stiffness_voigt
+    Cu = get_calculator("uniform", law).compute(p, fields=False).stiffness_voigt
+    assert np.linalg.eigvalsh(Cu - Cd).min() > -1e-10 * np.abs(Cu).max()
