@@ -96,8 +96,13 @@ def main() -> None:
     ap.add_argument("--dim", type=int, default=2, choices=(2, 3))
     ap.add_argument("--ks-kn", type=float, default=0.1)
     ap.add_argument("--solver", default="auto")
-    ap.add_argument("--compare", type=int, nargs="*", default=[],
-                    help="sizes at which PARDISO, SuperLU (MMD) and splu default are compared")
+    ap.add_argument(
+        "--compare",
+        type=int,
+        nargs="*",
+        default=[],
+        help="sizes at which PARDISO, SuperLU (MMD) and splu default are compared",
+    )
     ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.single:
@@ -106,8 +111,19 @@ def main() -> None:
         return
     rows = []
     for n in args.n:
-        cmd = [sys.executable, __file__, "--single", "--n", str(n), "--dim", str(args.dim),
-               "--ks-kn", str(args.ks_kn), "--solver", args.solver]
+        cmd = [
+            sys.executable,
+            __file__,
+            "--single",
+            "--n",
+            str(n),
+            "--dim",
+            str(args.dim),
+            "--ks-kn",
+            str(args.ks_kn),
+            "--solver",
+            args.solver,
+        ]
         if n in args.compare:
             cmd += ["--compare", str(n)]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -128,8 +144,10 @@ def main() -> None:
         for name in ("pardiso", "superlu", "splu_default"):
             c = r.get(f"cmp_{name}")
             if c:
-                print(f"    same matrix, {name:13s}: factorise {c['factorise']:7.2f} s, "
-                      f"solve {c['solve']:6.2f} s, residual {c['residual']:.1e}")
+                print(
+                    f"    same matrix, {name:13s}: factorise {c['factorise']:7.2f} s, "
+                    f"solve {c['solve']:6.2f} s, residual {c['residual']:.1e}"
+                )
         if "cmp_splu_default" in r:
             a = r["cmp_pardiso"]["factorise"] + r["cmp_pardiso"]["solve"]
             b = r["cmp_splu_default"]["factorise"] + r["cmp_splu_default"]["solve"]

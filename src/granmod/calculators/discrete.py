@@ -59,8 +59,9 @@ Null spaces (DESIGN.md), each handled exactly
 
 Diagnostics: ``n_rattlers`` (pruned particles, including those without contacts),
 ``n_cluster_particles`` (in finite clusters), ``n_floppy_modes`` (zero-energy modes of the
-fluctuation system beyond the global translation: exact, from a dense eigen-decomposition,
-when the system has at most 1500 DOFs, else the lower bound ``max(0, maxwell_count)``;
+fluctuation system beyond the global translation: exact, from the rank of a pivoted
+Cholesky factorisation (LAPACK ``dpstrf``, tolerance 1e-12) of the Jacobi-scaled dense
+stiffness, when the system has at most 1500 DOFs, else the lower bound ``max(0, maxwell_count)``;
 ``floppy_modes_exact`` tells which), ``maxwell_count`` (``d N_eff + n_rot - sum_c rank K_c -
 d``: floppy modes minus states of self-stress), ``n_zero_modes`` (strain modes not carried),
 ``carries_compression``, ``carries_shear``, ``max_residual``, ``solver``, timings.
