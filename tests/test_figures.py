@@ -6,6 +6,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
+from granmod import analysis
 from granmod import figures as gf
 from granmod import study as gs
 from granmod.lattices import hexagonal
@@ -86,25 +87,13 @@ def test_cell_field_figure_histograms_are_percentages(field_results, kind, tmp_p
     _not_blank(gf.save_figure(fig, tmp_path / f"{kind}.png", dpi=60))
 
 
-def test_engineering_shear_strain_is_the_sum_of_both_components(field_results):
-    eps = field_results["sc"][0]["cell_strain"].sel(load="xy")
-    gamma = gf.cell_component(eps, "xy", "strain")
-    np.testing.assert_allclose(gamma, 1.0)  # the unit engineering shear load case
-    sig = field_results["sc"][0]["cell_stress"].sel(load="xy")
-    np.testing.assert_allclose(
-        gf.cell_component(sig, "xy", "stress"),
-        0.5 * (sig.sel(i="x", j="y") + sig.sel(i="y", j="x")).values,
-    )
-
-
-def test_directional_density_integrates_to_the_total():
-    rng = np.random.default_rng(1)
-    theta = rng.uniform(0, 2 * np.pi, 300)
-    v = rng.uniform(0, 2, 300)
-    _, d = gf.directional_density(theta, v, 24)
-    assert np.sum(d) * (2 * np.pi / 24) == pytest.approx(v.sum())
-    # each contact also counts in the opposite direction: the density is pi-periodic
-    np.testing.assert_allclose(d[:12], d[12:])
+def test_cell_stress_figure_marks_the_mean_stress(field_results):
+    fig = gf.cell_field_figure(field_results, "stress")
+    axes = np.array(fig.axes).reshape(3, 3)
+    for i, m in enumerate(("discrete", "uniform", "sc")):
+        sig = field_results[m][0]["cell_stress"].sel(load="paper", i="y", j="y").values
+        mean_line = axes[i, 1].get_lines()[0].get_xdata()[0]
+        assert mean_line == pytest.approx(sig.mean())
 
 
 def test_fourier_curve_integrates_to_C():
@@ -118,9 +107,8 @@ def test_relative_displacement_figure_draws_the_eqn75_fit(packing, field_results
     fig = gf.relative_displacement_figure(data, bins=24)
     assert len(fig.axes) == 2
     assert all(ax.name == "polar" for ax in fig.axes)
-    theta = gs.contact_angles(packing)
-    vals = gs.displacement_values(field_results["uniform"][0])
-    coef = gs.fourier_coefficients(theta, vals["normal"])
+    c = analysis.fourier_coefficients(field_results["uniform"][0], packing)
+    coef = np.array([c[k] for k in analysis.FOURIER_NAMES])
     fit = next(ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("uniform"))
     ratio = fit.get_ydata() / gf.fourier_curve(coef, fit.get_xdata())
     np.testing.assert_allclose(ratio, ratio[0])  # the curve, in the unit of the title

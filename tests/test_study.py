@@ -141,33 +141,6 @@ def test_run_job_records_the_grid_keys(monkeypatch, packing):
 
 
 # ---------------------------------------------------------------- eqn 75 coefficients
-def test_fourier_coefficients_of_uniform_strain_on_isotropic_directions():
-    theta = np.linspace(0, 2 * np.pi, 720, endpoint=False)
-    # eps_yy on unit branch vectors: delta_n = sin^2 theta, |delta_t| = |sin 2 theta| / 2
-    normal = gs.fourier_coefficients(theta, np.sin(theta) ** 2)
-    tang = gs.fourier_coefficients(theta, np.abs(np.sin(2 * theta)) / 2)
-    np.testing.assert_allclose(normal, [360.0, -1.0, 0.0, 0.0, 0.0], atol=1e-12)
-    # |sin 2t| has kinks: the sum over 720 directions converges as 1/N^2 (error ~ 7e-5)
-    np.testing.assert_allclose(tang[1:], [0.0, 0.0, -2.0 / 3.0, 0.0], atol=2e-4)
-    assert tang[0] == pytest.approx(np.sum(np.abs(np.sin(2 * theta))) / 2)
-
-
-def test_fourier_coefficients_rotate_with_the_directions():
-    rng = np.random.default_rng(0)
-    theta = rng.uniform(0, 2 * np.pi, 500)
-    v = rng.uniform(0.5, 1.5, 500)
-    phi = 0.3
-    a = gs.fourier_coefficients(theta, v)
-    b = gs.fourier_coefficients(theta + phi, v)
-
-    def rot(k):
-        return np.array([[np.cos(k * phi), -np.sin(k * phi)], [np.sin(k * phi), np.cos(k * phi)]])
-
-    assert b[0] == pytest.approx(a[0])
-    np.testing.assert_allclose(b[1:3], rot(2) @ a[1:3], atol=1e-12)
-    np.testing.assert_allclose(b[3:5], rot(4) @ a[3:5], atol=1e-12)
-
-
 # -------------------------------------------------------------- the study dataset
 @pytest.fixture(scope="module")
 def jobs(packing):
@@ -245,6 +218,35 @@ def test_fourier_only_at_the_field_ratio(combined):
         C.sel({"method": "uniform"}) / C.sel({"method": "discrete"}), 1 / 0.7
     )
     np.testing.assert_allclose(f.sel(coefficient="a2").std("method"), 0.0, atol=1e-12)
+
+
+def test_fourier_variable_holds_the_analysis_coefficients(combined, jobs, packing):
+    from granmod.analysis import fourier_coefficients
+
+    job = next(
+        j
+        for j in jobs
+        if (j.attrs["scene"], j.attrs["seed"], j.attrs["method"]) == ("B", 2, "local")
+        and "normal_displacement" in j
+    )
+    f = combined["fourier"].sel({"scene": "B", "seed": 2, "method": "local"})
+    for comp, quantity in gs.DISPLACEMENT_QUANTITIES.items():
+        expected = fourier_coefficients(job, packing, quantity)
+        got = f.sel(displacement=comp)
+        np.testing.assert_allclose(
+            [float(got.sel(coefficient=c)) for c in expected], list(expected.values())
+        )
+
+
+def test_uniform_strain_on_a_hexagonal_lattice_gives_the_isotropic_a2(combined, packing):
+    # eps_yy on branch vectors at 0, 60, 120 degrees: delta_n = l eps sin^2(theta), so
+    # C = mean(delta_n) = l eps / 2 and a2 = -1, b2 = 0 exactly (eqn 75)
+    f = combined["fourier"].sel({"scene": "A", "seed": 1, "method": "uniform"})
+    normal = f.sel(displacement="normal")
+    l = float(packing.distances[0])
+    assert float(normal.sel(coefficient="C")) == pytest.approx(l * 1e-4 / 2, rel=1e-12)
+    assert float(normal.sel(coefficient="a2")) == pytest.approx(-1.0, abs=1e-12)
+    assert float(normal.sel(coefficient="b2")) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_write_study_round_trips_and_leaves_no_temporary(combined, tmp_path):

@@ -32,16 +32,9 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 from numpy.typing import NDArray
 
+from . import analysis
 from .packing import Packing
-from .study import (
-    METHOD_LABELS,
-    MODULI,
-    REFERENCE,
-    contact_angles,
-    displacement_values,
-    fourier_coefficients,
-    ordered_methods,
-)
+from .study import DISPLACEMENT_QUANTITIES, METHOD_LABELS, MODULI, REFERENCE, ordered_methods
 
 DEFAULT_COLORS = {
     "discrete": "black",
@@ -145,27 +138,14 @@ def modulus_ratio_figure(
 
 # --------------------------------------------------------------------- Figs 4-5
 def _components(kind: str) -> list[tuple[str, str]]:
+    """(granmod.analysis component name, axis label) of the three in-plane components."""
     if kind == "stress":
-        return [("xx", "$\\sigma_{xx}$"), ("yy", "$\\sigma_{yy}$"), ("xy", "$\\sigma_{(xy)}$")]
-    return [("xx", "$\\varepsilon_{xx}$"), ("yy", "$\\varepsilon_{yy}$"), ("xy", "$\\gamma_{xy}$")]
-
-
-def cell_component(field: xr.DataArray, comp: str, kind: str) -> NDArray[np.float64]:
-    """One in-plane component of a cell tensor field ``(particle, i, j)``.
-
-    ``xy`` is the symmetric shear stress ``(sig_xy + sig_yx) / 2`` for stresses and the
-    engineering shear strain ``gamma_xy = eps_xy + eps_yx`` for strains.
-    """
-    if comp == "xy":
-        s = field.sel(i="x", j="y").values + field.sel(i="y", j="x").values
-        return s / 2 if kind == "stress" else s
-    return field.sel(i=comp[0], j=comp[1]).values
-
-
-def cell_histogram(values: NDArray[np.float64], edges: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Percentage of cells per bin (the paper's 'frequency distribution')."""
-    counts, _ = np.histogram(values, bins=edges)
-    return 100.0 * counts / max(len(values), 1)
+        return [("xx", "$\\sigma_{xx}$"), ("yy", "$\\sigma_{yy}$"), ("xy_sym", "$\\sigma_{(xy)}$")]
+    return [
+        ("xx", "$\\varepsilon_{xx}$"),
+        ("yy", "$\\varepsilon_{yy}$"),
+        ("gamma_xy", "$\\gamma_{xy}$"),
+    ]
 
 
 def cell_field_figure(
@@ -202,29 +182,36 @@ def cell_field_figure(
     if not methods:
         raise ValueError(f"no result carries {var!r}")
     comps = _components(kind)
-    data: dict[str, dict[str, NDArray[np.float64]]] = {}
-    unit = ""
-    for m in methods:
-        fields = [r[var].sel(load=load) for r in results[m] if var in r]
-        unit = fields[0].attrs.get("units", "") if not unit else unit
-        data[m] = {
-            c: np.concatenate([cell_component(f, c, kind) for f in fields]) for c, _ in comps
-        }
+    fields = {m: [r for r in results[m] if var in r] for m in methods}
+    unit = fields[methods[0]][0][var].attrs.get("units", "")
     scale, scale_label = (1e4, "$10^{-4}$") if kind == "strain" else (1.0, unit)
     fig = Figure(figsize=(11, 2.6 * len(methods) + 0.9), layout="constrained")
     axes = fig.subplots(len(methods), len(comps), squeeze=False, sharex="col")
+    n_cells = {m: sum(r.sizes["particle"] for r in fields[m]) for m in methods}
     for j, (c, label) in enumerate(comps):
-        allv = np.concatenate([data[m][c] for m in methods]) * scale
-        lo, hi = np.nanmin(allv), np.nanmax(allv)
+        # shared bins for every method of a component
+        allv = np.concatenate(
+            [
+                analysis.component(r[var].sel(load=load).values, c)
+                for m in methods
+                for r in fields[m]
+            ]
+        )
+        lo, hi = float(np.nanmin(allv)), float(np.nanmax(allv))
         if not hi > lo:
-            lo, hi = lo - 0.5, hi + 0.5
+            lo, hi = lo - 0.5 / scale, hi + 0.5 / scale
         edges = np.linspace(lo, hi, bins + 1)
         for i, m in enumerate(methods):
             ax = axes[i, j]
-            v = data[m][c] * scale
-            pct = cell_histogram(v, edges)
-            ax.stairs(pct, edges, fill=True, color=_color(colors, m, i), alpha=0.75)
-            mean = float(np.mean(v))
+            hists = [
+                analysis.cell_histograms(r, var, load=load, components=(c,), bins=edges)
+                for r in fields[m]
+            ]
+            w = np.array([r.sizes["particle"] for r in fields[m]], float)
+            w /= w.sum()  # seeds pooled: percent of all their cells
+            pct = sum(wk * h["percent"].values[0] for wk, h in zip(w, hists, strict=True))
+            mean = scale * sum(wk * float(h["mean"][0]) for wk, h in zip(w, hists, strict=True))
+            ax.stairs(pct, edges * scale, fill=True, color=_color(colors, m, i), alpha=0.75)
             ax.axvline(mean, color="0.2", ls="--", lw=1, label=f"mean {mean:.3g}")
             ax.legend(fontsize=8, loc="upper right", frameon=False)
             ax.set_ylabel("cells (%)")
@@ -232,7 +219,6 @@ def cell_field_figure(
                 ax.set_title(labels.get(m, m), loc="left", fontsize=10, fontweight="bold")
             ax.grid(True, alpha=0.3)
         axes[-1, j].set_xlabel(f"{label} ({scale_label})")
-    n_cells = {m: len(next(iter(data[m].values()))) for m in methods}
     what = "cell stress (eqn 27 / 26)" if kind == "stress" else "cell strain (eqn 38)"
     fig.suptitle(
         f"{title}frequency distribution of {what}, load '{load}' "
@@ -243,20 +229,6 @@ def cell_field_figure(
 
 
 # --------------------------------------------------------------------- Fig. 6
-def directional_density(
-    theta: NDArray[np.float64], values: NDArray[np.float64], bins: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Binned directional density (value per radian) on [0, 2 pi), each contact at theta, theta+pi.
-
-    Consistent with :func:`granmod.study.fourier_coefficients`: integrates to ``sum(values)``.
-    """
-    t = np.concatenate([theta, np.mod(theta + np.pi, 2 * np.pi)])
-    v = np.concatenate([values, values]) / 2.0
-    edges = np.linspace(0.0, 2 * np.pi, bins + 1)
-    sums, _ = np.histogram(t, bins=edges, weights=v)
-    return 0.5 * (edges[1:] + edges[:-1]), sums / np.diff(edges)
-
-
 def fourier_curve(coef: NDArray[np.float64], theta: NDArray[np.float64]) -> NDArray[np.float64]:
     """Eqn 75: ``C / (2 pi) (1 + a2 cos 2t + b2 sin 2t + a4 cos 4t + b4 sin 4t)``."""
     C, a2, b2, a4, b4 = coef
@@ -283,8 +255,9 @@ def relative_displacement_figure(
 ) -> Figure:
     """Polar plots of the directional distributions of ``delta_n`` and ``|delta_t|`` (Fig. 6).
 
-    Markers: binned density (mean over seeds of the per-packing density); lines: the eqn 75
-    Fourier approximation from the mean coefficients (Table 2).
+    Markers: the binned contact-direction density of :func:`granmod.analysis.
+    directional_distribution` (mean over seeds); lines: eqn 75 with the mean coefficients
+    over seeds (those of Table 2).
 
     Parameters
     ----------
@@ -308,12 +281,13 @@ def relative_displacement_figure(
         coefs: dict[str, list[NDArray[np.float64]]] = {c: [] for c in comps}
         for packing, result in data[m]:
             length = packing.length_unit
-            theta = contact_angles(packing)
-            vals = displacement_values(result, load)
             for comp in comps:
-                centres, d = directional_density(theta, vals[comp], bins)
-                dens[comp].append(d)
-                coefs[comp].append(fourier_coefficients(theta, vals[comp]))
+                dist = analysis.directional_distribution(
+                    result, packing, DISPLACEMENT_QUANTITIES[comp], load=load, bins=bins
+                )
+                centres = dist["theta"].values
+                dens[comp].append(dist["distribution"].values)
+                coefs[comp].append([dist.attrs[c] for c in analysis.FOURIER_NAMES])
         for comp in comps:
             curve = fourier_curve(np.mean(coefs[comp], axis=0), fine)
             curves[comp].append((m, np.mean(dens[comp], axis=0), curve, centres))

@@ -41,7 +41,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import xarray as xr
-from numpy.typing import NDArray
 
 from .errors import ParameterError
 from .packing import Packing
@@ -57,7 +56,6 @@ MODULI = ("c2222", "bulk_modulus", "shear_modulus", "youngs_modulus")
 PRIMARY_MODULUS = "c2222"
 #: Coefficients of eqn 75 and the two relative-displacement components of Table 2.
 FOURIER_COEFFICIENTS = ("C", "a2", "b2", "a4", "b4")
-DISPLACEMENT_COMPONENTS = ("normal", "tangential")
 #: Packing parameters a study may vary (each combination is a scene).
 VARY_KEYS = ("coordination", "void_ratio", "sizes", "n")
 #: Scene keys that may be set per study in ``defaults``.
@@ -345,76 +343,33 @@ def run_job(
     return ds
 
 
-# ---------------------------------------------------------- eqn 75 (Table 2) adapter
-def contact_angles(packing: Packing) -> NDArray[np.float64]:
-    """(M,) direction angle ``theta`` of every contact normal, in [0, 2 pi) (2D only)."""
-    if packing.dim != 2:
-        raise ParameterError(
-            f"contact directions are defined for 2D packings, got dim {packing.dim}"
-        )
-    n = packing.normals
-    return np.mod(np.arctan2(n[:, 1], n[:, 0]), 2 * np.pi)
-
-
-def displacement_values(result: xr.Dataset, load: str = "paper") -> dict[str, NDArray[np.float64]]:
-    """Per-contact values whose directional distributions Fig. 6 and Table 2 show.
-
-    ``normal``: the normal relative displacement ``delta . n`` (opening positive);
-    ``tangential``: its magnitude ``|delta . t|`` (a shear has no sign on a contact plane).
-    """
-    return {
-        "normal": np.asarray(result["normal_displacement"].sel(load=load).values, float),
-        "tangential": np.abs(
-            np.asarray(result["tangential_displacement"].sel(load=load).values, float)
-        ),
-    }
-
-
-def fourier_coefficients(
-    theta: NDArray[np.float64], values: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Eqn 75 coefficients ``(C, a2, b2, a4, b4)`` of a directional distribution.
-
-    The isolated adapter to the analysis module: :func:`granmod.analysis` provides the
-    reference implementation when present; this is the same definition. Every contact
-    enters at ``theta`` and ``theta + pi`` with half its value, so that the density
-    ``delta(theta) = C / (2 pi) (1 + a2 cos 2 theta + b2 sin 2 theta + a4 cos 4 theta +
-    b4 sin 4 theta)`` integrates to ``C = sum_c value_c`` and the coefficients are its
-    Fourier projections ``a_k = 2 sum_c v_c cos k theta_c / C``. Uniform strain
-    ``eps_yy`` on isotropic contacts gives ``a2 = -1`` (normal) and ``a4 = -2/3``
-    (tangential magnitude).
-    """
-    fn = _analysis_fourier()
-    if fn is not None:
-        return np.asarray(fn(theta, values), dtype=float)
-    theta = np.asarray(theta, float)
-    v = np.asarray(values, float)
-    total = float(v.sum())
-    if total == 0.0:
-        return np.array([0.0, np.nan, np.nan, np.nan, np.nan])
-    trig = np.stack([np.cos(2 * theta), np.sin(2 * theta), np.cos(4 * theta), np.sin(4 * theta)])
-    return np.concatenate([[total], 2.0 * (trig @ v) / total])
-
-
-def _analysis_fourier():  # the one place that names the analysis API
-    """The eqn 75 fit of :mod:`granmod.analysis` if it is installed, else ``None``."""
-    try:
-        from . import analysis  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    return getattr(analysis, "fourier_coefficients", None)
+# ------------------------------------------------------------------ eqn 75 (Table 2)
+#: Contact quantity of each relative-displacement component (granmod.analysis takes the
+#: magnitude of the tangential one, as the paper does).
+DISPLACEMENT_QUANTITIES = {
+    "normal": "normal_displacement",
+    "tangential": "tangential_displacement",
+}
 
 
 def fourier_dataarray(packing: Packing, result: xr.Dataset, load: str = "paper") -> xr.DataArray:
-    """Eqn 75 coefficients of one result: dims ``(displacement, coefficient)``."""
-    theta = contact_angles(packing)
-    vals = displacement_values(result, load)
-    data = np.stack([fourier_coefficients(theta, vals[c]) for c in DISPLACEMENT_COMPONENTS])
+    """Eqn 75 coefficients of one result (:func:`granmod.analysis.fourier_coefficients`).
+
+    Dims ``(displacement, coefficient)``: normal ``delta . n`` and tangential
+    ``|delta . t|``; ``C`` is the mean over the contacts (length unit), ``a2 ... b4`` the
+    exact Fourier projections of the contact-direction density (see :mod:`granmod.analysis`).
+    """
+    from .analysis import fourier_coefficients
+
+    data = [
+        [fourier_coefficients(result, packing, q, load=load)[c] for c in FOURIER_COEFFICIENTS]
+        for q in DISPLACEMENT_QUANTITIES.values()
+    ]
     return xr.DataArray(
-        data,
+        np.array(data, dtype=float),
         dims=("displacement", "coefficient"),
         coords={
-            "displacement": list(DISPLACEMENT_COMPONENTS),
+            "displacement": list(DISPLACEMENT_QUANTITIES),
             "coefficient": list(FOURIER_COEFFICIENTS),
         },
     )
@@ -579,7 +534,7 @@ def combine(
                 len(scenes),
                 len(seeds),
                 len(methods),
-                len(DISPLACEMENT_COMPONENTS),
+                len(DISPLACEMENT_QUANTITIES),
                 len(FOURIER_COEFFICIENTS),
             ),
             np.nan,
@@ -593,14 +548,14 @@ def combine(
             arr,
             dims=("scene", "seed", "method", "displacement", "coefficient"),
             coords={
-                "displacement": list(DISPLACEMENT_COMPONENTS),
+                "displacement": list(DISPLACEMENT_QUANTITIES),
                 "coefficient": list(FOURIER_COEFFICIENTS),
             },
             attrs={
                 "long_name": (
-                    "eqn 75 Fourier coefficients of the directional distribution of the contact "
-                    "relative displacements (normal: delta.n, tangential: |delta.t|); C in "
-                    f"{length}, a2, b2, a4, b4 dimensionless"
+                    "eqn 75 Fourier coefficients of the contact-direction distribution of the "
+                    "relative displacements (normal: delta.n, tangential: |delta.t|); C (mean "
+                    f"over the contacts) in {length}, a2, b2, a4, b4 dimensionless"
                 ),
                 "units": f"C: {length}; others: 1",
                 "ks_kn": field_ks[0],
@@ -753,10 +708,16 @@ METHOD_LABELS = {
 
 
 def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:
-    """Table 2 as a Markdown table (means over seeds, ``± std`` when several seeds)."""
-    c_scale = 1e3
+    """Table 2 as a Markdown table (means over seeds, ``± std`` when several seeds).
+
+    ``C`` is shown in a power of ten of the length unit chosen from its largest value.
+    """
+    top = float(np.nanmax(np.abs(table["C"]))) if len(table) else 0.0
+    power = int(np.floor(np.log10(top))) if top > 0 else 0
+    c_scale = 10.0**-power
+    c_unit = f"10{_superscript(power)} {length_unit}" if power else length_unit
     head = (
-        f"| scene | displacement | method | C (10⁻³ {length_unit}) | a2 | b2 | a4 | b4 |\n"
+        f"| scene | displacement | method | C ({c_unit}) | a2 | b2 | a4 | b4 |\n"
         "|---|---|---|---:|---:|---:|---:|---:|\n"
     )
     lines = []
@@ -775,6 +736,10 @@ def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:
             f"| {r['scene']} | {r['displacement']} | {label} | " + " | ".join(cells) + " |"
         )
     return head + "\n".join(lines) + "\n"
+
+
+def _superscript(n: int) -> str:
+    return str(n).translate(str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹"))
 
 
 def write_table(
