@@ -788,12 +788,13 @@ def report_markdown(
     table: pd.DataFrame | None = None,
     figures: Mapping[str, Sequence[str]] | None = None,
     vtk: Mapping[str, str] | None = None,
+    snapshots: Mapping[str, Sequence[str]] | None = None,
     study_file: str = "study.nc",
 ) -> str:
     """A short Markdown report tying the study dataset, Table 2, figures and VTK together.
 
     ``figures`` maps a caption to relative paths of PNG files; ``vtk`` a scene to the
-    relative path of its ParaView file.
+    relative path of its ParaView file; ``snapshots`` a scene to its VTK snapshot PNGs.
     """
     lines = [f"# granmod study `{ds.attrs.get('study', '')}`", ""]
     a = ds.attrs
@@ -859,6 +860,11 @@ def report_markdown(
         lines += ["## VTK files (open in ParaView)", ""]
         lines += [f"- {scene}: [`{p}`]({p})" for scene, p in vtk.items()]
         lines.append("")
+    for scene, pngs in (snapshots or {}).items():
+        if pngs:
+            lines += [f"### Snapshots of scene {scene} (cell stress, contact forces)", ""]
+            lines += [f"![{Path(p).stem}]({p})" for p in pngs]
+            lines.append("")
     return "\n".join(lines)
 
 

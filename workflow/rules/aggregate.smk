@@ -45,7 +45,8 @@ rule report:
         report=PATHS["report"],
     params:
         figures=lambda wc: figure_files(wc.study),
-        vtk=lambda wc: dict(zip(vtk_scenes(wc.study), vtk_dirs(wc.study))),
+        vtk=lambda wc: {s: vtk_file(wc.study, s) for s in vtk_scenes(wc.study)} if vtk_available() else {},
+        vtk_dirs=lambda wc: dict(zip(vtk_scenes(wc.study), vtk_dirs(wc.study))),
     log:
         log_pattern("report"),
     script:

@@ -234,6 +234,11 @@ def vtk_dirs(study):
     return [path("vtk", study=study, scene=s) for s in vtk_scenes(study)]
 
 
+def vtk_file(study, scene):
+    """The ParaView file of a scene (granmod.vtk.write_scene_vtk names it <scene>.vtm)."""
+    return str(Path(path("vtk", study=study, scene=scene)) / f"{scene}.vtm")
+
+
 def has_table(study):
     return bool(field_figure_scenes(study))
 

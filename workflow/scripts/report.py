@@ -1,6 +1,7 @@
 """The Markdown report of a study: dataset, packings, M, Table 2, figures, VTK files."""
 
 import os
+from pathlib import Path
 
 import pandas as pd
 import xarray as xr
@@ -15,7 +16,7 @@ CAPTIONS = {
 }
 
 
-def main(input, output, *, figures, vtk):
+def main(input, output, *, figures, vtk, vtk_dirs):
     here = os.path.dirname(output.report)
     rel = lambda p: os.path.relpath(p, here)  # noqa: E731
     table = pd.read_csv(input.table[0]) if input.table else None
@@ -25,6 +26,10 @@ def main(input, output, *, figures, vtk):
             table=table,
             figures={CAPTIONS[k]: [rel(p) for p in v] for k, v in figures.items() if v},
             vtk={scene: rel(p) for scene, p in vtk.items()},
+            snapshots={
+                scene: [rel(p) for p in sorted(Path(d).glob("*.png"))]
+                for scene, d in vtk_dirs.items()
+            },
             study_file=rel(input.study),
         )
     study.write_report(text, output.report)
