@@ -29,6 +29,7 @@ NEEDED = (
     "granmod.calculators.discrete",
     "granmod.calculators.estimates",
     "granmod.calculators.selfconsistent",
+    "granmod.vtk",
 )
 
 
@@ -186,6 +187,13 @@ def test_ci_study_runs_end_to_end(ci_run):
     report = (res / "report.md").read_text()
     for png in pngs:
         assert f"figures/{png}" in report
+    # VTK: one ParaView file for the scene, snapshots of every method
+    assert (res / "vtk" / "tiny" / "tiny.vtm").is_file()
+    assert "vtk/tiny/tiny.vtm" in report
+    snaps = sorted(p.name for p in (res / "vtk" / "tiny").glob("*.png"))
+    assert snaps == sorted(
+        f"tiny_{m}_{k}.png" for m in gs.METHOD_ORDER for k in ("cells", "contacts")
+    )
 
 
 @needs_methods
