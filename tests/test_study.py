@@ -197,6 +197,17 @@ def test_diagnostics_union_with_nan_where_absent(combined):
     assert set(solver.sel({"method": "sc"}).values.ravel()) == {""}
 
 
+def test_varied_packing_parameters_become_scene_coordinates(jobs):
+    scenes = {
+        "A": {"vary": {"coordination": 4.2, "sizes": "0.1:5"}},
+        "B": {"vary": {"coordination": 4.6}},
+    }
+    ds = gs.combine(jobs, scenes=scenes)
+    np.testing.assert_allclose(ds["vary_coordination"], [4.2, 4.6])
+    assert list(ds["vary_sizes"].values) == ["0.1:5", ""]
+    assert ds["vary_coordination"].dims == ("scene",)
+
+
 def test_missing_grid_point_is_nan(jobs, packing):
     ds = gs.combine(jobs[1:])
     assert np.isnan(ds["c2222"].isel(scene=0, seed=0, ks_kn=0, method=0))

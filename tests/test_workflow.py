@@ -130,6 +130,16 @@ def test_uniform_only_scene_never_schedules_a_discrete_solve(tmp_path):
     assert counts["estimate"] == 2
 
 
+def test_varying_a_packing_parameter_multiplies_the_scenes(tmp_path):
+    cfg = yaml.safe_load(TEST_CONFIG.read_text())
+    cfg["studies"]["ci"]["grid"]["vary"] = {"coordination": [4.3, 4.5], "n": [72]}
+    proc = snakemake(tmp_path, "-n", "--configfile", str(write_config(tmp_path / "v.yaml", cfg)))
+    counts = job_counts(proc.stdout)
+    assert counts["packing"] == 2
+    assert counts["solve_discrete"] == 2 * 2
+    assert "tiny_coordination4.3_n72" in proc.stdout
+
+
 # ----------------------------------------------------------------- config errors
 def _bad(cfg_edit):
     cfg = yaml.safe_load(TEST_CONFIG.read_text())

@@ -391,6 +391,7 @@ def combine(
     loads: str | Mapping[str, str] = "paper",
     study: str = "study",
     config: Mapping[str, Any] | None = None,
+    scenes: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> xr.Dataset:
     """The combined study dataset of the job datasets of one study.
 
@@ -408,6 +409,9 @@ def combine(
         Study name (attribute).
     config : mapping, optional
         The study's configuration, stored as JSON in the attributes (provenance).
+    scenes : mapping, optional
+        The expanded scenes (:func:`expand_scenes`): the packing parameters a study varies
+        become coordinates along ``scene`` (``vary_coordination``, ``vary_n``, ...).
 
     Returns
     -------
@@ -433,17 +437,17 @@ def combine(
     if len(set(keys)) != len(keys):
         dup = sorted({k for k in keys if keys.count(k) > 1})
         raise ParameterError(f"combine: repeated grid points {dup[:3]}")
-    scenes = list(dict.fromkeys(k[0] for k in keys))
+    scenes_list = list(dict.fromkeys(k[0] for k in keys))
     seeds = sorted({k[1] for k in keys})
     ks = sorted({k[2] for k in keys})
     methods = ordered_methods(k[3] for k in keys)
-    shape = (len(scenes), len(seeds), len(ks), len(methods))
+    shape = (len(scenes_list), len(seeds), len(ks), len(methods))
     index = {
-        k: (scenes.index(k[0]), seeds.index(k[1]), ks.index(k[2]), methods.index(k[3]))
+        k: (scenes_list.index(k[0]), seeds.index(k[1]), ks.index(k[2]), methods.index(k[3]))
         for k in keys
     }
     first = results[0]
-    coords: dict[str, Any] = {"scene": scenes, "seed": seeds, "ks_kn": ks, "method": methods}
+    coords: dict[str, Any] = {"scene": scenes_list, "seed": seeds, "ks_kn": ks, "method": methods}
     for c in ("voigt_i", "voigt_j", "strain_ij", "strain_kl"):
         coords[c] = first[c].values
     out = xr.Dataset(coords=coords)
@@ -531,7 +535,7 @@ def combine(
     ):
         arr = np.full(
             (
-                len(scenes),
+                len(scenes_list),
                 len(seeds),
                 len(methods),
                 len(DISPLACEMENT_QUANTITIES),
@@ -579,6 +583,17 @@ def combine(
     ):
         if c in out.coords:
             out[c].attrs.update(long_name=long_name, units="1")
+    vary_keys = sorted({k for sc in (scenes or {}).values() for k in sc.get("vary", {})})
+    for key in vary_keys:
+        values = [(scenes or {}).get(name, {}).get("vary", {}).get(key) for name in scenes_list]
+        numeric = all(isinstance(v, (int, float)) for v in values)
+        out.coords[f"vary_{key}"] = xr.DataArray(
+            np.array([np.nan if v is None else v for v in values], float)
+            if numeric
+            else np.array(["" if v is None else str(v) for v in values]),
+            dims="scene",
+            attrs={"long_name": f"packing parameter {key} varied by the study", "units": "1"},
+        )
     out.attrs.update(provenance(study=study, config=config, seeds=seeds, first=first))
     return out
 

@@ -15,6 +15,7 @@ rule aggregate:
         config=lambda wc: {"study": wc.study, "config": study_of(wc), "scenes": SCENES[wc.study]},
         packing_keys=lambda wc: packing_keys(wc.study),
         loads=lambda wc: {name: sc["load"] for name, sc in SCENES[wc.study].items()},
+        scenes=lambda wc: SCENES[wc.study],
     log:
         log_pattern("aggregate"),
     script:

@@ -3,13 +3,15 @@
 from granmod import io, study
 
 
-def main(input, output, *, study_name, config, packing_keys, loads):
+def main(input, output, *, study_name, config, packing_keys, loads, scenes):
     packings = {
         (scene, int(seed)): io.read_packing(p)
         for (scene, seed), p in zip(packing_keys, input.packings, strict=True)
     }
     results = [io.read_result(p) for p in input.jobs]
-    ds = study.combine(results, packings=packings, loads=loads, study=study_name, config=config)
+    ds = study.combine(
+        results, packings=packings, loads=loads, study=study_name, config=config, scenes=scenes
+    )
     study.write_study(ds, output.study)
 
 
