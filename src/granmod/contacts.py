@@ -55,7 +55,7 @@ def candidate_pairs(
         img = -np.round(dl / L).astype(np.int64)
         # shift relative to the stored (unwrapped) positions
         wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
-        shifts = img + wrap[b] - wrap[a]
+        shifts = img - wrap[b] + wrap[a]
         lo = np.minimum(a, b)
         hi = np.maximum(a, b)
         shifts = np.where((a > b)[:, None], -shifts, shifts)
@@ -85,7 +85,7 @@ def candidate_pairs(
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, d), np.int64)
     a, b, s = np.concatenate(A), np.concatenate(B), np.concatenate(S)
     wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
-    return a, b, s + wrap[b] - wrap[a]
+    return a, b, s - wrap[b] + wrap[a]
 
 
 def find_contacts(
