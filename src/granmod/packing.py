@@ -39,7 +39,10 @@ def _as_float_array(name: str, value: ArrayLike, ndim: int) -> NDArray[np.float6
 
 
 def _as_int_array(name: str, value: ArrayLike, shape_tail: tuple[int, ...]) -> NDArray[np.int64]:
-    arr = np.asarray(value)
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise PackingError(f"{name} must be an integer array: {exc}") from None
     if arr.size == 0:
         return np.zeros((0, *shape_tail), dtype=np.int64)
     if arr.dtype.kind == "f":
@@ -47,6 +50,9 @@ def _as_int_array(name: str, value: ArrayLike, shape_tail: tuple[int, ...]) -> N
             raise PackingError(f"{name} must hold integers, got {arr.ravel()[:5]} ...")
     elif arr.dtype.kind not in "iu":
         raise PackingError(f"{name} must hold integers, got dtype {arr.dtype}")
+    big = (arr > 2**31) | (arr < -(2**31))
+    if np.any(big):
+        raise PackingError(f"{name} holds a value out of range: {arr[big].ravel()[0]}")
     arr = arr.astype(np.int64)
     if arr.shape[1:] != shape_tail:
         raise PackingError(f"{name} must have shape (n, {shape_tail}), got {arr.shape}")
@@ -111,7 +117,10 @@ class Packing:
         if np.any(radii <= 0):
             i = int(np.flatnonzero(radii <= 0)[0])
             raise PackingError(f"radii must be positive: radius {radii[i]} of particle {i}")
-        cell = np.asarray(self.cell, dtype=float)
+        try:
+            cell = np.asarray(self.cell, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise PackingError(f"cell must be numeric lengths or a matrix: {exc}") from None
         if cell.ndim == 1:
             cell = _as_float_array("cell", cell, 1)
             if cell.shape != (d,):
@@ -125,7 +134,12 @@ class Packing:
                 raise PackingError(f"cell matrix must be {d}x{d}, got {cell.shape}")
             if np.linalg.det(cell) <= 0:
                 raise PackingError("cell matrix must have a positive determinant")
-        tol = float(self.gap_tolerance)
+        try:
+            tol = float(self.gap_tolerance)
+        except (TypeError, ValueError):
+            raise PackingError(
+                f"gap_tolerance must be a number, got {self.gap_tolerance!r}"
+            ) from None
         if not np.isfinite(tol) or tol < 0:
             raise PackingError(f"gap_tolerance must be a non-negative number, got {tol}")
 
@@ -165,7 +179,18 @@ class Packing:
                     f"(shift {dup[2:].tolist()})"
                 )
         # wrap centres into the cell, keeping branch vectors
-        frac = np.linalg.solve(cell, pos.T).T
+        with np.errstate(all="ignore"):
+            try:
+                frac = np.linalg.solve(cell, pos.T).T
+            except np.linalg.LinAlgError:
+                frac = np.full_like(pos, np.inf)
+        far = ~(np.abs(frac) < 2**31)
+        if far.any():
+            i = int(np.argwhere(far)[0, 0])
+            raise PackingError(
+                f"positions: particle {i} at {pos[i].tolist()} is too far from the cell "
+                f"{cell.tolist()} (or the cell is degenerate)"
+            )
         wrap = np.floor(frac).astype(np.int64)
         if np.any(wrap != 0):
             moved = np.flatnonzero(np.any(wrap != 0, axis=1))
@@ -176,7 +201,18 @@ class Packing:
                 stacklevel=3,
             )
             frac = frac - wrap
-            pos = frac @ cell.T
+            # round-off can leave a wrapped coordinate at 1 (or the centre at the far face):
+            # put it on the near face instead, so that the packing never wraps again
+            for _ in range(3):
+                edge = frac >= 1.0
+                frac[edge] = 0.0
+                wrap[edge] += 1
+                pos = frac @ cell.T
+                check = np.floor(np.linalg.solve(cell, pos.T).T)
+                if not np.any(check != 0):
+                    break
+                wrap[check > 0] += 1
+                frac[check != 0] = 0.0
             if m:
                 shifts = shifts + wrap[con[:, 1]] - wrap[con[:, 0]]
         object.__setattr__(self, "positions", pos)
@@ -187,8 +223,9 @@ class Packing:
         object.__setattr__(self, "gap_tolerance", tol)
         object.__setattr__(self, "attrs", dict(self.attrs))
         if m:
-            rel_gap = self.gaps / (radii[con[:, 0]] + radii[con[:, 1]])
-            far = np.abs(rel_gap) > tol * (1 + 1e-12)
+            with np.errstate(all="ignore"):
+                rel_gap = self.gaps / (radii[con[:, 0]] + radii[con[:, 1]])
+            far = ~(np.abs(rel_gap) <= tol * (1 + 1e-12))  # NaN (overflow) counts as far
             if far.any():
                 c = int(np.flatnonzero(far)[np.argmax(np.abs(rel_gap[far]))])
                 kind = "gap" if rel_gap[c] > 0 else "overlap"
