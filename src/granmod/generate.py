@@ -532,7 +532,8 @@ def generate_packing(
     Warns
     -----
     GranmodWarning
-        When the achieved void ratio or coordination is off by more than 1 % or 2 %.
+        When the achieved void ratio or coordination is off by more than 1 % or 2 %, or a
+        minimisation stopped at its iteration limit.
     """
     if not isinstance(sizes, SizeDistribution):
         raise GenerationError(f"sizes must be a SizeDistribution, got {type(sizes).__name__}")
@@ -638,6 +639,14 @@ def generate_packing(
     p = Packing(pos, radii, H, con, shifts, gap_tolerance=tol, length_unit="mm", attrs=attrs)
     p.attrs["void_ratio"] = p.void_ratio
     p.attrs["coordination"] = p.coordination
+    if attrs["unconverged_minimisations"]:
+        warnings.warn(
+            f"{attrs['unconverged_minimisations']} energy minimisation(s) stopped at "
+            f"{_MAX_ITER} FIRE steps before the force tolerance (a state close to jamming); "
+            "the packing is valid but less relaxed",
+            GranmodWarning,
+            stacklevel=2,
+        )
     for what, target, got, rtol in (
         ("void_ratio", e, p.void_ratio, VOID_RATIO_RTOL),
         ("coordination", z, z_ach, COORDINATION_RTOL),
