@@ -15,6 +15,9 @@ from scipy.spatial import cKDTree
 
 from .errors import PackingError
 
+#: Largest number of periodic images searched along a lattice vector.
+MAX_IMAGE_REACH = 64
+
 
 def candidate_pairs(
     positions: ArrayLike, cell: ArrayLike, cutoff: float
@@ -55,14 +58,21 @@ def candidate_pairs(
         img = -np.round(dl / L).astype(np.int64)
         # shift relative to the stored (unwrapped) positions
         wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
-        shifts = img + wrap[b] - wrap[a]
+        shifts = img - wrap[b] + wrap[a]
         lo = np.minimum(a, b)
         hi = np.maximum(a, b)
         shifts = np.where((a > b)[:, None], -shifts, shifts)
         return lo.astype(np.int64), hi.astype(np.int64), shifts
     # general path: enumerate images within reach
     widths = 1.0 / np.linalg.norm(np.linalg.inv(H), axis=1)  # distances between lattice planes
-    reach = np.ceil(cutoff / widths).astype(int) + 1
+    with np.errstate(all="ignore"):
+        reach_f = np.ceil(cutoff / widths) + 1
+    if not np.all(reach_f <= MAX_IMAGE_REACH):
+        raise PackingError(
+            f"contact search reach {cutoff:.6g} spans more than {MAX_IMAGE_REACH} periodic "
+            f"images of the cell (plane spacings {widths.tolist()}): particles too large for it"
+        )
+    reach = reach_f.astype(int)
     y = frac @ H.T
     tree = cKDTree(y)
     A, B, S = [], [], []
@@ -85,7 +95,7 @@ def candidate_pairs(
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, d), np.int64)
     a, b, s = np.concatenate(A), np.concatenate(B), np.concatenate(S)
     wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
-    return a, b, s + wrap[b] - wrap[a]
+    return a, b, s - wrap[b] + wrap[a]
 
 
 def find_contacts(
