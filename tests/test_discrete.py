@@ -365,3 +365,27 @@ def test_summary_is_json_with_diagnostics():
     P = symmetric_projector(2)
     C = ds.stiffness.values
     np.testing.assert_allclose(P @ C @ P, C, atol=1e-15 * np.abs(C).max())
+
+
+def test_stiffness_sweep_reuses_analysis_and_matches_fresh_solves():
+    """A Ks/Kn sweep on one network refactors only; results equal fresh solves."""
+    from granmod.calculators.discrete import sweep_stiffness
+
+    p = random_packing(seed=5)
+    ratios = (1e-12, 0.1, 1.0, 1e3)
+    laws = [LinearContactLaw.from_ratio(1.0, r) for r in ratios]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PhysicalRangeWarning)  # Ks/Kn > 1 is flagged
+        out = sweep_stiffness(p, laws, fields=True)
+        fresh = [DiscreteCalculator(law).compute(p).result for law in laws]
+    if solvers.pardiso_available():
+        assert [int(ds.analysis_reused) for ds in out] == [0, 1, 1, 1]
+    for ds, ref in zip(out, fresh, strict=True):
+        c0 = ref.stiffness.values
+        assert np.abs(ds.stiffness.values - c0).max() <= 1e-12 * np.abs(c0).max()
+        f0 = ref.contact_force.values
+        assert np.abs(ds.contact_force.values - f0).max() <= 1e-10 * np.abs(f0).max()
+        assert ds.max_residual <= 1e-10
+    # a law that changes the pattern (Ks = 0: no rotations) falls back to a fresh analysis
+    out2 = sweep_stiffness(p, [laws[1], LinearContactLaw(1.0, 0.0)])
+    assert [int(ds.analysis_reused) for ds in out2] == [0, 0]

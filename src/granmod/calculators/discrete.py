@@ -71,17 +71,20 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
+import xarray as xr
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dpstrf
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from .. import solvers
 from ..errors import MechanismWarning, ParameterError, SolverError
+from ..laws import LinearContactLaw
 from ..packing import Packing
 from ..results import CalculationOutput
 from ..tensors import VOIGT_NAMES, voigt_to_full
@@ -354,6 +357,10 @@ class DiscreteCalculator(Calculator):
     """
 
     name: ClassVar[str] = "discrete"
+    #: Keep the factorisation after a solve, so that the next :meth:`calculate` on the same
+    #: network refactors numerically only (set by :func:`sweep_stiffness`).
+    _keep_analysis: bool = False
+    _kept_factor: solvers.Factorization | None = None
     default_parameters: ClassVar[dict[str, Any]] = {
         "solver": "auto",
         "tether": 1e-10,
@@ -425,14 +432,31 @@ class DiscreteCalculator(Calculator):
         res = np.zeros(d * d)
         iters, tau, name, info = 0, prm["tether"], "none", {}
         t2 = t1
+        reused = False
         if ndof:
             diagK = upper.diagonal()
-            while True:
+            first = upper.indptr[:-1]  # sorted upper triangle: the diagonal comes first
+            if not np.array_equal(upper.indices[first], np.arange(ndof)):
+                raise SolverError("discrete: assembled matrix lacks a stored diagonal")
+
+            def tethered(tau: float) -> sp.csr_matrix:
+                # same pattern as K whatever the values (no zero is dropped): refactorable
+                m = upper.copy()
+                m.data[first] += tau * diagK
+                return m
+
+            factor = None
+            kept = self._kept_factor
+            if kept is not None:  # same network, new stiffnesses: keep the symbolic analysis
+                self._kept_factor = None
                 try:
-                    factor = solvers.factorize(
-                        upper + sp.diags(tau * diagK, format="csr"), prm["solver"]
-                    )
-                    break
+                    kept.refactor(tethered(tau))
+                    factor, reused = kept, kept.name == "pardiso"  # SuperLU: fresh
+                except (ParameterError, SolverError):  # other pattern / not definite
+                    kept.free()
+            while factor is None:
+                try:
+                    factor = solvers.factorize(tethered(tau), prm["solver"])
                 except SolverError:
                     if tau >= 1e-6:
                         raise
@@ -442,7 +466,10 @@ class DiscreteCalculator(Calculator):
             rep = solvers.solve_consistent(
                 upper, factor, rhs, scale=fscale, maxiter=int(prm["max_iterations"])
             )
-            factor.free()
+            if self._keep_analysis:
+                self._kept_factor = factor
+            else:
+                factor.free()
             X, res, iters = rep.x, rep.residual, rep.iterations
             if np.max(res) > prm["residual_tol"]:
                 raise SolverError(
@@ -542,6 +569,7 @@ class DiscreteCalculator(Calculator):
             "antisymmetric_residual": anti,
             "solver": name,
             "factor_nnz": int(info.get("factor_nnz", 0)),
+            "analysis_reused": reused,
             "time_assembly": t1 - t0,
             "time_factorisation": t2 - t1,
             "time_solve": t3 - t2,
@@ -660,3 +688,60 @@ class DiscreteCalculator(Calculator):
         # rank-revealing (pivoted) Cholesky of the Jacobi-scaled matrix, n^3/3 flops
         _, _, rank, _ = dpstrf(K * s[:, None] * s[None, :], tol=1e-12)
         return K.shape[0] - int(rank) - d, True
+
+
+def sweep_stiffness(
+    packing: Packing,
+    laws: Sequence[LinearContactLaw],
+    fields: bool = False,
+    loads: tuple[list[str], NDArray[np.float64]] | None = None,
+    **parameters: Any,
+) -> list[xr.Dataset]:
+    """Discrete results of one network for several contact laws (e.g. a Ks/Kn sweep).
+
+    The sparsity pattern of the stiffness depends only on the network and on which contacts
+    have ``Ks > 0``; when consecutive laws keep it, the symbolic analysis (ordering,
+    elimination tree) of the factorisation is reused and only the numerical factorisation is
+    redone (PARDISO ``phase 22``; diagnostic ``analysis_reused``). Every result is the same,
+    to round-off, as a fresh :class:`DiscreteCalculator` computation, with the same residual
+    checks.
+
+    Parameters
+    ----------
+    packing : Packing
+        The network.
+    laws : sequence of LinearContactLaw
+        Contact laws, in the order computed.
+    fields : bool
+        Also compute the fields of ``loads`` (default: stiffness and diagnostics only).
+    loads : (names, (L, d, d) array), optional
+        Load cases of the fields (default: the standard load cases).
+    **parameters
+        :class:`DiscreteCalculator` parameters.
+
+    Returns
+    -------
+    list of xarray.Dataset
+        One result per law.
+
+    Examples
+    --------
+    >>> from granmod.lattices import hexagonal
+    >>> out = sweep_stiffness(
+    ...     hexagonal(3, 3), [LinearContactLaw.from_ratio(1.0, r) for r in (0.1, 0.5)]
+    ... )
+    >>> [int(ds["analysis_reused"]) for ds in out]
+    [0, 1]
+    """
+    results = []
+    kept = None
+    try:
+        for law in laws:
+            calc = DiscreteCalculator(law, **parameters)
+            calc._keep_analysis, calc._kept_factor = True, kept
+            results.append(calc.compute(packing, fields=fields, loads=loads).result)
+            kept, calc._kept_factor = calc._kept_factor, None
+    finally:
+        if kept is not None:
+            kept.free()
+    return results
