@@ -12,6 +12,7 @@ total time with N.
 Examples
 --------
 python benchmarks/bench_discrete.py --dim 2 --n 10000 100000 1000000 --compare 100000
+python benchmarks/bench_discrete.py --dim 2 --n 1000000 --sweep 1000000
 python benchmarks/bench_discrete.py --dim 3 --n 10000 100000
 """
 
@@ -28,7 +29,7 @@ import warnings
 import numpy as np
 
 
-def one_case(n: int, dim: int, ks_kn: float, compare: bool, solver: str) -> dict:
+def one_case(n: int, dim: int, ks_kn: float, compare: bool, solver: str, sweep: bool) -> dict:
     from granmod import solvers
     from granmod.calculators.discrete import DiscreteCalculator
     from granmod.laws import LinearContactLaw
@@ -71,6 +72,19 @@ def one_case(n: int, dim: int, ks_kn: float, compare: bool, solver: str) -> dict
         "n_rattlers": int(ds["n_rattlers"]),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
+    if sweep:  # Ks/Kn sweep on the same network: fresh analysis, then numeric refactor only
+        from granmod.calculators.discrete import sweep_stiffness
+
+        del ds
+        t0 = time.perf_counter()
+        laws = [LinearContactLaw.from_ratio(1.0, r) for r in (ks_kn, ks_kn / 10, ks_kn / 100)]
+        res = sweep_stiffness(p, laws)
+        out["sweep"] = {
+            "wall": time.perf_counter() - t0,
+            "factorisation": [float(r["time_factorisation"]) for r in res],
+            "reused": [int(r["analysis_reused"]) for r in res],
+            "max_residual": max(float(r["max_residual"]) for r in res),
+        }
     if compare:
         import scipy.sparse as sp
 
@@ -103,10 +117,19 @@ def main() -> None:
         default=[],
         help="sizes at which PARDISO, SuperLU (MMD) and splu default are compared",
     )
+    ap.add_argument(
+        "--sweep",
+        type=int,
+        nargs="*",
+        default=[],
+        help="sizes at which a 3-law Ks/Kn sweep (sweep_stiffness) is timed: fresh vs refactor",
+    )
     ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.single:
-        res = one_case(args.n[0], args.dim, args.ks_kn, bool(args.compare), args.solver)
+        res = one_case(
+            args.n[0], args.dim, args.ks_kn, bool(args.compare), args.solver, bool(args.sweep)
+        )
         print("RESULT " + json.dumps(res))
         return
     rows = []
@@ -126,6 +149,8 @@ def main() -> None:
         ]
         if n in args.compare:
             cmd += ["--compare", str(n)]
+        if n in args.sweep:
+            cmd += ["--sweep", str(n)]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
         line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
         if not line:
@@ -141,6 +166,14 @@ def main() -> None:
             f"({r['refinement_iterations']} CG)",
             flush=True,
         )
+        if "sweep" in r:
+            w = r["sweep"]
+            print(
+                "    Ks/Kn sweep (3 laws): factorisation "
+                + ", ".join(f"{t:.2f}" for t in w["factorisation"])
+                + f" s (analysis reused: {w['reused']}), wall {w['wall']:.1f} s, "
+                f"max residual {w['max_residual']:.1e}"
+            )
         for name in ("pardiso", "superlu", "splu_default"):
             c = r.get(f"cmp_{name}")
             if c:
