@@ -744,7 +744,7 @@ def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:
             fmt = "{:.3g}" if c == "C" else "{:.3f}"
             text = fmt.format(v)
             if np.isfinite(s) and r["n_seeds"] > 1:
-                text += " ± " + fmt.format(s)
+                text += " ± " + ("{:.2g}" if c == "C" else fmt).format(s)
             cells.append(text)
         label = METHOD_LABELS.get(r["method"], r["method"])
         lines.append(
