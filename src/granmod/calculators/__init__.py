@@ -5,6 +5,7 @@
 ``uniform``    uniform strain: eqn 34 with the first term of eqn 28
 ``local``      local fluctuation: eqn 34 with the full eqn 28
 ``sc``         self-consistent: eqn 56 (Misra & Chang)
+``cluster``    cluster estimate of order k: k contact hops relaxed exactly (beyond the paper)
 =============  =================================================================
 """
 
@@ -28,6 +29,7 @@ METHODS: dict[str, str] = {
     "uniform": "granmod.calculators.estimates:UniformStrainCalculator",
     "local": "granmod.calculators.estimates:LocalFluctuationCalculator",
     "sc": "granmod.calculators.selfconsistent:SelfConsistentCalculator",
+    "cluster": "granmod.calculators.cluster:ClusterCalculator",
 }
 
 
