@@ -100,7 +100,7 @@ def test_error_decreases_monotonically_with_k(net2, discrete2, form):
     errs = [rel(full_to_voigt_stiffness(cluster_cell_tensors(net2, LAW, k, form=form)
                                         .effective_stiffness), Cd) for k in range(6)]  # fmt: skip
     assert rel(uni["stiffness_voigt"].values, Cd) > errs[0]
-    assert all(b < a for a, b in zip(errs, errs[1:], strict=False)), errs
+    assert np.all(np.diff(errs) < 0), errs
     assert errs[3] < 0.5 * errs[0]
 
 
