@@ -181,7 +181,7 @@ def test_calculator_fields_consistent(net2):
 
 def test_self_consistent_over_cluster_cells(net2, discrete2):
     """Eqn 56 over the cluster cells converges; <H> = I; between discrete and uniform."""
-    ds = ClusterCalculator(LAW, k=1, average="self_consistent", form="energy").compute(net2).result
+    ds = ClusterCalculator(LAW, k=1, average="self_consistent").compute(net2).result
     assert float(ds["residual"]) < 1e-10
     assert float(ds["mean_concentration_error"]) < 1e-8
     H = ds["concentration"].values
@@ -205,3 +205,15 @@ def test_bad_parameters(net2):
     lone = Packing([[0.5, 0.5]], [0.2], [1.0, 1.0])
     with pytest.raises(ParameterError, match="no contacts"):
         ClusterCalculator(LAW).compute(lone)
+
+
+def test_self_consistent_order_zero_is_sc_with_rotations(net2):
+    law = LinearContactLaw.from_ratio(1.0, 0.1)
+    a = ClusterCalculator(law, k=0, average="self_consistent").compute(net2, fields=False)
+    b = get_calculator("sc", law, relax_rotation=True).compute(net2, fields=False)
+    assert rel(a.stiffness, b.stiffness) < 1e-9
+
+
+def test_self_consistent_needs_the_energy_form(net2):
+    with pytest.raises(ParameterError, match="form='energy'"):
+        ClusterCalculator(LAW, average="self_consistent", form="stress").compute(net2)

@@ -579,11 +579,17 @@ class ClusterCalculator(Calculator):
     relax_rotation : bool
         Members relax their rotations too (default; ``k = 0`` is then ``local`` with
         ``relax_rotation=True``; ``False`` gives the paper's local estimate at ``k = 0``).
-    form : {"stress", "energy"}
-        Cell tensor from the cell stress (default) or from the cell's spring energy.
+    form : {"stress", "energy"}, optional
+        Cell tensor from the cell stress or from the cell's spring energy; default
+        ``"stress"`` with the volume average, ``"energy"`` (the only major-symmetric one)
+        with the self-consistent average.
     average : {"volume", "self_consistent"}
         Eqn 34 (volume average) or the self-consistent scheme (eqn 56,
         :func:`granmod.calculators.selfconsistent.self_consistent`) over the cluster cells.
+        Measured: for ``k >= 1`` the self-consistent average of cluster cells is *softer*
+        than discrete and worse than ``sc`` (the medium's relaxation is counted twice, once
+        in the cluster and once in the Eshelby problem); ``k = 0`` is ``sc`` with
+        ``relax_rotation=True``.
     cell_volume : {"paper", "laguerre"}
     tether : float
         Relative tether of the cluster solves.
@@ -606,7 +612,7 @@ class ClusterCalculator(Calculator):
     default_parameters: ClassVar[dict[str, Any]] = {
         "k": 1,
         "relax_rotation": True,
-        "form": "stress",
+        "form": None,
         "average": "volume",
         "cell_volume": "paper",
         "tether": 1e-10,
@@ -625,6 +631,12 @@ class ClusterCalculator(Calculator):
             raise ParameterError(
                 f"average must be 'volume' or 'self_consistent', got {prm['average']!r}"
             )
+        form = prm["form"] or ("stress" if prm["average"] == "volume" else "energy")
+        if prm["average"] == "self_consistent" and form != "energy":
+            raise ParameterError(
+                "average='self_consistent' needs major-symmetric cell tensors: form='energy' "
+                f"(got form={form!r}, not major-symmetric for k >= 1)"
+            )
         if packing.n_contacts == 0:
             raise ParameterError("the packing has no contacts: no stiffness to estimate")
         cells = cluster_cell_tensors(
@@ -632,7 +644,7 @@ class ClusterCalculator(Calculator):
             self.law,
             prm["k"],
             relax_rotation=prm["relax_rotation"],
-            form=prm["form"],
+            form=form,
             cell_volume=prm["cell_volume"],
             tether=prm["tether"],
             keep_contact_estimates=strains is not None,
