@@ -173,6 +173,7 @@ def run_study(
     seed: int = 0,
     max_n: Mapping[str, int] | None = None,
     memory: bool = True,
+    warmup: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
     """Run every method on every (dim, N, Ks/Kn) and measure it (module docstring).
@@ -196,6 +197,8 @@ def run_study(
         ``{"cluster3": 10**5, "cluster3@3": 10**4}`` (``label@dim``: for one dimension).
     memory : bool
         Measure the peak memory (a second, traced run of every method).
+    warmup : bool
+        Run every method once on a tiny packing first (imports, first-call costs; untimed).
     progress : callable, optional
         Called with a one-line message after every run.
 
@@ -222,7 +225,7 @@ def run_study(
     geo["coordination"] = np.full((len(dims), len(ns)), np.nan)
     failures: list[dict[str, Any]] = []
     # warm-up (imports, first-call costs) on a tiny packing of every dimension, not timed
-    for d in dims:
+    for d in dims if warmup else ():
         tiny = make_packing(50, d, None if z is None else z.get(d), seed)
         for label in methods:
             with warnings.catch_warnings():
