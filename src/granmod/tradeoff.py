@@ -312,10 +312,11 @@ def _cpu_count() -> int:
 
 
 # ------------------------------------------------------------------------------ analysis
-def fit_exponents(ds: xr.Dataset, dim: int, ks_kn: float, n_min: int = 1000) -> dict[str, float]:
+def fit_exponents(ds: xr.Dataset, dim: int, ks_kn: float, n_min: int = 10_000) -> dict[str, float]:
     """Exponent ``a`` of ``time ~ N^a`` per method, least squares in log-log for ``N >= n_min``.
 
-    NaN where fewer than two sizes were measured.
+    NaN where fewer than two sizes were measured. Below about 10^4 particles fixed costs
+    (dataset building, Python overhead) dominate and flatten the curves, hence the default.
     """
     sub = ds.sel(dim=dim, ks_kn=ks_kn)
     out = {}
@@ -369,7 +370,7 @@ def pareto_figure(
     import matplotlib.pyplot as plt
 
     dims = list(ds["dim"].values if dims is None else dims)
-    fig, axes = plt.subplots(1, len(dims), figsize=(6.4 * len(dims), 5.0), squeeze=False)
+    fig, axes = plt.subplots(1, len(dims), figsize=(6.4 * len(dims) + 1.6, 5.0), squeeze=False)
     for ax, d in zip(axes[0], dims, strict=True):
         sub = ds.sel(dim=d, ks_kn=ks_kn)
         nn = sub["n_particles"].values
@@ -380,10 +381,13 @@ def pareto_figure(
             if not ok.any():
                 continue
             if m == "discrete":
-                for k, tt in enumerate(t[ok]):
-                    ax.axvline(
-                        tt, color="k", lw=0.8, ls=":", label="discrete (exact)" if k == 0 else None
-                    )
+                for k, (tt, n) in enumerate(zip(t[ok], nn[ok], strict=True)):
+                    lab = "discrete (exact): time at N" if k == 0 else None
+                    ax.axvline(tt, color="k", lw=0.8, ls=":", label=lab)
+                    ax.annotate(
+                        _fmt_n(n), (tt, 0.99), xycoords=("data", "axes fraction"),
+                        rotation=90, va="top", ha="right", fontsize=7,
+                    )  # fmt: skip
                 continue
             ok &= np.isfinite(e) & (e > 0)
             ax.plot(t[ok], e[ok], label=_label(str(m)), lw=1.2, ms=6, **_style(str(m)))
@@ -391,38 +395,45 @@ def pareto_figure(
                 ax.annotate(
                     _fmt_n(n), (tt, ee), textcoords="offset points", xytext=(4, 3), fontsize=7
                 )
-        _log_axes(ax)
+        _log_axes(ax, fine_y=True)
         ax.set_xlabel("wall time of the method (s)")
         ax.set_ylabel(_LONG[error][0].replace("relative", "rel.") + " (-)")
         ax.set_title(f"{d}D, Ks/Kn = {ks_kn:g}: error against time (labels: N)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="center right", title="method")
+    fig.tight_layout(rect=(0, 0, 0.85, 1))
     path = Path(path)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
-def _log_axes(ax: Any) -> None:
-    """Log-log axes labelled at the decades only (minor labels overlap)."""
-    from matplotlib.ticker import LogLocator, NullFormatter
+def _log_axes(ax: Any, fine_y: bool = False) -> None:
+    """Log-log axes labelled at the decades (``fine_y``: y also at 2 and 5, plain numbers)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     ax.set_xscale("log")
     ax.set_yscale("log")
     for axis in (ax.xaxis, ax.yaxis):
         axis.set_major_locator(LogLocator(base=10))
         axis.set_minor_formatter(NullFormatter())
+    if fine_y:
+        ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
 
 
 def _fmt_n(n: float) -> str:
+    """``99960 -> '1e5'``, ``20164 -> '2.0e4'``."""
     e = math.floor(math.log10(n))
-    m = n / 10**e
-    return f"{m:.1f}e{e}" if abs(m - 1) > 0.05 else f"1e{e}"
+    m = round(n / 10**e, 1)
+    if m >= 10:
+        m, e = m / 10, e + 1
+    return f"1e{e}" if abs(m - 1) < 0.05 else f"{m:.1f}e{e}"
 
 
 def scaling_figure(
-    ds: xr.Dataset, path: str | Path, *, ks_kn: float = 0.1, n_min: int = 1000
+    ds: xr.Dataset, path: str | Path, *, ks_kn: float = 0.1, n_min: int = 10_000
 ) -> Path:
     """Time against N per method (log-log), fitted exponents ``a`` (N >= n_min) in the legend."""
     import matplotlib
@@ -487,6 +498,40 @@ def markdown_table(ds: xr.Dataset, *, ks_kn: float | None = None) -> str:
     return "\n".join(rows) + "\n"
 
 
+def markdown_pivot(
+    ds: xr.Dataset,
+    var: str,
+    dim: int,
+    *,
+    ks_kn: float | None = None,
+    n_target: int | None = None,
+    scale: float = 1.0,
+    fmt: str = ".3g",
+) -> str:
+    """Markdown table of ``var``: methods as rows, N (given ``ks_kn``) or Ks/Kn (given
+    ``n_target``) as columns; values multiplied by ``scale`` (100 for percent)."""
+    if (ks_kn is None) == (n_target is None):
+        raise ParameterError("give exactly one of ks_kn and n_target")
+    if ks_kn is not None:
+        sub = ds.sel(dim=dim, ks_kn=ks_kn)
+        ns = sub["n_particles"].values
+        keep = np.isfinite(ns)
+        cols = [f"N = {int(n)}" for n in ns[keep]]
+        table = sub[var].values[keep].T  # (method, N)
+    else:
+        sub = ds.sel(dim=dim, n_target=n_target)
+        cols = [f"Ks/Kn = {r:g}" for r in sub["ks_kn"].values]
+        table = sub[var].values.T  # (method, ks_kn)
+    rows = [
+        "| method | " + " | ".join(cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    for m, vals in zip(sub["method_label"].values, table, strict=True):
+        cells = ["" if not np.isfinite(v) else format(scale * v, fmt) for v in vals]
+        rows.append(f"| {_label(str(m))} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
 def write_dataset(ds: xr.Dataset, path: str | Path) -> Path:
     """Write the study dataset to netCDF (compressed)."""
     path = Path(path)
@@ -535,6 +580,7 @@ __all__ = [
     "fit_exponents",
     "main",
     "make_packing",
+    "markdown_pivot",
     "markdown_table",
     "measure",
     "pareto_figure",
