@@ -12,7 +12,7 @@ from granmod.calculators.cluster import (
     cluster_members,
 )
 from granmod.cells import cell_tensors
-from granmod.errors import ParameterError
+from granmod.errors import PackingError, ParameterError
 from granmod.lattices import fcc, hexagonal, square
 from granmod.laws import LinearContactLaw
 from granmod.packing import Packing
@@ -203,7 +203,7 @@ def test_bad_parameters(net2):
     with pytest.raises(ParameterError, match="unknown parameter"):
         ClusterCalculator(LAW, order=2)
     lone = Packing([[0.5, 0.5]], [0.2], [1.0, 1.0])
-    with pytest.raises(ParameterError, match="no contacts"):
+    with pytest.raises(PackingError, match="no contacts"):
         ClusterCalculator(LAW).compute(lone)
 
 

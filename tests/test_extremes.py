@@ -19,8 +19,8 @@ from granmod.calculators import get_calculator
 from granmod.contacts import find_contacts
 from granmod.errors import (
     ConvergenceError,
-    GranmodError,
     MechanismWarning,
+    PackingError,
     PhysicalRangeWarning,
 )
 from granmod.lattices import hexagonal, simple_cubic, square
@@ -146,12 +146,16 @@ def test_frictional_isostatic_point_is_three():
     """With Ks > 0 (rotations free) 2D networks stay rigid down to z ~ 3, not below."""
     law = LinearContactLaw(1.0, 0.5)
     k = {}
-    for z in (3.9, 3.0, 2.6):
+    for z in (3.9, 3.0):
         p = lattice_network(150, 2, z=z, seed=5)
         k[z] = float(run("discrete", p, law)["bulk_modulus"])
         assert abs(p.coordination - z) < 0.2
     assert k[3.0] > 0.05 * k[3.9]
-    assert k[2.6] < 1e-20 * k[3.9]  # no rigid backbone: zero up to round-off
+    with pytest.warns(MechanismWarning):  # no rigid backbone: exactly zero, and said so
+        assert (
+            float(run("discrete", lattice_network(150, 2, z=2.6, seed=5), law)["bulk_modulus"])
+            == 0.0
+        )
     with pytest.warns(MechanismWarning):
         ds = run("discrete", lattice_network(150, 2, z=1.8, seed=5), law)
     assert float(ds["bulk_modulus"]) == 0.0
@@ -159,12 +163,6 @@ def test_frictional_isostatic_point_is_three():
     assert int(ds["n_floppy_modes"]) >= int(ds["maxwell_count"])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG(discrete, reported): when the whole stiffness collapses (no rigid backbone, "
-    "lattice_network(150, 2, z=2.6, seed=5), Ks/Kn = 0.5) the zero-mode cut relative to "
-    "lambda_max(C) misses it: bulk 7e-27, n_zero_modes 0, no MechanismWarning",
-)
 def test_collapsed_network_flagged():
     p = lattice_network(150, 2, z=2.6, seed=5)
     with pytest.warns(MechanismWarning):
@@ -315,41 +313,12 @@ def test_tiny_random_network():
     assert psd_gap(cd, voigt("uniform", h, law)) < 0  # disorder softens: discrete < lattice
 
 
-@pytest.mark.parametrize("method", ["sc", "cluster"])
+@pytest.mark.parametrize("method", ["discrete", "uniform", "local", "sc", "cluster"])
 def test_no_contacts_is_a_clear_error(method):
+    """Nothing is defined without contacts: every method says so, naming the contacts."""
     lone = Packing([[0.2, 0.2], [0.7, 0.7]], [0.1, 0.1], [1.0, 1.0])
-    with pytest.raises(GranmodError, match=r"contact|cell tensor is zero"):
+    with pytest.raises(PackingError, match="contacts: the packing of 2 particle"):
         run(method, lone, LinearContactLaw(1.0, 0.5))
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG(discrete, reported): DiscreteCalculator.calculate on a packing without "
-    "contacts raises a bare ValueError 'cannot reshape array of size 0' instead of a "
-    "GranmodError naming the missing contacts",
-)
-def test_no_contacts_discrete_clear_error():
-    lone = Packing([[0.2, 0.2], [0.7, 0.7]], [0.1, 0.1], [1.0, 1.0])
-    with pytest.raises(GranmodError, match="contact"):
-        run("discrete", lone, LinearContactLaw(1.0, 0.5))
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG(estimates, reported): uniform/local on a packing without contacts return an "
-    "all-zero stiffness silently (sc and cluster raise; discrete warns MechanismWarning on "
-    "zero modes): expected a GranmodError or at least a MechanismWarning",
-)
-@pytest.mark.parametrize("method", ["uniform", "local"])
-def test_no_contacts_estimates_flagged(method):
-    lone = Packing([[0.2, 0.2], [0.7, 0.7]], [0.1, 0.1], [1.0, 1.0])
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            run(method, lone, LinearContactLaw(1.0, 0.5))
-        except GranmodError:
-            return
-    assert any(issubclass(w.category, MechanismWarning) for w in caught)
 
 
 # -------------------------------------------------------------------- scale invariance

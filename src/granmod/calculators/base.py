@@ -15,7 +15,7 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 
-from ..errors import GranmodError, ParameterError
+from ..errors import GranmodError, PackingError, ParameterError
 from ..laws import LinearContactLaw
 from ..packing import Packing
 from ..results import CalculationOutput, build_result, load_cases
@@ -70,6 +70,11 @@ class Calculator(ABC):
         state = (id(packing), fields, None if loads is None else id(loads))
         if self._result is not None and state == self._state:
             return self
+        if packing.n_contacts == 0:
+            raise PackingError(
+                f"contacts: the packing of {packing.n_particles} particle(s) has no contacts, "
+                f"so its stiffness is not defined (method {self.name!r})"
+            )
         names, strains = (loads or load_cases(packing.dim)) if fields else (None, None)
         t0 = time.perf_counter()
         out = self.calculate(packing, strains)

@@ -52,10 +52,11 @@ Null spaces (DESIGN.md), each handled exactly
       space is not excited), with the residual checked.
 
     A strain mode the network cannot carry has a zero eigenvalue of C: modes with
-    ``lambda <= zero_modulus_rtol * lambda_max`` (default 1e-18; resolved from the singular
-    values of ``K^1/2 D``, which are accurate to ``eps * s_max``, i.e. to ``1e-32`` in
-    ``lambda``) are projected out, entries of C below that relative threshold are set to exactly
-    0, and a :class:`MechanismWarning` names them.
+    ``lambda <= zero_modulus_rtol * lambda_ref`` (default 1e-18; ``lambda_ref`` the largest
+    eigenvalue of the uniform-strain stiffness, the scale of the springs, so that a network
+    whose whole stiffness collapsed is recognised too; resolved from the singular values
+    of ``K^1/2 D``, which are accurate to ``eps * s_max``) are projected out, entries of C
+    below that threshold are set to exactly 0, and a :class:`MechanismWarning` names them.
 
 Diagnostics: ``n_rattlers`` (pruned particles, including those without contacts),
 ``n_cluster_particles`` (in finite clusters), ``n_floppy_modes`` (zero-energy modes of the
@@ -288,8 +289,14 @@ class _Mechanisms:
     carries_shear: bool
 
 
-def _clean_stiffness(R: NDArray[np.float64], d: int, rtol: float):
-    """Stiffness ``R^T R`` on symmetric strains with its zero modes made exactly zero."""
+def _clean_stiffness(R: NDArray[np.float64], d: int, rtol: float, s_ref: float):
+    """Stiffness ``R^T R`` on symmetric strains with its zero modes made exactly zero.
+
+    A symmetric strain mode is a zero mode when its singular value in the square-root form
+    ``R P`` is at most ``sqrt(rtol) * s_ref``, ``s_ref`` the largest singular value of the
+    uniform-strain (affine) square-root form: the scale of the network's springs, which stays
+    meaningful when the relaxed stiffness itself has collapsed (no rigid backbone).
+    """
     P = voigt_to_full(d)
     nv = P.shape[1]
     C = R.T @ R
@@ -302,7 +309,7 @@ def _clean_stiffness(R: NDArray[np.float64], d: int, rtol: float):
         if RP.shape[0] >= nv
         else np.linalg.svd(np.vstack([RP, np.zeros((nv - RP.shape[0], nv))]))
     )
-    thr = np.sqrt(rtol) * smax
+    thr = np.sqrt(rtol) * max(s_ref, smax)
     null = sv <= thr if smax > 0 else np.ones(nv, bool)
     W0 = vt[null].T.copy()
     W0[np.abs(W0) < 1e-10] = 0.0
@@ -311,7 +318,7 @@ def _clean_stiffness(R: NDArray[np.float64], d: int, rtol: float):
         E0 = np.linalg.qr(P @ W0)[0]
         Q = Psym - E0 @ E0.T
     C = Q @ C @ Q
-    cmax = np.abs(C).max() if C.size else 0.0
+    cmax = max(np.abs(C).max() if C.size else 0.0, s_ref**2)
     C[np.abs(C) <= rtol * cmax] = 0.0
     # what the network carries (from the accurate square-root form)
     iso = np.zeros(nv)
@@ -489,7 +496,9 @@ class DiscreteCalculator(Calculator):
         R = np.linalg.qr(G, mode="r") if G.shape[0] else np.zeros((0, d * d))
         scale = k0 * R0**2 / packing.volume
         C_raw = scale * (R.T @ R)
-        C, mech = _clean_stiffness(R, d, prm["zero_modulus_rtol"])
+        G_aff = (sqK @ daff).reshape(-1, d * d) @ voigt_to_full(d)
+        s_ref = float(np.sqrt(max(np.linalg.eigvalsh(G_aff.T @ G_aff).max(), 0.0)))
+        C, mech = _clean_stiffness(R, d, prm["zero_modulus_rtol"], s_ref)
         C = scale * C
         cnorm = np.abs(C_raw).max() if C_raw.size else 0.0
         stress_form = scale * np.einsum("ck,cjq->kjq", l[ci], Kc @ Dc).reshape(d * d, d * d)
@@ -519,7 +528,7 @@ class DiscreteCalculator(Calculator):
             warnings.warn(
                 f"the contact network cannot carry {mech.n_zero} symmetric strain mode(s) "
                 f"(Voigt: {'; '.join(modes)}): modulus set to 0 on them "
-                f"(eigenvalue <= {prm['zero_modulus_rtol']:.0e} x largest)",
+                f"(eigenvalue <= {prm['zero_modulus_rtol']:.0e} x the uniform-strain scale)",
                 MechanismWarning,
                 stacklevel=3,
             )
