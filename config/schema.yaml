@@ -191,7 +191,7 @@ properties:
         type: array
         items: {$ref: "#/$defs/method"}
         minItems: 1
-        default: [sc, discrete]
+        default: [discrete, sc]
       displacement_methods:
         type: array
         items: {$ref: "#/$defs/method"}

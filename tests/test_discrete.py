@@ -389,3 +389,30 @@ def test_stiffness_sweep_reuses_analysis_and_matches_fresh_solves():
     # a law that changes the pattern (Ks = 0: no rotations) falls back to a fresh analysis
     out2 = sweep_stiffness(p, [laws[1], LinearContactLaw(1.0, 0.0)])
     assert [int(ds.analysis_reused) for ds in out2] == [0, 0]
+
+
+def test_cell_strain_is_the_best_fit_of_the_relative_displacements():
+    """Lattice (affine solution): the fitted cell strain is the applied strain in every cell;
+    random network: it reproduces delta = eps^T l in the least-squares sense per particle."""
+    from granmod.lattices import hexagonal
+
+    ds = DiscreteCalculator(LinearContactLaw.from_ratio(1.0, 0.3)).compute(hexagonal(3, 2)).result
+    eps = ds["cell_strain"].values
+    applied = ds["applied_strain"].values[:, None]
+    assert np.abs(eps - applied).max() < 1e-12 * np.abs(applied).max()
+    from granmod.synthetic import lattice_network
+
+    p = lattice_network(300, 2, seed=3)
+    ds = DiscreteCalculator(LinearContactLaw.from_ratio(1.0, 0.1)).compute(p).result
+    eps = ds["cell_strain"].sel(load="paper").values
+    delta = ds["relative_displacement"].sel(load="paper").values
+    l = p.branch_vectors
+    a = p.contacts[:, 0]
+    # normal equations of the fit for particle a of every contact: sum_c l (delta - eps^T l) = 0
+    resid = delta - np.einsum("ck,ckj->cj", l, eps[a])
+    normal_eq = np.zeros((p.n_particles, 2, 2))
+    np.add.at(normal_eq, a, l[:, :, None] * resid[:, None, :])
+    b = p.contacts[:, 1]
+    resid_b = -delta - np.einsum("ck,ckj->cj", -l, eps[b])
+    np.add.at(normal_eq, b, -l[:, :, None] * resid_b[:, None, :])
+    assert np.abs(normal_eq).max() < 1e-12 * np.abs(l).max() * np.abs(delta).max() * 10

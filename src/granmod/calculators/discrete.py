@@ -651,6 +651,15 @@ class DiscreteCalculator(Calculator):
         vcell = packing.particle_volumes * (1.0 + packing.void_ratio)
         cell = (inc @ lf.transpose(1, 0, 2, 3).reshape(M, -1)).reshape(N, L, d, d)
         cell = cell.transpose(1, 0, 2, 3) / (2.0 * vcell[None, :, None, None])
+        # cell strain: least-squares fit delta_j = eps_kj l_k over the particle's contacts,
+        # eps^n = pinv(sum l l) sum l delta (exact under a uniform strain; pseudo-inverse in
+        # the directions its contacts do not span, zero for a particle without contacts)
+        ll = (inc @ (lp[:, :, None] * lp[:, None, :]).reshape(M, -1)).reshape(N, d, d)
+        ld = (lp[None, :, :, None] * delta[:, :, None, :]).transpose(1, 0, 2, 3)
+        ld = (inc @ ld.reshape(M, -1)).reshape(N, L, d, d)
+        scale2 = np.maximum(np.einsum("nii->n", ll), np.finfo(float).tiny)
+        fit = np.linalg.pinv(ll / scale2[:, None, None], rcond=1e-10) / scale2[:, None, None]
+        cell_strain = np.einsum("nki,nLij->Lnkj", fit, ld, optimize=True)
         if d == 2:
             t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
             tan_d = np.einsum("Lci,ci->Lc", delta, t)
@@ -676,6 +685,7 @@ class DiscreteCalculator(Calculator):
             "tangential_force": tan_f,
             "cell_volume": vcell,
             "cell_stress": cell,
+            "cell_strain": cell_strain,
             "mean_stress": lf.sum(axis=1) / packing.volume,
             "energy": 0.5 * np.einsum("Lci,Lci->L", delta, f),
         }
