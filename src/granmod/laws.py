@@ -102,7 +102,24 @@ class LinearContactLaw:
     def tensors(self, packing: Packing) -> NDArray[np.float64]:
         """(M, d, d) contact stiffness tensors ``Kn n n + Ks (I - n n)``."""
         kn, ks = self.per_contact(packing)
-        n = packing.normals
-        nn = n[:, :, None] * n[:, None, :]
-        eye = np.eye(packing.dim)[None]
-        return kn[:, None, None] * nn + ks[:, None, None] * (eye - nn)
+        return contact_stiffness_tensors(packing.normals, kn, ks)
+
+
+def contact_stiffness_tensors(
+    normals: NDArray[np.float64], kn: ArrayLike, ks: ArrayLike
+) -> NDArray[np.float64]:
+    """(M, d, d) tensors ``Kn n n + Ks (I - n n)`` of unit ``normals`` (M, d), eqn 3.
+
+    ``kn``, ``ks`` are (M,) arrays (or scalars), force / length.
+
+    Examples
+    --------
+    >>> contact_stiffness_tensors(np.array([[1.0, 0.0]]), 2.0, 0.5)[0].tolist()
+    [[2.0, 0.0], [0.0, 0.5]]
+    """
+    n = np.asarray(normals, dtype=float)
+    kn = np.broadcast_to(np.asarray(kn, dtype=float), n.shape[:1])
+    ks = np.broadcast_to(np.asarray(ks, dtype=float), n.shape[:1])
+    nn = n[:, :, None] * n[:, None, :]
+    eye = np.eye(n.shape[1])[None]
+    return kn[:, None, None] * nn + ks[:, None, None] * (eye - nn)

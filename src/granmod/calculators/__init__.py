@@ -56,8 +56,8 @@ def compute_moduli(
     Examples
     --------
     >>> from granmod.generate import preset
-    >>> ds = compute_moduli(preset("A", seed=1), "uniform", kn=1750, ks_kn=0.1)  # doctest: +SKIP
-    >>> ds["stiffness_voigt"].shape  # doctest: +SKIP
+    >>> ds = compute_moduli(preset("A", seed=1), "uniform", kn=1750, ks_kn=0.1)
+    >>> ds["stiffness_voigt"].shape
     (3, 3)
     """
     law = LinearContactLaw.from_ratio(kn, ks_kn, unit=stiffness_unit)

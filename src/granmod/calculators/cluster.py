@@ -72,7 +72,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..cells import cell_volumes, contact_fields
 from ..errors import ParameterError, SolverError
-from ..laws import LinearContactLaw
+from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
@@ -235,8 +235,7 @@ def _block_system(packing, kn, ks, p):
     a, b = packing.contacts[:, 0], packing.contacts[:, 1]
     l = packing.branch_vectors
     nrm = packing.normals
-    nn = nrm[:, :, None] * nrm[:, None, :]
-    K = kn[:, None, None] * nn + ks[:, None, None] * (np.eye(d)[None] - nn)
+    K = contact_stiffness_tensors(nrm, kn, ks)
     Sa, Sb = _arms(packing, p)
     aff = np.zeros((len(l), d, d, d))  # [c, j, k, m] = l_k delta_jm
     for j in range(d):

@@ -85,7 +85,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from .. import solvers
 from ..errors import MechanismWarning, ParameterError, SolverError
-from ..laws import LinearContactLaw
+from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..packing import Packing
 from ..results import CalculationOutput
 from ..tensors import VOIGT_NAMES, voigt_to_full
@@ -111,12 +111,6 @@ def _arm_matrices(r: NDArray[np.float64], radius: NDArray[np.float64], rdim: int
             S[:, 1, 3], S[:, 1, 5] = -q[:, 2], q[:, 0]
             S[:, 2, 3], S[:, 2, 4] = q[:, 1], -q[:, 0]
     return S
-
-
-def _contact_tensors(n: NDArray[np.float64], kn, ks) -> NDArray[np.float64]:
-    nn = n[:, :, None] * n[:, None, :]
-    eye = np.eye(n.shape[1])[None]
-    return kn[:, None, None] * nn + ks[:, None, None] * (eye - nn)
 
 
 def _affine(l: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -420,7 +414,7 @@ class DiscreteCalculator(Calculator):
         if comps.size:
             pins = np.flatnonzero(core_p)[np.unique(comps, return_index=True)[1]]
             has_t[pins] = False
-        Kc = _contact_tensors(nrm[ci], kn_s[ci], ks_s[ci])
+        Kc = contact_stiffness_tensors(nrm[ci], kn_s[ci], ks_s[ci])
         Sa = _arm_matrices(ra[ci] / R0, rad[ac], rdim)
         Sb = _arm_matrices(rb[ci] / R0, rad[bc], rdim)
         upper, dof = _assemble(N, ac, bc, Kc, Sa, Sb, has_t, has_r, d, rdim)
@@ -491,7 +485,7 @@ class DiscreteCalculator(Calculator):
         valid = dof >= 0
         Xp[valid] = X[dof[valid]]
         Dc = daff - Sa @ Xp[ac] + Sb @ Xp[bc]  # (Mc, d, d*d)
-        sqK = _contact_tensors(nrm[ci], np.sqrt(kn_s[ci]), np.sqrt(ks_s[ci]))
+        sqK = contact_stiffness_tensors(nrm[ci], np.sqrt(kn_s[ci]), np.sqrt(ks_s[ci]))
         G = (sqK @ Dc).reshape(-1, d * d)
         R = np.linalg.qr(G, mode="r") if G.shape[0] else np.zeros((0, d * d))
         scale = k0 * R0**2 / packing.volume
@@ -641,7 +635,7 @@ class DiscreteCalculator(Calculator):
         Sb = _arm_matrices(rb / R0, rad[b], rdim)
         D = _affine(l) - Sa @ Xp[a] + Sb @ Xp[b]  # (M, d, d*d), lengths / R0
         delta = R0 * np.einsum("cjq,Lq->Lcj", D, E, optimize=True)
-        K = _contact_tensors(nrm, np.where(core_c, kn, 0.0), np.where(core_c, ks, 0.0))
+        K = contact_stiffness_tensors(nrm, np.where(core_c, kn, 0.0), np.where(core_c, ks, 0.0))
         f = np.einsum("cij,Lcj->Lci", K, delta, optimize=True)
         lp = packing.branch_vectors
         lf = lp[None, :, :, None] * f[:, :, None, :]  # (L, M, d, d)
@@ -696,7 +690,7 @@ class DiscreteCalculator(Calculator):
         """Zero-energy modes beyond the global translation: exact if small, else a bound."""
         if ndof_all > DENSE_FLOPPY_LIMIT or a.size == 0:
             return max(0, maxwell), False
-        Kc = _contact_tensors(nrm, kn_s, ks_s)
+        Kc = contact_stiffness_tensors(nrm, kn_s, ks_s)
         Sa = _arm_matrices(ra, radii[a], rdim)  # only r / R enters: any length unit
         Sb = _arm_matrices(rb, radii[b], rdim)
         upper, _ = _assemble(N, a, b, Kc, Sa, Sb, active, has_r, d, rdim)
