@@ -21,6 +21,7 @@ include: "workflow/rules/estimates.smk"
 include: "workflow/rules/aggregate.smk"
 include: "workflow/rules/figures.smk"
 include: "workflow/rules/vtk.smk"
+include: "workflow/rules/tradeoff.smk"
 
 
 rule all:

@@ -31,3 +31,16 @@ figures:
   colors: {discrete: black, uniform: "tab:red", local: "tab:green", sc: "tab:blue"}
   bins: 20
   polar_bins: 36
+
+# The speed-accuracy trade study, an opt-in target: `snakemake tradeoff --cores 2` writes
+# results/tradeoff/{tradeoff.nc, pareto.png, scaling.png, table.md}; not part of `all`.
+# Synthetic lattice networks (granmod.synthetic) of N particles per dimension; cluster<k>
+# is the cluster estimate of order k. See config/README.md and docs/choosing.md.
+tradeoff:
+  sizes: {2: [100, 1000, 10000, 100000], 3: [100, 1000]}
+  ks_kn: [0.001, 0.01, 0.1, 1.0]
+  methods: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3]
+  figure_ks_kn: 0.1
+  seed: 0
+  max_n: {cluster1@2: 10000, cluster2@2: 10000, cluster3@2: 10000, cluster3@3: 10000}
+  memory: true

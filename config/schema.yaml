@@ -12,6 +12,9 @@ $defs:
   method:
     type: string
     enum: [discrete, uniform, local, sc]
+  tradeoff_method:
+    type: string
+    enum: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, sc_cluster1]
   law:
     type: object
     additionalProperties: false
@@ -197,6 +200,63 @@ properties:
         items: {$ref: "#/$defs/method"}
         minItems: 1
         default: [discrete, sc, uniform]
+  tradeoff:
+    description: >
+      The speed-accuracy trade study (opt-in target `snakemake tradeoff`): every method over
+      synthetic packings of growing N and over Ks/Kn, timed, against discrete
+      (granmod.tradeoff.main's keywords). Defaults: the study of config/config.yaml.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      sizes:
+        description: dimension (2 or 3) -> numbers of particles N (lattice_network packings)
+        type: object
+        minProperties: 1
+        propertyNames: {enum: ["2", "3", 2, 3]}  # YAML reads `2:` as an integer
+        additionalProperties:
+          type: array
+          items: {type: integer, minimum: 2}
+          minItems: 1
+          uniqueItems: true
+        default: {"2": [100, 1000, 10000, 100000], "3": [100, 1000]}
+      ks_kn:
+        description: contact stiffness ratios Ks/Kn
+        type: array
+        items: {type: number, minimum: 0}
+        minItems: 1
+        uniqueItems: true
+        default: [0.001, 0.01, 0.1, 1.0]
+      methods:
+        description: method labels (granmod.tradeoff.METHOD_SPECS); discrete always runs
+        type: array
+        items: {$ref: "#/$defs/tradeoff_method"}
+        minItems: 1
+        uniqueItems: true
+        default: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3]
+      figure_ks_kn:
+        description: the Ks/Kn the Pareto and scaling figures show; one of ks_kn
+        type: number
+        minimum: 0
+        default: 0.1
+      seed:
+        description: seed of the packings
+        type: integer
+        minimum: 0
+        default: 0
+      max_n:
+        description: >
+          largest N per method label (`label`, or `label@dim` for one dimension); the method
+          is skipped above it (NaN in the dataset)
+        type: object
+        propertyNames:
+          pattern: "^(discrete|uniform|local|sc|cluster[0-3]|sc_cluster1)(@[23])?$"
+        additionalProperties: {type: integer, minimum: 1}
+        default: {cluster1@2: 10000, cluster2@2: 10000, cluster3@2: 10000, cluster3@3: 10000}
+      memory:
+        description: measure the peak traced memory (a second, untimed run of every method)
+        type: boolean
+        default: true
   resources:
     description: per-job resources (cluster scheduling); scaled with N in common.smk
     type: object

@@ -20,3 +20,13 @@ studies:
 
 figures:
   dpi: 60
+
+# A tiny trade study (`snakemake tradeoff --configfile config/test.yaml`): seconds.
+tradeoff:
+  sizes: {2: [100]}
+  ks_kn: [0.1, 1.0]
+  methods: [discrete, uniform, local, cluster1]
+  figure_ks_kn: 0.1
+  seed: 0
+  max_n: {}
+  memory: false

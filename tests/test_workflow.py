@@ -102,6 +102,26 @@ def test_dry_run_of_the_default_study(tmp_path):
     assert counts["figure_modulus_ratio"] == 2
     for rule in ("figure_cell_stress", "figure_cell_strain", "figure_relative_displacement"):
         assert counts[rule] == 2
+    assert "tradeoff" not in counts  # the trade study is opt-in
+    assert not (tmp_path / "results").exists()
+
+
+def _mem_mb(text):
+    return int(re.search(r"mem_mb=(\d+)", text).group(1))
+
+
+def test_dry_run_of_the_tradeoff_target(tmp_path):
+    """`snakemake tradeoff` schedules the one trade-study job, nothing of the default study;
+    its memory scales with the largest N (default sizes up to 1e4 > the test config's 100)."""
+    proc = snakemake(tmp_path, "-n", "tradeoff")
+    out = proc.stdout + proc.stderr
+    assert job_counts(out) == {"tradeoff": 1}
+    for name in ("tradeoff.nc", "pareto.png", "scaling.png", "table.md"):
+        assert f"results/tradeoff/{name}" in out
+    tiny = snakemake(tmp_path, "-n", "tradeoff", "--configfile", str(TEST_CONFIG))
+    tiny_out = tiny.stdout + tiny.stderr
+    assert job_counts(tiny_out) == {"tradeoff": 1}
+    assert _mem_mb(out) > _mem_mb(tiny_out) > 0
     assert not (tmp_path / "results").exists()
 
 
@@ -158,8 +178,24 @@ def _bad(cfg_edit):
         ),
         (lambda c: c["studies"]["ci"]["grid"].update(ks_kn=[]), "studies.ci.grid.ks_kn"),
         (lambda c: c["studies"]["ci"].update(field_ks_kn=0.3), "studies.ci.field_ks_kn"),
+        (lambda c: c["tradeoff"].update(colour="red"), "tradeoff.colour"),
+        (lambda c: c["tradeoff"].update(methods=["cluster9"]), "tradeoff.methods.0"),
+        (lambda c: c["tradeoff"]["sizes"].update({4: [100]}), "tradeoff.sizes"),
+        (lambda c: c["tradeoff"].update(ks_kn=[]), "tradeoff.ks_kn"),
+        (lambda c: c["tradeoff"].update(figure_ks_kn=0.5), "tradeoff.figure_ks_kn"),
     ],
-    ids=["unknown-key", "wrong-type", "negative-stiffness", "empty-grid", "field-ratio-off-grid"],
+    ids=[
+        "unknown-key",
+        "wrong-type",
+        "negative-stiffness",
+        "empty-grid",
+        "field-ratio-off-grid",
+        "tradeoff-unknown-key",
+        "tradeoff-unknown-method",
+        "tradeoff-bad-dimension",
+        "tradeoff-empty-ratios",
+        "tradeoff-figure-ratio-off-grid",
+    ],
 )
 def test_config_errors_fail_before_any_job_naming_the_key(tmp_path, edit, key):
     cfg = write_config(tmp_path / "bad.yaml", _bad(edit))
@@ -303,3 +339,56 @@ def test_same_config_gives_the_same_data():
 
     a, b = run(), run()
     xr.testing.assert_identical(gs.deterministic_part(a), gs.deterministic_part(b))
+
+
+# ------------------------------------------------------------ the trade study, for real
+@pytest.fixture(scope="module")
+def tradeoff_run(tmp_path_factory):
+    if _missing():
+        pytest.skip(f"granmod modules not merged yet: {_missing()}")
+    work = tmp_path_factory.mktemp("tradeoff")
+    cfg = write_config(work / "ci.yaml", yaml.safe_load(TEST_CONFIG.read_text()))
+    proc = snakemake(work, "tradeoff", "--cores", "1", "--configfile", str(cfg))
+    return work, cfg, proc
+
+
+@needs_methods
+def test_tiny_tradeoff_target_runs(tradeoff_run):
+    work, cfg, proc = tradeoff_run
+    res = work / "results" / "tradeoff"
+    assert "steps (100%) done" in proc.stderr
+    for name in ("pareto.png", "scaling.png", "table.md"):
+        assert (res / name).stat().st_size > 0, name
+    t = yaml.safe_load(Path(cfg).read_text())["tradeoff"]
+    with xr.open_dataset(res / "tradeoff.nc") as ds:
+        assert list(ds["method_label"].values) == t["methods"]
+        assert list(ds["ks_kn"].values) == t["ks_kn"]
+        assert list(ds["dim"].values) == [2]
+        np.testing.assert_array_equal(ds["stiffness_error"].sel(method_label="discrete"), 0.0)
+        # uniform strain is an upper bound: its error is positive, and cluster k=1 improves
+        # on the local estimate (both orderings are tested in test_tradeoff.py too)
+        err = ds["stiffness_error"]
+        assert np.all(err.sel(method_label="uniform") > 0)
+        assert np.all(err.sel(method_label="cluster1") < err.sel(method_label="local"))
+    rows = [r for r in (res / "table.md").read_text().splitlines() if r.startswith("| 2 |")]
+    assert len(rows) == len(t["methods"]) * len(t["ks_kn"])
+    # one progress line per method run in the job's log
+    log = (res / "logs" / "tradeoff.log").read_text()
+    assert log.count("2D N=") == len(t["methods"]) * len(t["ks_kn"])
+
+
+@needs_methods
+def test_tradeoff_reruns_only_when_its_own_section_changes(tradeoff_run, tmp_path):
+    work, cfg, _ = tradeoff_run
+    changed = yaml.safe_load(Path(cfg).read_text())
+    changed["figures"]["dpi"] = 90
+    changed["studies"]["ci"]["grid"]["ks_kn"] = [0.1, 0.5, 1.0]
+    proc = snakemake(
+        work, "-n", "tradeoff", "--configfile", str(write_config(tmp_path / "a.yaml", changed))
+    )
+    assert "Nothing to be done" in proc.stdout + proc.stderr
+    changed["tradeoff"]["seed"] = 1
+    proc = snakemake(
+        work, "-n", "tradeoff", "--configfile", str(write_config(tmp_path / "b.yaml", changed))
+    )
+    assert job_counts(proc.stdout + proc.stderr) == {"tradeoff": 1}

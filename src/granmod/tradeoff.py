@@ -374,6 +374,7 @@ def pareto_figure(
     for ax, d in zip(axes[0], dims, strict=True):
         sub = ds.sel(dim=d, ks_kn=ks_kn)
         nn = sub["n_particles"].values
+        discrete: tuple[np.ndarray, np.ndarray] | None = None
         for m in sub["method_label"].values:
             t = sub["time"].sel(method_label=m).values
             e = np.abs(sub[error].sel(method_label=m).values)
@@ -381,13 +382,10 @@ def pareto_figure(
             if not ok.any():
                 continue
             if m == "discrete":
-                for k, (tt, n) in enumerate(zip(t[ok], nn[ok], strict=True)):
+                for k, tt in enumerate(t[ok]):
                     lab = "discrete (exact): time at N" if k == 0 else None
                     ax.axvline(tt, color="k", lw=0.8, ls=":", label=lab)
-                    ax.annotate(
-                        _fmt_n(n), (tt, 0.99), xycoords=("data", "axes fraction"),
-                        rotation=90, va="top", ha="right", fontsize=7,
-                    )  # fmt: skip
+                discrete = (t[ok], nn[ok])
                 continue
             ok &= np.isfinite(e) & (e > 0)
             ax.plot(t[ok], e[ok], label=_label(str(m)), lw=1.2, ms=6, **_style(str(m)))
@@ -396,6 +394,8 @@ def pareto_figure(
                     _fmt_n(n), (tt, ee), textcoords="offset points", xytext=(4, 3), fontsize=7
                 )
         _log_axes(ax, fine_y=True)
+        if discrete is not None:
+            _label_vlines(ax, *discrete)
         ax.set_xlabel("wall time of the method (s)")
         ax.set_ylabel(_LONG[error][0].replace("relative", "rel.") + " (-)")
         ax.set_title(f"{d}D, Ks/Kn = {ks_kn:g}: error against time (labels: N)")
@@ -410,17 +410,39 @@ def pareto_figure(
 
 
 def _log_axes(ax: Any, fine_y: bool = False) -> None:
-    """Log-log axes labelled at the decades (``fine_y``: y also at 2 and 5, plain numbers)."""
+    """Log-log axes labelled at the decades (``fine_y``: y also at 2 and 5, plain numbers).
+
+    An axis whose data span less than 1.5 decades (where the decades alone would leave one
+    tick or none) is also labelled at 2 and 5. Call after plotting (it reads the limits).
+    """
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     ax.set_xscale("log")
     ax.set_yscale("log")
-    for axis in (ax.xaxis, ax.yaxis):
-        axis.set_major_locator(LogLocator(base=10))
+    limits = (ax.get_xlim(), ax.get_ylim())
+    for axis, (lo, hi), fine in zip((ax.xaxis, ax.yaxis), limits, (False, fine_y), strict=True):
         axis.set_minor_formatter(NullFormatter())
-    if fine_y:
-        ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
-        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        if fine or (lo > 0 and math.log10(hi / lo) < 1.5):
+            axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+            axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        else:
+            axis.set_major_locator(LogLocator(base=10))
+
+
+def _label_vlines(ax: Any, times: np.ndarray, ns: np.ndarray) -> None:
+    """N labels of the discrete method's vertical lines, at the bottom of the axes, stacked
+    upwards where two lines are closer than the label width (so that they never overlap)."""
+    lo, hi = (math.log10(v) for v in ax.get_xlim())
+    order = np.argsort(times)
+    last_x, level = -1.0, 0
+    for i in order:
+        x = (math.log10(times[i]) - lo) / (hi - lo)  # axes fraction
+        level = level + 1 if x - last_x < 0.025 else 0
+        last_x = x
+        ax.annotate(
+            _fmt_n(ns[i]), (times[i], 0.01 + 0.1 * level), xycoords=("data", "axes fraction"),
+            rotation=90, va="bottom", ha="right", fontsize=7,
+        )  # fmt: skip
 
 
 def _fmt_n(n: float) -> str:
@@ -435,14 +457,18 @@ def _fmt_n(n: float) -> str:
 def scaling_figure(
     ds: xr.Dataset, path: str | Path, *, ks_kn: float = 0.1, n_min: int = 10_000
 ) -> Path:
-    """Time against N per method (log-log), fitted exponents ``a`` (N >= n_min) in the legend."""
+    """Time against N per method (log-log), fitted exponents ``a`` (N >= n_min) in the legend.
+
+    A panel with fewer than two sizes N >= n_min shows no exponent and says so in its title
+    (below about 10^4 particles fixed costs dominate: an exponent fitted there misleads).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     dims = list(ds["dim"].values)
-    fig, axes = plt.subplots(1, len(dims), figsize=(6.4 * len(dims), 5.0), squeeze=False)
+    fig, axes = plt.subplots(1, len(dims), figsize=(6.4 * len(dims), 6.4), squeeze=False)
     for ax, d in zip(axes[0], dims, strict=True):
         sub = ds.sel(dim=d, ks_kn=ks_kn)
         ex = fit_exponents(ds, int(d), ks_kn, n_min)
@@ -458,9 +484,15 @@ def scaling_figure(
         _log_axes(ax)
         ax.set_xlabel("number of particles N")
         ax.set_ylabel("wall time (s)")
-        ax.set_title(f"{d}D, Ks/Kn = {ks_kn:g}: time against N (fit N >= {n_min})")
+        fit = (
+            f"exponents fitted for N >= {_fmt_n(n_min)}"
+            if any(math.isfinite(a) for a in ex.values())
+            else f"no exponents: < 2 sizes N >= {_fmt_n(n_min)}"
+        )
+        ax.set_title(f"{d}D, Ks/Kn = {ks_kn:g}: time against N\n({fit})", fontsize=11)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8, loc="upper left")
+        # below the axes, never over the curves
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=120)
@@ -550,9 +582,11 @@ def main(
     seed: int = 0,
     max_n: Mapping[str, int] | None = None,
     memory: bool = True,
+    progress: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
     """Run the study and write ``output.dataset`` (.nc), ``output.pareto`` and
-    ``output.scaling`` (.png) and ``output.table`` (.md) (attributes or mapping keys)."""
+    ``output.scaling`` (.png) and ``output.table`` (.md) (attributes or mapping keys);
+    ``progress`` as in :func:`run_study`."""
 
     def get(key: str) -> str:
         return output[key] if isinstance(output, Mapping) else getattr(output, key)
@@ -564,6 +598,7 @@ def main(
         seed=seed,
         max_n=max_n,
         memory=memory,
+        progress=progress,
     )
     write_dataset(ds, get("dataset"))
     pareto_figure(ds, get("pareto"), ks_kn=figure_ks_kn)

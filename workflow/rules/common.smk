@@ -24,6 +24,12 @@ def _validate(cfg):
             gs.check_study(name, st)
     except ParameterError as exc:
         raise WorkflowError(f"config error: {exc}") from None
+    t = cfg.get("tradeoff", {})
+    if t and float(t["figure_ks_kn"]) not in [float(r) for r in t["ks_kn"]]:
+        raise WorkflowError(
+            f"config error at tradeoff.figure_ks_kn: {t['figure_ks_kn']} is not one of "
+            f"tradeoff.ks_kn {t['ks_kn']}"
+        )
     unknown = set(cfg.get("run", [])) - set(cfg["studies"])
     if unknown:
         raise WorkflowError(
@@ -32,6 +38,14 @@ def _validate(cfg):
         )
 
 
+def _normalise(cfg):
+    """YAML reads ``tradeoff.sizes: {2: [...]}`` with integer keys; JSON schema needs strings."""
+    sizes = (cfg.get("tradeoff") or {}).get("sizes")
+    if isinstance(sizes, dict):
+        cfg["tradeoff"]["sizes"] = {str(k): v for k, v in sizes.items()}
+
+
+_normalise(config)
 _validate(config)
 
 RESULTS = config["results"]
@@ -52,6 +66,12 @@ PATHS = {
     "fig_cell_strain": RESULTS + "/{study}/figures/cell_strain_{scene}.png",
     "fig_displacement": RESULTS + "/{study}/figures/relative_displacement_{scene}.png",
     "vtk": RESULTS + "/{study}/vtk/{scene}",
+    # the trade study (workflow/rules/tradeoff.smk): one job, no wildcards
+    "tradeoff_dataset": RESULTS + "/tradeoff/tradeoff.nc",
+    "tradeoff_pareto": RESULTS + "/tradeoff/pareto.png",
+    "tradeoff_scaling": RESULTS + "/tradeoff/scaling.png",
+    "tradeoff_table": RESULTS + "/tradeoff/table.md",
+    "tradeoff_log": RESULTS + "/tradeoff/logs/tradeoff.log",
 }
 FIGURE_KINDS = ("fig_modulus_ratio", "fig_cell_stress", "fig_cell_strain", "fig_displacement")
 
@@ -194,6 +214,36 @@ def runtime_min(wildcards, attempt=1, factor=1.0):
 def solver_threads(wildcards):
     r = _res()
     return max(1, min(r["max_threads"], int(r["threads_per_particle"] * estimated_n(wildcards))))
+
+
+# ---------------------------------------------------------------- the trade study
+def tradeoff_params():
+    """The trade study's slice: the `tradeoff:` section only (granmod.tradeoff.main's keywords)."""
+    return dict(config["tradeoff"])
+
+
+def tradeoff_largest_n():
+    """Largest N of the trade study, a 3D particle counted as 8 2D ones (denser factor)."""
+    sizes = config["tradeoff"]["sizes"]
+    return max((8 if str(d) == "3" else 1) * int(n) for d, ns in sizes.items() for n in ns)
+
+
+def tradeoff_threads():
+    """All the cores the study may use (it is timed): max_threads, at most --cores locally."""
+    return _res()["max_threads"]
+
+
+def tradeoff_mem_mb(wildcards, attempt=1):
+    """One packing and one method run in memory at a time, as a discrete solve of N_max
+    (measured: 0.86 GB peak RSS of the default section, N_max = 1e5 in 2D; asks 5 GB)."""
+    r = _res()
+    return int((r["mem_mb_base"] + 2 * r["mem_mb_per_particle"] * tradeoff_largest_n()) * attempt)
+
+
+def tradeoff_runtime_min(wildcards, attempt=1):
+    """As a discrete solve of N_max (measured: 4.8 min for the default section; asks 50 min)."""
+    r = _res()
+    return int((r["runtime_base"] + 2 * r["runtime_per_particle"] * tradeoff_largest_n()) * attempt)
 
 
 # ---------------------------------------------------------------- targets
