@@ -292,3 +292,49 @@ def test_parse_radii(spec, expected):
 def test_parse_radii_names_the_bad_token(spec, match):
     with pytest.raises(GenerationError, match=match):
         parse_radii(spec)
+
+
+# ------------------------------------------------------------- compiled kernels
+def _packing_arrays(p):
+    return [p.positions, p.radii, p.contacts, p.shifts]
+
+
+def test_numba_and_numpy_kernels_give_the_same_packing_bit_for_bit(monkeypatch):
+    # the numpy kernel repeats the compiled arithmetic operation for operation (sequential
+    # sums, per-particle sums in pair order), and the pair search (cell list or KD-tree)
+    # must not matter: a pair beyond contact adds exactly zero
+    from granmod import _fire
+
+    if not _fire.HAVE_NUMBA:
+        pytest.skip("numba not installed: only the numpy kernel exists")
+    for kw in (
+        {},
+        {
+            "sizes": SizeDistribution.uniform(0.4, 0.6, 300),
+            "dim": 3,
+            "void_ratio": 0.5,
+            "coordination": 6.5,
+        },
+    ):
+        p = small(**kw)
+        with monkeypatch.context() as m:
+            m.setattr(_fire, "forces", _fire._forces_np)
+            m.setattr(_fire, "fire_run", _fire._run_np)
+            m.setattr(_fire, "USE_CELL_LIST", False)
+            q = small(**kw)
+        for u, w in zip(_packing_arrays(p), _packing_arrays(q), strict=True):
+            np.testing.assert_array_equal(u, w)
+        assert p.attrs == q.attrs
+
+
+def test_spatial_order_is_a_permutation_keeping_neighbours_close():
+    from granmod.generate import _spatial_order
+
+    rng = np.random.default_rng(0)
+    box = np.array([40.0, 40.0])
+    x = rng.random((4000, 2)) * box
+    perm = _spatial_order(x, box)
+    assert np.array_equal(np.sort(perm), np.arange(4000))
+    # consecutive particles in Morton order are much closer than random pairs (~20)
+    step = np.linalg.norm(np.diff(x[perm], axis=0), axis=1)
+    assert np.median(step) < 2.0

@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import sparse as sp
 
+from . import _fire
 from .contacts import candidate_pairs
 from .errors import GenerationError, GranmodWarning
 from .packing import DEFAULT_GAP_TOLERANCE, Packing
@@ -255,8 +255,8 @@ def parse_radii(spec: str) -> SizeDistribution:
 class _System:
     """Soft harmonic particles in an orthogonal periodic box (internal units).
 
-    Positions are kept unwrapped; the Verlet list stores pairs ``(i, j)`` with the image
-    offset ``s L`` of ``j`` valid for the positions at the last build, and is rebuilt once a
+    Positions are kept unwrapped; the Verlet list stores pairs ``(a, b)`` with the image
+    offset ``s L`` of ``b`` valid for the positions at the last build, and is rebuilt once a
     particle has moved more than half the skin since.
     """
 
@@ -267,13 +267,14 @@ class _System:
         box: NDArray[np.float64],
         skin: float,
     ) -> None:
-        self.x = x
+        self.x = np.ascontiguousarray(x, dtype=np.float64)
         self.r0 = radii
         self.r = radii.copy()
         self.box = box
         self.H = np.diag(box)
         self.skin = skin
         self.n_builds = 0
+        self.work = np.zeros((2, *self.x.shape))  # scatter buffers of the force kernel
         self._build()
 
     def set_scale(self, g: float) -> None:
@@ -283,47 +284,55 @@ class _System:
 
     def _build(self) -> None:
         x, r, box = self.x, self.r, self.box
-        wrap = np.floor(x / box)
-        y = x - wrap * box
-        cutoff = 2.0 * float(r.max()) + self.skin
-        a, b, s = candidate_pairs(y, self.H, cutoff)
-        off = (s + wrap[a] - wrap[b]) * box  # image offset of b for the unwrapped x
-        dist = np.linalg.norm(x[b] + off - x[a], axis=1)
-        keep = dist < r[a] + r[b] + self.skin
-        a, b, off = a[keep], b[keep], off[keep]
-        p, n = a.shape[0], x.shape[0]
-        # incidence D (P x N): (D x)_p = x_b - x_a; forces on particles are D^T f
-        rows = np.repeat(np.arange(p), 2)
-        cols = np.stack([b, a], axis=1).ravel()
-        vals = np.tile([1.0, -1.0], p)
-        self.Dm = sp.csr_matrix((vals, (rows, cols)), shape=(p, n))
-        self.DmT = self.Dm.T.tocsr()
-        self.off = off
-        self.rsum = r[a] + r[b]
-        self.x_build = x.copy()
+        got = _fire.cell_pairs(x, box, r, self.skin) if _fire.USE_CELL_LIST else None
+        if got is None:  # periodic KD-tree (small boxes, or no numba)
+            wrap = np.floor(x / box)
+            y = x - wrap * box
+            cutoff = 2.0 * float(r.max()) + self.skin
+            a, b, s = candidate_pairs(y, self.H, cutoff)
+            sh = s + (wrap[a] - wrap[b]).astype(np.int64)  # image shift of b for unwrapped x
+            dist = np.linalg.norm(x[b] + sh * box - x[a], axis=1)
+            keep = dist < r[a] + r[b] + self.skin
+            a, b, sh = a[keep], b[keep], sh[keep]
+            order = np.lexsort((*sh.T[::-1], b, a))
+            a, b, sh = a[order], b[order], sh[order]
+        else:
+            a, b, sh = got
+        # Pairs are sorted by (a, b, shift), whichever search found them: the forces, summed
+        # in this order, depend neither on the search nor on the skin (a pair beyond contact
+        # adds exactly zero), and neighbouring pairs touch neighbouring memory.
+        self.a = np.ascontiguousarray(a, dtype=np.int64)
+        self.b = np.ascontiguousarray(b, dtype=np.int64)
+        self.off = np.ascontiguousarray(sh * box, dtype=np.float64)
+        self.rsum = r[self.a] + r[self.b]
+        self.x_build = self.x.copy()
         self.n_builds += 1
 
-    def forces(self) -> tuple[NDArray[np.float64], float]:
-        """Forces (N, d) and energy at the current positions."""
-        x = self.x
-        if float(np.max(np.abs(x - self.x_build))) > 0.5 * self.skin / math.sqrt(x.shape[1]):
-            self._build()
-        dx = self.Dm @ x
-        dx += self.off
-        dist = np.sqrt(np.einsum("pk,pk->p", dx, dx))
-        ov = self.rsum - dist
-        np.maximum(ov, 0.0, out=ov)
-        n_touch = int(np.count_nonzero(ov))
-        self.mean_overlap = float(ov.sum()) / n_touch if n_touch else 0.0
-        dx *= (ov / dist)[:, None]  # force on b, along +l
-        # (no BLAS dot: multithreaded ddot costs milliseconds on a loaded machine)
-        return self.DmT @ dx, 0.5 * float(np.einsum("p,p->", ov, ov))
+    def forces(self, F: NDArray[np.float64]) -> tuple[float, float]:
+        """Forces into ``F`` (N, d); returns the energy and the mean overlap."""
+        return _fire.forces(self.x, self.a, self.b, self.off, self.rsum, F, self.work)
+
+
+def _spatial_order(x: NDArray[np.float64], box: NDArray[np.float64]) -> NDArray[np.int64]:
+    """A permutation putting particles in Morton (Z-curve) order of cells about 1 wide.
+
+    Neighbours then sit close in memory, which keeps the force kernel in cache at large N.
+    """
+    n, dim = x.shape
+    bits = 10 if dim == 2 else 7
+    m = np.minimum(np.maximum(np.floor(box).astype(np.int64), 1), 1 << bits)
+    c = np.clip((x / box * m).astype(np.int64), 0, m - 1)
+    code = np.zeros(n, dtype=np.int64)
+    for bit in range(bits):
+        for k in range(dim):
+            code |= ((c[:, k] >> bit) & 1) << (bit * dim + k)
+    return np.argsort(code, kind="stable")
 
 
 _FIRE = {"dt_max": 0.2, "a0": 0.1, "f_a": 0.99}
 
 
-def _fire(
+def _fire_minimise(
     sys: _System,
     ftol: float,
     etol: float,
@@ -333,53 +342,49 @@ def _fire(
     """FIRE 2.0 minimisation of ``sys`` in place; returns (energy per particle, iterations).
 
     Stops when the largest force is below ``ftol``, the rms force per particle below
-    ``_RTOL`` times the mean contact force (the mean overlap), or the energy per particle
+    ``_rtol(N)`` times the mean contact force (the mean overlap), or the energy per particle
     below ``etol`` (an unjammed state), or after ``max_iter`` steps.
     """
-    dt_max, dt_min, dt = _FIRE["dt_max"], 2e-3, 0.05
-    n_delay, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, _FIRE["a0"], _FIRE["f_a"]
-    max_move = 0.1
     n = sys.x.shape[0]
     v = np.zeros_like(sys.x)
-    F, E = sys.forces()
-    alpha, n_pos = a0, 0
+    F = np.zeros_like(sys.x)
+    E, mov = sys.forces(F)
+    fs = np.array([0.05, _FIRE["a0"], E, mov])  # dt, alpha, energy, mean overlap
+    ist = np.zeros(2, dtype=np.int64)  # steps with P > 0, iterations
+    prm = np.array(
+        [_FIRE["dt_max"], _FIRE["a0"], _FIRE["f_a"], ftol, etol, _rtol(n), float(max_iter)]
+    )
     f0 = max(float(np.abs(F).max()), ftol)
-    it = 0
-    for it in range(1, max_iter + 1):
-        P = float(np.einsum("ik,ik->", F, v))
-        if P > 0:
-            n_pos += 1
-            if n_pos > n_delay:
-                dt = min(dt * f_inc, dt_max)
-                alpha *= f_a
+    lim2 = (0.5 * sys.skin) ** 2
+    it_stop = 100
+    while True:
+        code = _fire.fire_run(
+            sys.x,
+            v,
+            F,
+            sys.work,
+            fs,
+            ist,
+            sys.a,
+            sys.b,
+            sys.off,
+            sys.rsum,
+            sys.x_build,
+            lim2,
+            prm,
+            it_stop,
+        )
+        if code == _fire.REBUILD:
+            sys._build()
+            fs[2], fs[3] = sys.forces(F)
+        elif code == _fire.REPORT:
+            if report is not None:
+                fmax = float(np.abs(F).max())
+                report(min(1.0, math.log(f0 / max(fmax, ftol)) / math.log(f0 / ftol)))
+            it_stop += 100
         else:
-            n_pos = 0
-            dt = max(dt * f_dec, dt_min)
-            alpha = a0
-            sys.x -= 0.5 * dt * v
-            v[:] = 0.0
-        v += dt * F
-        vn = math.sqrt(float(np.einsum("ik,ik->", v, v)))
-        fn = math.sqrt(float(np.einsum("ik,ik->", F, F)))
-        if fn > 0:
-            v *= 1.0 - alpha
-            v += (alpha * vn / fn) * F
-        step = dt * v
-        big = float(np.abs(step).max())
-        if big > max_move:
-            step *= max_move / big
-        sys.x += step
-        F, E = sys.forces()
-        fmax = float(np.abs(F).max())
-        if fmax < ftol or E / n < etol:
             break
-        if it % 10 == 0:
-            frms = math.sqrt(float(np.einsum("ik,ik->", F, F)) / n)
-            if frms < _RTOL * sys.mean_overlap:
-                break
-        if report is not None and it % 100 == 0:
-            report(min(1.0, math.log(f0 / max(fmax, ftol)) / math.log(f0 / ftol)))
-    return E / n, it
+    return float(fs[2]) / n, int(ist[1])
 
 
 #: Energy per particle (internal units: mean diameter 1, unit stiffness) above which a
@@ -388,6 +393,19 @@ _JAMMED_ENERGY = 1e-10
 _FTOL = 1e-7
 #: Relative residual: rms force per particle over the mean contact force.
 _RTOL = 1e-3
+#: ... relaxed to this above ``_RTOL_N`` particles: near jamming the last decade of the
+#: residual costs ~3/4 of the FIRE steps (at 10^4 particles: 4.4-17.9 x 10^3 steps at 1e-3,
+#: 2.4-4.8 x 10^3 at 1e-2) and changes neither the rattler fraction nor the touching
+#: coordination by more than their sample-to-sample scatter (docs/benchmarks.md).
+_RTOL_LARGE = 1e-2
+_RTOL_N = 4000
+
+
+def _rtol(n: int) -> float:
+    """Relative force residual at which a minimisation of ``n`` particles stops."""
+    return _RTOL if n <= _RTOL_N else _RTOL_LARGE
+
+
 _ETOL = 1e-16
 _MAX_ITER = 20000
 _SKIN = 0.3
@@ -432,7 +450,7 @@ def _jam(sys: _System, phi: float, dim: int, progress: _Progress) -> tuple[float
 
     def relax(g: float, lo: float, hi: float) -> bool:
         sys.set_scale(g)
-        e, it = _fire(sys, _FTOL, _ETOL, _MAX_ITER, progress.stage(lo, hi))
+        e, it = _fire_minimise(sys, _FTOL, _ETOL, _MAX_ITER, progress.stage(lo, hi))
         info["fire_iterations"] += it
         info["minimisations"] += 1
         if it >= _MAX_ITER:
@@ -583,11 +601,14 @@ def generate_packing(
     D = 2.0 * float(radii.mean())  # internal length unit
     box = np.full(dim, L / D)
     x0 = rng.random((n, dim)) * box
-    sys = _System(x0, radii / D, box, _SKIN)
+    perm = _spatial_order(x0, box)  # internal order: neighbours close in memory
+    sys = _System(x0[perm], radii[perm] / D, box, _SKIN)
     _, info = _jam(sys, phi, dim, prog)
+    x_final = np.empty_like(sys.x)
+    x_final[perm] = sys.x
 
     # true radii, positions wrapped into [0, L)
-    frac = sys.x / box
+    frac = x_final / box
     frac -= np.floor(frac)
     pos = frac * L
     pos[(pos >= L) | (pos < 0)] = 0.0

@@ -1,0 +1,375 @@
+"""FIRE minimisation of soft harmonic particles on a Verlet list: compiled and numpy kernels.
+
+Two implementations of the same arithmetic, operation for operation, so that a packing is the
+same bit for bit with and without numba:
+
+* every sum is a left-to-right sum in C order (numpy: ``np.cumsum(...)[-1]``, which
+  accumulates sequentially; numba: a plain loop);
+* the force on a particle is ``sum_{pairs with b = i} f - sum_{pairs with a = i} f``, each
+  sum accumulated in pair order (numpy: ``np.bincount`` with weights; numba: two loops);
+* no fused multiply-add (numba compiles without ``fastmath``) and no BLAS.
+
+The numba kernel runs whole stretches of FIRE steps without returning to Python: it stops to
+have the Verlet list rebuilt, to report progress, or when converged. ``GRANMOD_NO_NUMBA=1``
+forces the numpy kernel.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+from numpy.typing import NDArray
+
+try:  # pragma: no cover - exercised by whichever is installed
+    if os.environ.get("GRANMOD_NO_NUMBA", "") not in ("", "0"):
+        raise ImportError("numba disabled by GRANMOD_NO_NUMBA")
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    numba = None
+    HAVE_NUMBA = False
+
+#: Return codes of :func:`fire_run`.
+DONE, LIMIT, REBUILD, REPORT = 0, 1, 2, 3
+#: Verlet lists by a compiled cell list (else the periodic KD-tree of contacts.py).
+USE_CELL_LIST = True
+#: FIRE 2.0 parameters (Guenole et al. 2020).
+DT_MIN, N_DELAY, F_INC, F_DEC, MAX_MOVE = 2e-3, 5, 1.1, 0.5, 0.1
+
+
+# ------------------------------------------------------------------------ numpy kernel
+def _seqsum(a: NDArray[np.float64]) -> float:
+    """Left-to-right sum in C order (``np.add.accumulate`` does not use pairwise sums)."""
+    r = a.ravel()
+    return float(np.cumsum(r)[-1]) if r.size else 0.0
+
+
+def _forces_np(
+    x: NDArray[np.float64],
+    a: NDArray[np.int64],
+    b: NDArray[np.int64],
+    off: NDArray[np.float64],
+    rsum: NDArray[np.float64],
+    F: NDArray[np.float64],
+    W: NDArray[np.float64],
+) -> tuple[float, float]:
+    n, d = x.shape
+    dx = (x[b] - x[a]) + off
+    s = dx[:, 0] * dx[:, 0]
+    for k in range(1, d):
+        s = s + dx[:, k] * dx[:, k]
+    dist = np.sqrt(s)
+    ov = rsum - dist
+    ov = np.where(ov > 0.0, ov, 0.0)
+    n_touch = int(np.count_nonzero(ov))
+    mov = _seqsum(ov) / n_touch if n_touch else 0.0
+    e = 0.5 * _seqsum(ov * ov)
+    w = ov / dist
+    for k in range(d):
+        f = dx[:, k] * w
+        F[:, k] = np.bincount(b, f, n) - np.bincount(a, f, n)
+    return e, mov
+
+
+def _moved_np(x: NDArray[np.float64], xb: NDArray[np.float64], lim2: float) -> bool:
+    u = x - xb
+    s = u[:, 0] * u[:, 0]
+    for k in range(1, x.shape[1]):
+        s = s + u[:, k] * u[:, k]
+    return bool(s.max() > lim2)
+
+
+def _run_np(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):
+    n = x.shape[0]
+    dt, alpha, E, mov = fs[0], fs[1], fs[2], fs[3]
+    n_pos, it = int(ist[0]), int(ist[1])
+    dt_max, a0, f_a, ftol, etol, rtol, max_iter = prm
+    code = DONE
+    while True:
+        if it > 0:
+            if float(np.abs(F).max()) < ftol or E / n < etol:
+                code = DONE
+                break
+            if it % 10 == 0 and math.sqrt(_seqsum(F * F) / n) < rtol * mov:
+                code = DONE
+                break
+        if it >= max_iter:
+            code = LIMIT
+            break
+        if it >= it_stop:
+            code = REPORT
+            break
+        it += 1
+        P = _seqsum(F * v)
+        if P > 0.0:
+            n_pos += 1
+            if n_pos > N_DELAY:
+                dt = min(dt * F_INC, dt_max)
+                alpha = alpha * f_a
+        else:
+            n_pos = 0
+            dt = max(dt * F_DEC, DT_MIN)
+            alpha = a0
+            x -= (0.5 * dt) * v
+            v[:] = 0.0
+        v += dt * F
+        vn = math.sqrt(_seqsum(v * v))
+        fn = math.sqrt(_seqsum(F * F))
+        if fn > 0.0:
+            v *= 1.0 - alpha
+            v += (alpha * vn / fn) * F
+        step = dt * v
+        big = float(np.abs(step).max())
+        if big > MAX_MOVE:
+            step *= MAX_MOVE / big
+        x += step
+        if _moved_np(x, xb, lim2):
+            code = REBUILD
+            break
+        E, mov = _forces_np(x, a, b, off, rsum, F, W)
+    fs[0], fs[1], fs[2], fs[3] = dt, alpha, E, mov
+    ist[0], ist[1] = n_pos, it
+    return code
+
+
+# ------------------------------------------------------------------------ numba kernel
+def _forces_nb(x, a, b, off, rsum, F, W):
+    n, d = x.shape
+    p = a.shape[0]
+    fb, fa = W[0], W[1]
+    fb[:] = 0.0
+    fa[:] = 0.0
+    dx = np.empty(d)
+    e = 0.0
+    so = 0.0
+    n_touch = 0
+    for q in range(p):
+        i, j = a[q], b[q]
+        s = 0.0
+        for k in range(d):
+            dx[k] = (x[j, k] - x[i, k]) + off[q, k]
+            if k == 0:
+                s = dx[0] * dx[0]
+            else:
+                s = s + dx[k] * dx[k]
+        dist = math.sqrt(s)
+        ov = rsum[q] - dist
+        if not ov > 0.0:
+            ov = 0.0
+        else:
+            n_touch += 1
+        so += ov
+        e += ov * ov
+        w = ov / dist
+        for k in range(d):
+            f = dx[k] * w
+            fb[j, k] += f
+            fa[i, k] += f
+    for i in range(n):
+        for k in range(d):
+            F[i, k] = fb[i, k] - fa[i, k]
+    mov = so / n_touch if n_touch else 0.0
+    return 0.5 * e, mov
+
+
+def _run_nb(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):
+    n, d = x.shape
+    dt, alpha, E, mov = fs[0], fs[1], fs[2], fs[3]
+    n_pos, it = ist[0], ist[1]
+    dt_max, a0, f_a, ftol, etol, rtol = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    max_iter = int(prm[6])
+    step = np.empty((n, d))
+    code = DONE
+    while True:
+        if it > 0:
+            fmax = 0.0
+            for i in range(n):
+                for k in range(d):
+                    fmax = max(fmax, abs(F[i, k]))
+            if fmax < ftol or E / n < etol:
+                code = DONE
+                break
+            if it % 10 == 0:
+                s = 0.0
+                for i in range(n):
+                    for k in range(d):
+                        s += F[i, k] * F[i, k]
+                if math.sqrt(s / n) < rtol * mov:
+                    code = DONE
+                    break
+        if it >= max_iter:
+            code = LIMIT
+            break
+        if it >= it_stop:
+            code = REPORT
+            break
+        it += 1
+        P = 0.0
+        for i in range(n):
+            for k in range(d):
+                P += F[i, k] * v[i, k]
+        if P > 0.0:
+            n_pos += 1
+            if n_pos > N_DELAY:
+                dt = min(dt * F_INC, dt_max)
+                alpha = alpha * f_a
+        else:
+            n_pos = 0
+            dt = max(dt * F_DEC, DT_MIN)
+            alpha = a0
+            h = 0.5 * dt
+            for i in range(n):
+                for k in range(d):
+                    x[i, k] -= h * v[i, k]
+                    v[i, k] = 0.0
+        sv = 0.0
+        sf = 0.0
+        for i in range(n):
+            for k in range(d):
+                v[i, k] += dt * F[i, k]
+        for i in range(n):
+            for k in range(d):
+                sv += v[i, k] * v[i, k]
+        for i in range(n):
+            for k in range(d):
+                sf += F[i, k] * F[i, k]
+        vn = math.sqrt(sv)
+        fn = math.sqrt(sf)
+        if fn > 0.0:
+            c1 = 1.0 - alpha
+            c2 = alpha * vn / fn
+            for i in range(n):
+                for k in range(d):
+                    v[i, k] = v[i, k] * c1
+                    v[i, k] += c2 * F[i, k]
+        big = 0.0
+        for i in range(n):
+            for k in range(d):
+                step[i, k] = dt * v[i, k]
+                big = max(big, abs(step[i, k]))
+        if big > MAX_MOVE:
+            c = MAX_MOVE / big
+            for i in range(n):
+                for k in range(d):
+                    step[i, k] = step[i, k] * c
+        moved = 0.0
+        for i in range(n):
+            s = 0.0
+            for k in range(d):
+                x[i, k] += step[i, k]
+                u = x[i, k] - xb[i, k]
+                if k == 0:
+                    s = u * u
+                else:
+                    s = s + u * u
+            moved = max(moved, s)
+        if moved > lim2:
+            code = REBUILD
+            break
+        E, mov = _forces_nb(x, a, b, off, rsum, F, W)
+    fs[0], fs[1], fs[2], fs[3] = dt, alpha, E, mov
+    ist[0], ist[1] = n_pos, it
+    return code
+
+
+def _cell_pairs_nb(y, wrap, r, box, nc, head, nxt, skin, A, B, S):
+    """Pairs ``i < j`` within ``r_i + r_j + skin`` by a periodic cell list (>= 3 cells a
+    side), sorted by ``(i, j)``; returns their count (> ``A.size``: capacity too small)."""
+    n, d = y.shape
+    cap = A.shape[0]
+    m = 0
+    cid = np.empty(d, dtype=np.int64)
+    sc = np.empty(d, dtype=np.int64)
+    for i in range(n):
+        for k in range(d):
+            cid[k] = min(int(y[i, k] / box[k] * nc[k]), nc[k] - 1)
+        m0 = m
+        for nb in range(3**d):
+            t = nb
+            flat = 0
+            for k in range(d):
+                c = cid[k] + (t % 3) - 1
+                t //= 3
+                sc[k] = 0
+                if c < 0:
+                    c += nc[k]
+                    sc[k] = -1
+                elif c >= nc[k]:
+                    c -= nc[k]
+                    sc[k] = 1
+                flat = flat * nc[k] + c
+            j = head[flat]
+            while j >= 0:
+                if j > i:
+                    s = 0.0
+                    for k in range(d):
+                        u = (y[j, k] + sc[k] * box[k]) - y[i, k]
+                        s += u * u
+                    lim = r[i] + r[j] + skin
+                    if s < lim * lim:
+                        if m < cap:
+                            A[m] = i
+                            B[m] = j
+                            for k in range(d):
+                                S[m, k] = sc[k] + wrap[i, k] - wrap[j, k]
+                            # insertion sort of this particle's partners by j
+                            q = m
+                            while q > m0 and B[q - 1] > B[q]:
+                                B[q - 1], B[q] = B[q], B[q - 1]
+                                for k in range(d):
+                                    S[q - 1, k], S[q, k] = S[q, k], S[q - 1, k]
+                                q -= 1
+                        m += 1
+                j = nxt[j]
+    return m
+
+
+def cell_pairs(x, box, r, skin, capacity=0):
+    """Pairs ``(a, b, shift)`` of unwrapped ``x`` within ``r_a + r_b + skin`` (shift of
+    ``b`` in box lengths), sorted by ``(a, b)``; None when the box has fewer than 3 cells a
+    side or numba is missing."""
+    if not HAVE_NUMBA:
+        return None
+    n, d = x.shape
+    cutoff = 2.0 * float(r.max()) + skin
+    nc = np.floor(box / cutoff).astype(np.int64)
+    if np.any(nc < 3):
+        return None
+    wrap = np.floor(x / box)
+    y = x - wrap * box
+    wrap = wrap.astype(np.int64)
+    c = np.minimum((y / box * nc).astype(np.int64), nc - 1)
+    flat = np.zeros(n, dtype=np.int64)
+    for k in range(d):
+        flat = flat * nc[k] + c[:, k]
+    head = np.full(int(np.prod(nc)), -1, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
+    _link_nb(flat, head, nxt)
+    cap = max(int(capacity), 8 * n)
+    while True:
+        A = np.empty(cap, np.int64)
+        B = np.empty(cap, np.int64)
+        S = np.empty((cap, d), np.int64)
+        m = _cell_pairs_nb(y, wrap, r, box, nc, head, nxt, skin, A, B, S)
+        if m <= cap:
+            return A[:m], B[:m], S[:m]
+        cap = m
+
+
+def _link_nb(flat, head, nxt):
+    for i in range(flat.shape[0] - 1, -1, -1):
+        nxt[i] = head[flat[i]]
+        head[flat[i]] = i
+
+
+if HAVE_NUMBA:
+    _forces_nb = numba.njit(cache=True, nogil=True)(_forces_nb)
+    _run_nb = numba.njit(cache=True, nogil=True)(_run_nb)
+    _cell_pairs_nb = numba.njit(cache=True, nogil=True)(_cell_pairs_nb)
+    _link_nb = numba.njit(cache=True, nogil=True)(_link_nb)
+    forces, fire_run = _forces_nb, _run_nb
+else:  # pragma: no cover
+    forces, fire_run = _forces_np, _run_np
