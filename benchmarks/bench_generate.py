@@ -6,8 +6,9 @@
 Cases: ``A2`` packing-A mixture (radii 0.105/0.21 in the ratio 60:84, e = 0.202, z = 4.54;
 below jamming: compress to jamming, then open), ``B2`` packing-B mixture (0.10/0.12/0.15 as
 301:150:125, e = 0.153, z = 4.80; compressed), ``U3`` spheres with radii uniform in
-[0.4, 0.6] (e = 0.50, z = 6.5). One run per (case, N), seed 1; wall time of
-``generate_packing``.
+[0.4, 0.6] (e = 0.50, z = 6.5). ``--repeat R`` runs per (case, N), seed 1; wall time of
+``generate_packing`` (min and median), after one small warm-up run that loads the compiled
+kernels (numba's on-disk cache; the first ever call compiles them, ~10 s).
 """
 
 from __future__ import annotations
@@ -45,21 +46,30 @@ def main() -> None:
     ap.add_argument("--case", nargs="*", default=list(DEFAULT_N))
     ap.add_argument("--n", nargs="*", type=int, default=None)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
+    generate_packing(seed=0, **case("B2", 200))  # warm-up: load the compiled kernels
+    generate_packing(seed=0, **case("U3", 200))
     print(
         f"# {platform.node()} {platform.processor() or platform.machine()}, numpy {np.__version__}"
     )
-    print("| case | N | time (s) | FIRE iterations | minimisations | state | z | rattlers |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| case | N | time min (s) | time median (s) | FIRE iterations | minimisations "
+        "| state | z | rattlers |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for name in args.case:
         for n in args.n or DEFAULT_N[name]:
             kw = case(name, n)
-            t = time.perf_counter()
-            p = generate_packing(seed=args.seed, **kw)
-            dt = time.perf_counter() - t
+            times = []
+            for _ in range(args.repeat):
+                t = time.perf_counter()
+                p = generate_packing(seed=args.seed, **kw)
+                times.append(time.perf_counter() - t)
             a = p.attrs
             print(
-                f"| {name} | {n} | {dt:.1f} | {a['fire_iterations']} | {a['minimisations']} "
+                f"| {name} | {n} | {min(times):.1f} | {np.median(times):.1f} "
+                f"| {a['fire_iterations']} | {a['minimisations']} "
                 f"| {a['state']} | {p.coordination:.3f} | {p.n_rattlers} |",
                 flush=True,
             )

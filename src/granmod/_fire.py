@@ -155,12 +155,14 @@ def _forces_nb(x, a, b, off, rsum, F, W):
                 s = dx[0] * dx[0]
             else:
                 s = s + dx[k] * dx[k]
+        rs = rsum[q]
+        if not s < rs * rs:  # no contact: adds exactly zero (the numpy kernel adds the zeros)
+            continue
         dist = math.sqrt(s)
-        ov = rsum[q] - dist
+        ov = rs - dist
         if not ov > 0.0:
-            ov = 0.0
-        else:
-            n_touch += 1
+            continue
+        n_touch += 1
         so += ov
         e += ov * ov
         w = ov / dist

@@ -12,6 +12,12 @@ corrections of Guenole et al. 2020) on a periodic Verlet neighbour list:
   bracketed by bisection (always restarting from the last jammed state), and the radii are
   set back to their true values: a jammed network opened affinely by a small gap (packing A).
 
+A minimisation stops when the rms force per particle is below ``1e-3`` (``1e-2`` above 4000
+particles) times the mean contact force, the largest force below ``1e-7``, or the energy
+per particle below ``1e-12`` (unjammed). The FIRE steps and the Verlet cell list run in a
+numba-compiled kernel (:mod:`granmod._fire`); without numba a numpy kernel repeats the
+same arithmetic and gives the same packing bit for bit, ~10x slower.
+
 Bonded contacts are then the ``M = round(z N / 2)`` pairs with the smallest relative gap
 ``(|l| - R_a - R_b) / (R_a + R_b)`` (an overlap is a negative gap): all touching or
 overlapping pairs plus the nearest gaps when the target asks for more, or, when the
@@ -406,7 +412,9 @@ def _rtol(n: int) -> float:
     return _RTOL if n <= _RTOL_N else _RTOL_LARGE
 
 
-_ETOL = 1e-16
+#: Energy per particle at which a minimisation stops as unjammed (well below
+#: ``_JAMMED_ENERGY``: the decision is the same, the last decades are not spent).
+_ETOL = 1e-12
 _MAX_ITER = 20000
 _SKIN = 0.3
 #: Compression step (relative, in solid fraction) while searching for jamming, and the
