@@ -5,8 +5,9 @@ same bit for bit with and without numba:
 
 * every sum is a left-to-right sum in C order (numpy: ``np.cumsum(...)[-1]``, which
   accumulates sequentially; numba: a plain loop);
-* the force on a particle is ``sum_{pairs with b = i} f - sum_{pairs with a = i} f``, each
-  sum accumulated in pair order (numpy: ``np.bincount`` with weights; numba: two loops);
+* the force on a particle is accumulated from zero in pair order, ``+f`` on ``b`` then
+  ``-f`` on ``a`` for each pair (numpy: ``np.bincount`` with weights on the interleaved
+  indices, which adds sequentially; numba: one loop);
 * no fused multiply-add (numba compiles without ``fastmath``) and no BLAS.
 
 The numba kernel runs whole stretches of FIRE steps without returning to Python: it stops to
@@ -68,9 +69,10 @@ def _forces_np(
     mov = _seqsum(ov) / n_touch if n_touch else 0.0
     e = 0.5 * _seqsum(ov * ov)
     w = ov / dist
+    idx = np.stack([b, a], axis=1).ravel()  # pair order, b before a
     for k in range(d):
         f = dx[:, k] * w
-        F[:, k] = np.bincount(b, f, n) - np.bincount(a, f, n)
+        F[:, k] = np.bincount(idx, np.stack([f, -f], axis=1).ravel(), n)
     return e, mov
 
 
@@ -137,11 +139,9 @@ def _run_np(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):
 
 # ------------------------------------------------------------------------ numba kernel
 def _forces_nb(x, a, b, off, rsum, F, W):
-    n, d = x.shape
+    d = x.shape[1]
     p = a.shape[0]
-    fb, fa = W[0], W[1]
-    fb[:] = 0.0
-    fa[:] = 0.0
+    F[:] = 0.0
     dx = np.empty(d)
     e = 0.0
     so = 0.0
@@ -168,11 +168,8 @@ def _forces_nb(x, a, b, off, rsum, F, W):
         w = ov / dist
         for k in range(d):
             f = dx[k] * w
-            fb[j, k] += f
-            fa[i, k] += f
-    for i in range(n):
-        for k in range(d):
-            F[i, k] = fb[i, k] - fa[i, k]
+            F[j, k] += f
+            F[i, k] += -f
     mov = so / n_touch if n_touch else 0.0
     return 0.5 * e, mov
 
