@@ -219,7 +219,9 @@ def cell_field_figure(
                 ax.set_title(labels.get(m, m), loc="left", fontsize=10, fontweight="bold")
             ax.grid(True, alpha=0.3)
         axes[-1, j].set_xlabel(f"{label} ({scale_label})")
-    what = "cell stress (eqn 27 / 26)" if kind == "stress" else "cell strain (eqn 38)"
+    what = (
+        "cell stress (eqn 27 / 26)" if kind == "stress" else "cell strain (eqn 38; discrete: fit)"
+    )
     fig.suptitle(
         f"{title}frequency distribution of {what}, load '{load}' "
         f"({', '.join(f'{n_cells[m]} cells' for m in methods[:1])} per method, seeds pooled)",

@@ -77,7 +77,11 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
         "cell stress sig^n_ij (eqn 27 / 26)",
         "stress",
     ),
-    "cell_strain": (("load", "particle", "i", "j"), "cell strain eps^n_ij (eqn 38)", "strain"),
+    "cell_strain": (
+        ("load", "particle", "i", "j"),
+        "cell strain eps^n_ij (eqn 38; discrete: least-squares fit delta = eps^T l)",
+        "strain",
+    ),
     "displacement": (("load", "particle", "i"), "particle displacement fluctuation", "length"),
     "rotation": (("load", "particle", "rotation_axis"), "particle rotation", "rad"),
     "relative_displacement": (
