@@ -184,8 +184,26 @@ def cell_volumes(
 
 
 # ------------------------------------------------------------------------- cell tensors
+class CellAverage:
+    """Shared by the cell-tensor sets: ``stiffness`` (N, d², d²) and ``volumes`` (N,)."""
+
+    stiffness: NDArray[np.float64]
+    volumes: NDArray[np.float64]
+
+    @property
+    def dim(self) -> int:
+        """Spatial dimension."""
+        return math.isqrt(self.stiffness.shape[-1])
+
+    @property
+    def effective_stiffness(self) -> NDArray[np.float64]:
+        """Eqn 34: ``(1/V) sum_n V^n C^n`` (d² x d²), ``V = sum_n V^n``."""
+        w = self.volumes / self.volumes.sum()
+        return np.einsum("n,nab->ab", w, self.stiffness)
+
+
 @dataclass(frozen=True, eq=False)
-class CellTensors:
+class CellTensors(CellAverage):
     """The cell tensors of a packing (eqns 18, 28), one per particle.
 
     Attributes
@@ -225,11 +243,6 @@ class CellTensors:
     radii: NDArray[np.float64]
 
     @property
-    def dim(self) -> int:
-        """Spatial dimension."""
-        return math.isqrt(self.stiffness.shape[-1])
-
-    @property
     def gamma(self) -> NDArray[np.float64]:
         """(N, d, d, d) ``Gamma^n_jkl`` of eqn 18 (translation: ``u~_j = Gamma_jkl eps_kl``).
 
@@ -246,12 +259,6 @@ class CellTensors:
         n, d = self.relaxation.shape[0], self.dim
         rot = self.relaxation[:, d:] / self.radii[:, None, None]
         return rot.reshape(n, rot.shape[1], d, d)
-
-    @property
-    def effective_stiffness(self) -> NDArray[np.float64]:
-        """Eqn 34: ``(1/V) sum_n V^n C^n`` (d² x d²), ``V = sum_n V^n``."""
-        w = self.volumes / self.volumes.sum()
-        return np.einsum("n,nab->ab", w, self.stiffness)
 
     @property
     def n_singular(self) -> int:

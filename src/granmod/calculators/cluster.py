@@ -59,7 +59,6 @@ grows like ``N s^3``.
 from __future__ import annotations
 
 import ctypes
-import math
 import re
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -70,7 +69,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from ..cells import cell_volumes, contact_fields
+from ..cells import CellAverage, cell_volumes, contact_fields
 from ..errors import ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..packing import Packing
@@ -169,7 +168,7 @@ def _arms(packing: Packing, p: int) -> tuple[NDArray[np.float64], NDArray[np.flo
 
 
 @dataclass(frozen=True, eq=False)
-class ClusterCells:
+class ClusterCells(CellAverage):
     """Cell tensors of the cluster estimate of order ``k``, one per particle.
 
     Attributes
@@ -211,17 +210,6 @@ class ClusterCells:
     ks: NDArray[np.float64]
     radii: NDArray[np.float64]
     void: NDArray[np.bool_]
-
-    @property
-    def dim(self) -> int:
-        """Spatial dimension."""
-        return math.isqrt(self.stiffness.shape[-1])
-
-    @property
-    def effective_stiffness(self) -> NDArray[np.float64]:
-        """Eqn 34: ``(1/V) sum_n V^n C^n`` (d² x d²)."""
-        w = self.volumes / self.volumes.sum()
-        return np.einsum("n,nab->ab", w, self.stiffness)
 
     @property
     def n_void(self) -> int:
@@ -660,18 +648,9 @@ class ClusterCalculator(Calculator):
         if prm["average"] == "volume":
             C = cells.effective_stiffness
         else:
-            from .selfconsistent import self_consistent
+            from .selfconsistent import self_consistent_with
 
-            sc = self_consistent(
-                cells.stiffness,
-                cells.volumes,
-                semi_axes=prm["semi_axes"],
-                tol=prm["tol"],
-                max_iter=prm["max_iter"],
-                acceleration=prm["acceleration"],
-                symmetric_space=True if self.law.frictionless else None,
-                n_quad=prm["n_quad"],
-            )
+            sc = self_consistent_with(cells.stiffness, cells.volumes, prm, self.law)
             C = sc.stiffness
             H = sc.concentration()
             diag.update(

@@ -64,6 +64,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..cells import PINV_RTOL, bl_inverse, cell_tensors
 from ..errors import ConvergenceError, GranmodError, ParameterError, SolverError
+from ..laws import LinearContactLaw
 from ..packing import Packing
 from ..results import CalculationOutput
 from ..tensors import symmetric_projector
@@ -420,6 +421,27 @@ def self_consistent(
     return finish(C, P, dH, res, it)
 
 
+def self_consistent_with(
+    cell_stiffness: NDArray[np.float64],
+    cell_volumes: NDArray[np.float64],
+    parameters: dict[str, Any],
+    law: LinearContactLaw,
+) -> SelfConsistentResult:
+    """:func:`self_consistent` with a calculator's parameters (``semi_axes``, ``tol``,
+    ``max_iter``, ``acceleration``, ``n_quad``); the symmetric strain space where ``law`` is
+    frictionless (Ks = 0). The one place the calculators map their options to the solver."""
+    return self_consistent(
+        cell_stiffness,
+        cell_volumes,
+        semi_axes=parameters["semi_axes"],
+        tol=parameters["tol"],
+        max_iter=parameters["max_iter"],
+        acceleration=parameters["acceleration"],
+        symmetric_space=True if law.frictionless else None,
+        n_quad=parameters["n_quad"],
+    )
+
+
 class SelfConsistentCalculator(Calculator):
     """Self-consistent estimate (eqn 56) with its cell fields.
 
@@ -471,16 +493,7 @@ class SelfConsistentCalculator(Calculator):
             cell_volume=prm["cell_volume"],
             pinv_rtol=prm["pinv_rtol"],
         )
-        sc = self_consistent(
-            cells.stiffness,
-            cells.volumes,
-            semi_axes=prm["semi_axes"],
-            tol=prm["tol"],
-            max_iter=prm["max_iter"],
-            acceleration=prm["acceleration"],
-            symmetric_space=True if self.law.frictionless else None,
-            n_quad=prm["n_quad"],
-        )
+        sc = self_consistent_with(cells.stiffness, cells.volumes, prm, self.law)
         diag = {
             **cell_diagnostics(cells),
             "iterations": sc.iterations,
