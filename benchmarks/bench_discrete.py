@@ -14,6 +14,7 @@ Examples
 python benchmarks/bench_discrete.py --dim 2 --n 10000 100000 1000000 --compare 100000
 python benchmarks/bench_discrete.py --dim 2 --n 1000000 --sweep 1000000
 python benchmarks/bench_discrete.py --dim 3 --n 10000 100000
+python benchmarks/bench_discrete.py --dim 3 --n 10000 30000 --precision double single
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ import warnings
 import numpy as np
 
 
-def one_case(n: int, dim: int, ks_kn: float, compare: bool, solver: str, sweep: bool) -> dict:
+def one_case(
+    n: int, dim: int, ks_kn: float, compare: bool, solver: str, sweep: bool, precision: str
+) -> dict:
     from granmod import solvers
     from granmod.calculators.discrete import DiscreteCalculator
     from granmod.laws import LinearContactLaw
@@ -50,7 +53,7 @@ def one_case(n: int, dim: int, ks_kn: float, compare: bool, solver: str, sweep: 
 
     solvers.solve_consistent = grab
     t0 = time.perf_counter()
-    ds = DiscreteCalculator(law, solver=solver).compute(p).result
+    ds = DiscreteCalculator(law, solver=solver, precision=precision).compute(p).result
     wall = time.perf_counter() - t0
     solvers.solve_consistent = orig
     out = {
@@ -69,6 +72,7 @@ def one_case(n: int, dim: int, ks_kn: float, compare: bool, solver: str, sweep: 
         "max_residual": float(ds["max_residual"]),
         "factor_nnz": int(ds["factor_nnz"]),
         "solver": str(ds["solver"].values),
+        "precision": str(ds["factor_precision"].values),
         "n_rattlers": int(ds["n_rattlers"]),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
@@ -111,6 +115,13 @@ def main() -> None:
     ap.add_argument("--ks-kn", type=float, default=0.1)
     ap.add_argument("--solver", default="auto")
     ap.add_argument(
+        "--precision",
+        nargs="+",
+        default=["auto"],
+        choices=("auto", "double", "single"),
+        help="factor precision(s); several: each size is run with each, in turn",
+    )
+    ap.add_argument(
         "--compare",
         type=int,
         nargs="*",
@@ -128,12 +139,18 @@ def main() -> None:
     args = ap.parse_args()
     if args.single:
         res = one_case(
-            args.n[0], args.dim, args.ks_kn, bool(args.compare), args.solver, bool(args.sweep)
+            args.n[0],
+            args.dim,
+            args.ks_kn,
+            bool(args.compare),
+            args.solver,
+            bool(args.sweep),
+            args.precision[0],
         )
         print("RESULT " + json.dumps(res))
         return
     rows = []
-    for n in args.n:
+    for n, precision in ((n, q) for n in args.n for q in args.precision):
         cmd = [
             sys.executable,
             __file__,
@@ -146,6 +163,8 @@ def main() -> None:
             str(args.ks_kn),
             "--solver",
             args.solver,
+            "--precision",
+            precision,
         ]
         if n in args.compare:
             cmd += ["--compare", str(n)]
@@ -163,7 +182,7 @@ def main() -> None:
             f"assembly {r['assembly']:6.2f}  factor {r['factorisation']:6.2f}  "
             f"solve {r['solve']:6.2f}  fields {r['fields']:6.2f}  total {r['total']:7.2f} s  "
             f"peak {r['peak_rss_mib']:7.0f} MiB  res {r['max_residual']:.1e} "
-            f"({r['refinement_iterations']} CG)",
+            f"({r['refinement_iterations']} CG, {r['precision']})",
             flush=True,
         )
         if "sweep" in r:
@@ -185,10 +204,12 @@ def main() -> None:
             a = r["cmp_pardiso"]["factorise"] + r["cmp_pardiso"]["solve"]
             b = r["cmp_splu_default"]["factorise"] + r["cmp_splu_default"]["solve"]
             print(f"    splu default / PARDISO (factorise + solve): {b / a:.1f}x")
-    if len(rows) >= 2:
-        n = np.log([r["n_particles"] for r in rows])
-        t = np.log([r["total"] for r in rows])
-        print(f"growth exponent of the total time: {np.polyfit(n, t, 1)[0]:.2f}")
+    for q in sorted({r["precision"] for r in rows}):
+        sel = [r for r in rows if r["precision"] == q]
+        if len({r["n_particles"] for r in sel}) >= 2:
+            n = np.log([r["n_particles"] for r in sel])
+            t = np.log([r["total"] for r in sel])
+            print(f"growth exponent of the total time ({q}): {np.polyfit(n, t, 1)[0]:.2f}")
     print(json.dumps(rows))
 
 

@@ -416,3 +416,76 @@ def test_cell_strain_is_the_best_fit_of_the_relative_displacements():
     resid_b = -delta - np.einsum("ck,ckj->cj", -l, eps[b])
     np.add.at(normal_eq, b, -l[:, :, None] * resid_b[:, None, :])
     assert np.abs(normal_eq).max() < 1e-12 * np.abs(l).max() * np.abs(delta).max() * 10
+
+
+# ------------------------------------------------------------- factor precision
+@pytest.mark.parametrize("solver", ["pardiso", "superlu"])
+@pytest.mark.parametrize(("dim", "ratio"), [(2, 1e-12), (2, 0.1), (3, 0.1), (3, 1e3)])
+def test_single_precision_factor_reaches_double_precision_results(solver, dim, ratio):
+    """A float32 factor is only the preconditioner: the refined results are the same."""
+    if solver == "pardiso" and not solvers.pardiso_available():
+        pytest.skip("pypardiso not available")
+    p = random_packing(seed=21, dim=dim, n_side=8, remove=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PhysicalRangeWarning)  # Ks/Kn > 1 is flagged
+        ref = run(p, ks=ratio, solver=solver, precision="double")
+        ds = run(p, ks=ratio, solver=solver, precision="single")
+    assert str(ref.factor_precision.values) == "double"
+    assert str(ds.factor_precision.values) == "single"
+    assert float(ds.tether) >= solvers.SINGLE_TETHER
+    assert float(ds.max_residual) <= 1e-10
+    c0 = ref.stiffness.values
+    assert np.abs(ds.stiffness.values - c0).max() <= 1e-11 * np.abs(c0).max()
+    f0 = ref.contact_force.values
+    assert np.abs(ds.contact_force.values - f0).max() <= 1e-9 * np.abs(f0).max()
+
+
+def test_auto_precision_is_single_on_large_systems_only(monkeypatch):
+    p = random_packing(seed=22)
+    assert p.n_particles * 3 < DiscreteCalculator.single_precision_min_dof
+    assert str(run(p, fields=False).factor_precision.values) == "double"
+    monkeypatch.setattr(DiscreteCalculator, "single_precision_min_dof", 1)
+    assert str(run(p, fields=False).factor_precision.values) == "single"
+
+
+@pytest.mark.parametrize("requested", ["auto", "single"])
+def test_failed_single_precision_is_redone_in_double(monkeypatch, requested):
+    """A single-precision factorisation that fails gives way to double (warning if asked)."""
+    from granmod.errors import SolverError
+
+    monkeypatch.setattr(DiscreteCalculator, "single_precision_min_dof", 1)
+    real = solvers.factorize
+
+    def no_single(upper, solver="auto", precision="double"):
+        if precision == "single":
+            raise SolverError("zero pivot")
+        return real(upper, solver, precision)
+
+    monkeypatch.setattr(solvers, "factorize", no_single)
+    p = random_packing(seed=23)
+    ref = run(p, precision="double")
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        ds = run(p, precision=requested)
+    redone = [w for w in seen if "double-precision" in str(w.message)]
+    assert len(redone) == (1 if requested == "single" else 0)
+    assert str(ds.factor_precision.values) == "double"
+    np.testing.assert_array_equal(ds.stiffness.values, ref.stiffness.values)
+
+
+def test_unrefinable_single_precision_is_redone_in_double(monkeypatch):
+    """A refinement that stops above residual_tol (here: no CG step allowed) reruns in double."""
+    p = random_packing(seed=24, dim=3)
+    with pytest.warns(GranmodWarning, match="double-precision"):
+        ds = run(p, precision="single", max_iterations=0, residual_tol=1e-9)
+    assert str(ds.factor_precision.values) == "double"
+    assert float(ds.max_residual) <= 1e-9
+
+
+def test_bad_precision_names_the_value():
+    from granmod.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="precision.*'half'"):
+        run(random_packing(seed=25), precision="half")
+    with pytest.raises(ParameterError, match="precision.*'quad'"):
+        solvers.factorize(np.eye(2), "superlu", "quad")

@@ -24,6 +24,14 @@ docs/benchmarks.md "Discrete solver"):
     scipy ``splu`` with its default (COLAMD) ordering: the benchmark reference only.
 ``"auto"``
     ``"pardiso"`` if importable, else ``"superlu"`` with a warning.
+
+Precision: every backend factorises in ``"double"`` or ``"single"`` precision (PARDISO
+``iparm(28) = 1``; SuperLU ``sgstrf``). A single-precision factor takes about half the memory
+and, on this machine, 1.6-2x less time for large 3D networks (docs/benchmarks.md); its
+solves are accurate to ~1e-7 only, so it is meant as the preconditioner of
+:func:`solve_consistent`, which refines every right-hand side in double precision on the
+original matrix to the same residual as a double-precision factor would. Its round-off
+(~6e-8 relative) needs a tether of at least :data:`SINGLE_TETHER` on a singular matrix.
 """
 
 from __future__ import annotations
@@ -43,6 +51,11 @@ from numpy.typing import NDArray
 from .errors import GranmodWarning, ParameterError, SolverError
 
 SOLVERS = ("auto", "pardiso", "superlu", "splu_default")
+#: Precision of a factorisation (:func:`factorize`).
+PRECISIONS = ("double", "single")
+#: Smallest relative tether ``tau`` of a single-precision factorisation of a singular matrix.
+SINGLE_TETHER = 1e-6
+_DTYPES = {"double": np.float64, "single": np.float32}
 #: Largest conjugate-gradient step of :func:`solve_consistent` (null-space breakdown guard).
 MAX_STEP = 1e8
 
@@ -95,11 +108,14 @@ class Factorization:
         Matrix size.
     info : dict
         Backend statistics (e.g. ``factor_nnz``, ``factor_memory_mib``).
+    precision : {"double", "single"}
+        Arithmetic of the factor; solves take and return float64 arrays either way.
     """
 
     name: str
     n: int
     info: dict[str, Any] = field(default_factory=dict)
+    precision: str = "double"
     _impl: Any = None
     _upper: sp.csr_matrix | None = None
 
@@ -108,14 +124,16 @@ class Factorization:
         b = np.asarray(b, dtype=float)
         if b.shape[0] != self.n:
             raise ParameterError(f"right-hand side has {b.shape[0]} rows for a {self.n} matrix")
+        dtype = _DTYPES[self.precision]
         if self.name == "pardiso":
-            return _pardiso_call(self._impl, self._upper, 33, b)
-        x = self._impl.solve(np.asfortranarray(b))
-        return np.ascontiguousarray(x)
+            x = _pardiso_call(self._impl, self._upper, 33, b.astype(dtype, copy=False))
+        else:
+            x = self._impl.solve(np.asfortranarray(b, dtype=dtype))
+        return np.ascontiguousarray(x, dtype=np.float64)
 
     def refactor(self, upper: sp.csr_matrix) -> None:
         """New numerical values on the same sparsity pattern (PARDISO keeps its analysis)."""
-        upper = _check_upper(upper)
+        upper = _check_upper(upper, self.precision)
         if upper.shape[0] != self.n:
             raise ParameterError(f"refactor: matrix size {upper.shape[0]} != {self.n}")
         if self.name == "pardiso":
@@ -126,16 +144,18 @@ class Factorization:
             ):
                 raise ParameterError("refactor: the sparsity pattern changed")
             self._upper = upper
-            _pardiso_call(self._impl, upper, 22, np.zeros((self.n, 1)))
+            _pardiso_call(self._impl, upper, 22, np.zeros((self.n, 1), upper.dtype))
         else:
-            new = factorize(upper, self.name)
+            new = factorize(upper, self.name, self.precision)
             self._impl, self.info = new._impl, new.info
 
     def free(self) -> None:
         """Release the factor (PARDISO's internal memory)."""
         if self.name == "pardiso" and self._impl is not None:
             try:
-                _pardiso_call(self._impl, self._upper, -1, np.zeros((self.n, 1)))
+                _pardiso_call(
+                    self._impl, self._upper, -1, np.zeros((self.n, 1), self._upper.dtype)
+                )
             except Exception:  # pragma: no cover - best effort on teardown
                 pass
         self._impl = None
@@ -147,12 +167,16 @@ class Factorization:
             pass
 
 
-def _check_upper(upper: sp.spmatrix) -> sp.csr_matrix:
+def _check_upper(upper: sp.spmatrix, precision: str = "double") -> sp.csr_matrix:
     upper = sp.csr_matrix(upper, dtype=float)
     if upper.shape[0] != upper.shape[1]:
         raise ParameterError(f"matrix must be square, got {upper.shape}")
     upper.sum_duplicates()
     upper.sort_indices()
+    if precision == "single":
+        upper = sp.csr_matrix(
+            (upper.data.astype(np.float32), upper.indices, upper.indptr), shape=upper.shape
+        )
     return upper
 
 
@@ -176,7 +200,9 @@ def _pardiso_call(solver: Any, A: sp.csr_matrix, phase: int, b: NDArray[np.float
     return x
 
 
-def factorize(upper: sp.spmatrix, solver: str = "auto") -> Factorization:
+def factorize(
+    upper: sp.spmatrix, solver: str = "auto", precision: str = "double"
+) -> Factorization:
     """Factorise the symmetric positive definite matrix whose upper triangle is ``upper``.
 
     Parameters
@@ -185,6 +211,8 @@ def factorize(upper: sp.spmatrix, solver: str = "auto") -> Factorization:
         Upper triangle (diagonal included) of the matrix.
     solver : str
         One of :data:`SOLVERS`.
+    precision : {"double", "single"}
+        Arithmetic of the factor (see the module notes: single is a preconditioner).
 
     Returns
     -------
@@ -204,7 +232,9 @@ def factorize(upper: sp.spmatrix, solver: str = "auto") -> Factorization:
     """
     if solver not in SOLVERS:
         raise ParameterError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    upper = _check_upper(upper)
+    if precision not in PRECISIONS:
+        raise ParameterError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    upper = _check_upper(upper, precision)
     n = upper.shape[0]
     if solver == "auto":
         if pardiso_available():
@@ -221,16 +251,17 @@ def factorize(upper: sp.spmatrix, solver: str = "auto") -> Factorization:
         ps = _new_pardiso()
         for i, v in PARDISO_IPARM.items():
             ps.iparm[i - 1] = v
+        ps.iparm[27] = int(precision == "single")  # iparm(28): a, b, x are float32
         if np.any(np.diff(upper.indptr) == 0):
             raise SolverError("PARDISO: the matrix has an empty row (a DOF without stiffness)")
         # ia/ja are converted by pypardiso on every call; analysis + factorisation here
-        _pardiso_call(ps, upper, 12, np.zeros((n, 1)))
+        _pardiso_call(ps, upper, 12, np.zeros((n, 1), upper.dtype))
         it = ps.iparm
         info = {
             "factor_nnz": int(it[17]),
             "factor_memory_mib": max(int(it[14]), int(it[15]) + int(it[16])) / 1024.0,
         }
-        return Factorization("pardiso", n, info, ps, upper)
+        return Factorization("pardiso", n, info, precision, ps, upper)
     full = full_from_upper(upper).tocsc()
     try:
         with warnings.catch_warnings():
@@ -247,7 +278,7 @@ def factorize(upper: sp.spmatrix, solver: str = "auto") -> Factorization:
     except RuntimeError as exc:
         raise SolverError(f"SuperLU factorisation failed: {exc}") from None
     info = {"factor_nnz": int(lu.L.nnz + lu.U.nnz)}
-    return Factorization(solver, n, info, lu, None)
+    return Factorization(solver, n, info, precision, lu, None)
 
 
 @dataclass

@@ -84,7 +84,7 @@ from scipy.linalg.lapack import dpstrf
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from .. import solvers
-from ..errors import MechanismWarning, ParameterError, SolverError
+from ..errors import GranmodWarning, MechanismWarning, ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..packing import Packing
 from ..results import CalculationOutput
@@ -340,7 +340,15 @@ class DiscreteCalculator(Calculator):
     solver : {"auto", "pardiso", "superlu", "splu_default"}
         Sparse factorisation (:mod:`granmod.solvers`); ``"auto"``: PARDISO if available.
     tether : float
-        Relative regularisation ``tau`` of the factorised ``K + tau diag(K)``.
+        Relative regularisation ``tau`` of the factorised ``K + tau diag(K)`` (at least
+        :data:`granmod.solvers.SINGLE_TETHER` for a single-precision factor).
+    precision : {"auto", "double", "single"}
+        Arithmetic of the factorisation. ``"single"`` halves the factor's memory and, for
+        large 3D networks, takes 1.6-2x less time; the CG refinement in double precision
+        reaches the same residual (a few more iterations). ``"auto"``: single from
+        :attr:`single_precision_min_dof` unknowns on, double below. A single-precision
+        attempt whose factorisation or refinement fails is redone in double precision
+        (diagnostic ``factor_precision`` says which was used).
     residual_tol : float
         Largest accepted relative residual of a load case (else :class:`SolverError`).
     max_iterations : int
@@ -362,8 +370,12 @@ class DiscreteCalculator(Calculator):
     #: network refactors numerically only (set by :func:`sweep_stiffness`).
     _keep_analysis: bool = False
     _kept_factor: solvers.Factorization | None = None
+    #: Size from which ``precision="auto"`` factorises in single precision (below it the
+    #: factorisation is not the larger part of the time; docs/benchmarks.md).
+    single_precision_min_dof: ClassVar[int] = 100_000
     default_parameters: ClassVar[dict[str, Any]] = {
         "solver": "auto",
+        "precision": "auto",
         "tether": 1e-10,
         "residual_tol": 1e-10,
         "max_iterations": 200,
@@ -377,6 +389,11 @@ class DiscreteCalculator(Calculator):
         prm = self.parameters
         if prm["solver"] not in solvers.SOLVERS:
             raise ParameterError(f"solver must be one of {solvers.SOLVERS}, got {prm['solver']!r}")
+        if prm["precision"] not in ("auto", *solvers.PRECISIONS):
+            raise ParameterError(
+                f"precision must be one of {('auto', *solvers.PRECISIONS)}, "
+                f"got {prm['precision']!r}"
+            )
         for key in ("tether", "residual_tol", "zero_modulus_rtol"):
             if not (np.isfinite(prm[key]) and 0 < prm[key] < 1):
                 raise ParameterError(f"{key} must be in (0, 1), got {prm[key]!r}")
@@ -434,6 +451,7 @@ class DiscreteCalculator(Calculator):
         iters, tau, name, info = 0, prm["tether"], "none", {}
         t2 = t1
         reused = False
+        factor_precision = "none"
         if ndof:
             diagK = upper.diagonal()
             first = upper.indptr[:-1]  # sorted upper triangle: the diagonal comes first
@@ -446,32 +464,59 @@ class DiscreteCalculator(Calculator):
                 m.data[first] += tau * diagK
                 return m
 
-            factor = None
-            kept = self._kept_factor
-            if kept is not None:  # same network, new stiffnesses: keep the symbolic analysis
-                self._kept_factor = None
-                try:
-                    kept.refactor(tethered(tau))
-                    factor, reused = kept, kept.name == "pardiso"  # SuperLU: fresh
-                except (ParameterError, SolverError):  # other pattern / not definite
-                    kept.free()
-            while factor is None:
-                try:
-                    factor = solvers.factorize(tethered(tau), prm["solver"])
-                except SolverError:
-                    if tau >= 1e-6:
-                        raise
-                    tau *= 1e3
-            name, info = factor.name, factor.info
-            t2 = time.perf_counter()
-            rep = solvers.solve_consistent(
-                upper, factor, rhs, scale=fscale, maxiter=int(prm["max_iterations"])
-            )
+            kept, self._kept_factor = self._kept_factor, None
+            if kept is not None:  # the analysis to reuse fixes the precision
+                first_try = kept.precision
+            elif prm["precision"] == "auto":
+                first_try = "single" if ndof >= self.single_precision_min_dof else "double"
+            else:
+                first_try = prm["precision"]
+            attempts = ["single", "double"] if first_try == "single" else ["double"]
+            for precision in attempts:
+                tau = prm["tether"]
+                if precision == "single":
+                    tau = max(tau, solvers.SINGLE_TETHER)
+                factor = None
+                if kept is not None:  # same network, new stiffnesses: keep the analysis
+                    try:
+                        kept.refactor(tethered(tau))
+                        factor, reused = kept, kept.name == "pardiso"  # SuperLU: fresh
+                    except (ParameterError, SolverError):  # other pattern / not definite
+                        kept.free()
+                    kept = None
+                last = precision == attempts[-1]
+                while factor is None:
+                    try:
+                        factor = solvers.factorize(tethered(tau), prm["solver"], precision)
+                    except SolverError:
+                        if tau >= (1e-4 if precision == "single" else 1e-6):
+                            if last:
+                                raise
+                            break
+                        tau *= 10.0 if precision == "single" else 1e3
+                if factor is None:
+                    continue  # single precision could not factorise: double
+                name, info = factor.name, factor.info
+                t2 = time.perf_counter()
+                rep = solvers.solve_consistent(
+                    upper, factor, rhs, scale=fscale, maxiter=int(prm["max_iterations"])
+                )
+                X, res, iters = rep.x, rep.residual, rep.iterations
+                if np.max(res) <= prm["residual_tol"] or last:
+                    break
+                factor.free()  # single precision did not refine to the tolerance: double
+            if prm["precision"] == "single" and factor.precision == "double":
+                warnings.warn(
+                    "discrete: the single-precision factorisation failed or did not refine "
+                    "to residual_tol; solved with a double-precision factorisation",
+                    GranmodWarning,
+                    stacklevel=3,
+                )
+            factor_precision = factor.precision
             if self._keep_analysis:
                 self._kept_factor = factor
             else:
                 factor.free()
-            X, res, iters = rep.x, rep.residual, rep.iterations
             if np.max(res) > prm["residual_tol"]:
                 raise SolverError(
                     f"discrete solve: relative residual {np.max(res):.3g} above residual_tol "
@@ -571,6 +616,7 @@ class DiscreteCalculator(Calculator):
             "stress_energy_mismatch": mismatch,
             "antisymmetric_residual": anti,
             "solver": name,
+            "factor_precision": factor_precision,
             "factor_nnz": int(info.get("factor_nnz", 0)),
             "analysis_reused": reused,
             "time_assembly": t1 - t0,
