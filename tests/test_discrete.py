@@ -441,11 +441,12 @@ def test_single_precision_factor_reaches_double_precision_results(solver, dim, r
 
 
 def test_auto_precision_is_single_on_large_systems_only(monkeypatch):
-    p = random_packing(seed=22)
-    assert p.n_particles * 3 < DiscreteCalculator.single_precision_min_dof
+    p = random_packing(seed=22, dim=3)
+    assert p.n_particles * 6 < DiscreteCalculator.single_precision_min_dof[3]
     assert str(run(p, fields=False).factor_precision.values) == "double"
-    monkeypatch.setattr(DiscreteCalculator, "single_precision_min_dof", 1)
+    monkeypatch.setattr(DiscreteCalculator, "single_precision_min_dof", {2: None, 3: 1})
     assert str(run(p, fields=False).factor_precision.values) == "single"
+    assert str(run(random_packing(seed=22), fields=False).factor_precision.values) == "double"
 
 
 @pytest.mark.parametrize("requested", ["auto", "single"])
@@ -453,7 +454,7 @@ def test_failed_single_precision_is_redone_in_double(monkeypatch, requested):
     """A single-precision factorisation that fails gives way to double (warning if asked)."""
     from granmod.errors import SolverError
 
-    monkeypatch.setattr(DiscreteCalculator, "single_precision_min_dof", 1)
+    monkeypatch.setattr(DiscreteCalculator, "single_precision_min_dof", {2: 1, 3: 1})
     real = solvers.factorize
 
     def no_single(upper, solver="auto", precision="double"):
@@ -485,7 +486,7 @@ def test_unrefinable_single_precision_is_redone_in_double(monkeypatch):
 def test_bad_precision_names_the_value():
     from granmod.errors import ParameterError
 
-    with pytest.raises(ParameterError, match="precision.*'half'"):
+    with pytest.raises(ParameterError, match=r"precision.*'half'"):
         run(random_packing(seed=25), precision="half")
-    with pytest.raises(ParameterError, match="precision.*'quad'"):
+    with pytest.raises(ParameterError, match=r"precision.*'quad'"):
         solvers.factorize(np.eye(2), "superlu", "quad")

@@ -345,8 +345,8 @@ class DiscreteCalculator(Calculator):
     precision : {"auto", "double", "single"}
         Arithmetic of the factorisation. ``"single"`` halves the factor's memory and, for
         large 3D networks, takes 1.6-2x less time; the CG refinement in double precision
-        reaches the same residual (a few more iterations). ``"auto"``: single from
-        :attr:`single_precision_min_dof` unknowns on, double below. A single-precision
+        reaches the same residual (a few more iterations). ``"auto"``: single in 3D from
+        :attr:`single_precision_min_dof` unknowns on, double otherwise. A single-precision
         attempt whose factorisation or refinement fails is redone in double precision
         (diagnostic ``factor_precision`` says which was used).
     residual_tol : float
@@ -370,9 +370,11 @@ class DiscreteCalculator(Calculator):
     #: network refactors numerically only (set by :func:`sweep_stiffness`).
     _keep_analysis: bool = False
     _kept_factor: solvers.Factorization | None = None
-    #: Size from which ``precision="auto"`` factorises in single precision (below it the
-    #: factorisation is not the larger part of the time; docs/benchmarks.md).
-    single_precision_min_dof: ClassVar[int] = 100_000
+    #: Unknowns from which ``precision="auto"`` factorises in single precision, by dimension
+    #: (None: never). Measured (docs/benchmarks.md): in 3D single is faster from 6.6e4
+    #: unknowns on (1.4x there, 1.7x at 5.8e5); in 2D the factorisation is the smaller part
+    #: of the time and the extra CG iterations make single slower (10^6 disks: 93 s vs 53 s).
+    single_precision_min_dof: ClassVar[dict[int, int | None]] = {2: None, 3: 50_000}
     default_parameters: ClassVar[dict[str, Any]] = {
         "solver": "auto",
         "precision": "auto",
@@ -468,7 +470,8 @@ class DiscreteCalculator(Calculator):
             if kept is not None:  # the analysis to reuse fixes the precision
                 first_try = kept.precision
             elif prm["precision"] == "auto":
-                first_try = "single" if ndof >= self.single_precision_min_dof else "double"
+                n_single = self.single_precision_min_dof.get(d)
+                first_try = "single" if n_single is not None and ndof >= n_single else "double"
             else:
                 first_try = prm["precision"]
             attempts = ["single", "double"] if first_try == "single" else ["double"]
