@@ -8,6 +8,7 @@ data structure exact), so the plumbing is tested without the solvers.
 from __future__ import annotations
 
 import json
+import re
 
 import jsonschema
 import numpy as np
@@ -384,3 +385,11 @@ def test_resize_distribution_keeps_the_mixture_proportions():
     )
     uni = gs.resize_distribution(gen.parse_radii("uniform:0.1,0.2,50"), 500)
     assert uni.as_dict() == {"kind": "uniform", "low": 0.1, "high": 0.2, "n": 500}
+
+
+def test_source_fingerprint_names_the_package_source():
+    fp = gs.source_fingerprint()
+    assert re.fullmatch(r"[0-9a-f]{16}", fp)
+    assert gs.provenance(study="s", config={}, seeds=[1])["granmod_source_sha256"] == fp
+    params = {"granmod_source": fp, "scene": "A"}
+    assert gs.script_params(params) == {"scene": "A"}

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -50,11 +51,14 @@ needs_methods = pytest.mark.skipif(
 )
 
 
-def snakemake(workdir, *args, check=True):
-    """Run snakemake on the repository's Snakefile in ``workdir``; returns the process."""
+def snakemake(workdir, *args, check=True, source=ROOT / "src"):
+    """Run snakemake on the repository's Snakefile in ``workdir``; returns the process.
+
+    ``source``: the folder granmod is imported from (first on ``PYTHONPATH``).
+    """
     env = {
         **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
+        "PYTHONPATH": os.pathsep.join([str(source), os.environ.get("PYTHONPATH", "")]),
     }
     cmd = [
         sys.executable,
@@ -295,6 +299,25 @@ def test_figure_setting_reruns_figures_only(ci_run, tmp_path):
     assert counts, proc.stdout
     assert not {"packing", "solve_discrete", "estimate", "aggregate"} & set(counts)
     assert {"figure_modulus_ratio", "figure_cell_stress"} <= set(counts)
+
+
+@needs_methods
+def test_edited_library_reruns_what_it_computed(ci_run, tmp_path):
+    """Every rule's params carry the granmod source fingerprint: an edit reruns all jobs."""
+    work, cfg, _ = ci_run
+    copy = tmp_path / "src"
+    shutil.copytree(
+        ROOT / "src" / "granmod", copy / "granmod", ignore=shutil.ignore_patterns("__pycache__")
+    )
+    laws = copy / "granmod" / "laws.py"
+    laws.write_text(laws.read_text() + "\n# an edit\n")
+    proc = snakemake(work, "-n", "--configfile", str(cfg), source=copy)
+    counts = job_counts(proc.stdout)
+    expected = {"packing", "solve_discrete", "estimate", "aggregate", "table2", "report"}
+    assert expected | {"figure_modulus_ratio", "figure_cell_stress"} <= set(counts), proc.stdout
+    same = shutil.copytree(ROOT / "src" / "granmod", tmp_path / "same" / "granmod")
+    proc = snakemake(work, "-n", "--configfile", str(cfg), source=same.parent)
+    assert "Nothing to be done" in proc.stdout + proc.stderr
 
 
 @needs_methods

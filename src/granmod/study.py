@@ -27,6 +27,8 @@ Examples
 from __future__ import annotations
 
 import copy
+import functools
+import hashlib
 import itertools
 import json
 import os
@@ -622,6 +624,33 @@ def git_commit(path: str | Path | None = None) -> str:
     return sha + ("-dirty" if dirty else "")
 
 
+#: Name of the workflow rules' parameter that carries :func:`source_fingerprint`.
+SOURCE_PARAM = "granmod_source"
+
+
+@functools.lru_cache(maxsize=1)
+def source_fingerprint() -> str:
+    """SHA-256 (16 hex digits) of the granmod package's Python source, with its version.
+
+    The workflow passes it to every rule as the parameter :data:`SOURCE_PARAM`, so that
+    Snakemake (whose default rerun triggers include ``params``) reruns the jobs whose
+    results an upgraded or edited granmod could change; scripts drop it with
+    :func:`script_params`.
+    """
+    from . import __version__
+
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256(__version__.encode())
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def script_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    """A rule's ``params`` without the source fingerprint (what a script's ``main`` takes)."""
+    return {k: v for k, v in params.items() if k != SOURCE_PARAM}
+
+
 def provenance(
     *,
     study: str,
@@ -637,6 +666,7 @@ def provenance(
         "study": study,
         "granmod_version": __version__,
         "git_commit": git_commit(),
+        "granmod_source_sha256": source_fingerprint(),
         "config": json.dumps(config or {}, sort_keys=True, default=str),
         "seeds": json.dumps([int(s) for s in seeds]),
         "reference_method": REFERENCE,

@@ -11,6 +11,7 @@ rule aggregate:
     output:
         study=PATHS["study"],
     params:
+        granmod_source=GRANMOD_SOURCE,
         study_name=lambda wc: wc.study,
         config=lambda wc: {"study": wc.study, "config": study_of(wc), "scenes": SCENES[wc.study]},
         packing_keys=lambda wc: packing_keys(wc.study),
@@ -29,6 +30,8 @@ rule table2:
     output:
         csv=PATHS["table_csv"],
         markdown=PATHS["table_md"],
+    params:
+        granmod_source=GRANMOD_SOURCE,
     log:
         log_pattern("table2"),
     script:
@@ -45,6 +48,7 @@ rule report:
     output:
         report=PATHS["report"],
     params:
+        granmod_source=GRANMOD_SOURCE,
         figures=lambda wc: figure_files(wc.study),
         vtk=lambda wc: {s: vtk_file(wc.study, s) for s in vtk_scenes(wc.study)} if vtk_available() else {},
         vtk_dirs=lambda wc: dict(zip(vtk_scenes(wc.study), vtk_dirs(wc.study))),

@@ -49,6 +49,8 @@ _normalise(config)
 _validate(config)
 
 RESULTS = config["results"]
+# every rule's params carry it: an edited or upgraded granmod reruns what it computed
+GRANMOD_SOURCE = gs.source_fingerprint()
 STUDIES = {name: config["studies"][name] for name in config.get("run", config["studies"])}
 SCENES = {name: gs.expand_scenes(st) for name, st in config["studies"].items()}
 JOBS = {name: gs.solve_jobs(st) for name, st in config["studies"].items()}

@@ -11,6 +11,7 @@ rule estimate:
     wildcard_constraints:
         method="uniform|local|sc",
     params:
+        granmod_source=GRANMOD_SOURCE,
         solve=solve_params,
     threads: 1
     resources:

@@ -9,6 +9,7 @@ rule figure_modulus_ratio:
     output:
         png=PATHS["fig_modulus_ratio"],
     params:
+        granmod_source=GRANMOD_SOURCE,
         scene=lambda wc: wc.scene,
         style=lambda wc: figure_style(),
     log:
@@ -24,6 +25,7 @@ rule figure_cell_stress:
     output:
         png=PATHS["fig_cell_stress"],
     params:
+        granmod_source=GRANMOD_SOURCE,
         kind="stress",
         scene=lambda wc: wc.scene,
         load=lambda wc: scene_of(wc)["load"],
@@ -41,6 +43,7 @@ rule figure_cell_strain:
     output:
         png=PATHS["fig_cell_strain"],
     params:
+        granmod_source=GRANMOD_SOURCE,
         kind="strain",
         scene=lambda wc: wc.scene,
         load=lambda wc: scene_of(wc)["load"],
@@ -59,6 +62,7 @@ rule figure_relative_displacement:
     output:
         png=PATHS["fig_displacement"],
     params:
+        granmod_source=GRANMOD_SOURCE,
         scene=lambda wc: wc.scene,
         seeds=lambda wc: study_of(wc)["grid"]["seeds"],
         load=lambda wc: scene_of(wc)["load"],

@@ -5,6 +5,7 @@ rule packing:
     output:
         PATHS["packing"],
     params:
+        granmod_source=GRANMOD_SOURCE,
         packing=packing_params,
     resources:
         mem_mb=mem_mb,

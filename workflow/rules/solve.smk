@@ -10,6 +10,7 @@ rule solve_discrete:
             study="{study}", scene="{scene}", seed="{seed}", ks_kn="{ks_kn}", method="discrete"
         ),
     params:
+        granmod_source=GRANMOD_SOURCE,
         solve=lambda wc: solve_params(wc, "discrete"),
     threads: solver_threads
     resources:

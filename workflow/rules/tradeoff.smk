@@ -12,6 +12,7 @@ rule tradeoff:
         scaling=path("tradeoff_scaling"),
         table=path("tradeoff_table"),
     params:
+        granmod_source=GRANMOD_SOURCE,
         **tradeoff_params(),
     threads: tradeoff_threads()
     resources:

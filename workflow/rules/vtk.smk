@@ -9,6 +9,7 @@ rule vtk:
     output:
         directory(PATHS["vtk"]),
     params:
+        granmod_source=GRANMOD_SOURCE,
         scene=lambda wc: wc.scene,
         load=lambda wc: scene_of(wc)["load"],
     resources:

@@ -19,4 +19,4 @@ def main(input, output, **params):
 if "snakemake" in globals():
     smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
     with study.logging_to(smk.log[0] if smk.log else None):
-        main(smk.input, smk.output, **smk.params)
+        main(smk.input, smk.output, **study.script_params(smk.params))
