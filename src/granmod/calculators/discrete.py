@@ -33,7 +33,9 @@ Scaling (conditioning)
     the factorisation as preconditioner (:func:`granmod.solvers.solve_consistent`), to a
     relative residual ``|K x - b| / |f_affine|`` of ``1e-13`` (``f_affine``: the contact
     forces of the affine field of that load case); above ``residual_tol`` (1e-10) a
-    :class:`SolverError` is raised.
+    :class:`SolverError` is raised. Large 3D systems are factorised in single precision
+    (``precision``; ``tau >= 1e-6`` there), which halves the factorisation's time and memory;
+    the refinement in double precision reaches the same residual in a few more iterations.
 
 Null spaces (DESIGN.md), each handled exactly
     * particles without contacts, with one contact, or (frictionless contacts only) with
