@@ -447,6 +447,8 @@ def test_auto_precision_is_single_on_large_systems_only(monkeypatch):
     monkeypatch.setattr(DiscreteCalculator, "single_precision_min_dof", {2: None, 3: 1})
     assert str(run(p, fields=False).factor_precision.values) == "single"
     assert str(run(random_packing(seed=22), fields=False).factor_precision.values) == "double"
+    for ks in (0.0, 1e-6):  # no rotations / soft modes below the single tether: double
+        assert str(run(p, ks=ks, fields=False).factor_precision.values) == "double"
 
 
 @pytest.mark.parametrize("requested", ["auto", "single"])

@@ -348,7 +348,8 @@ class DiscreteCalculator(Calculator):
         Arithmetic of the factorisation. ``"single"`` halves the factor's memory and, for
         large 3D networks, takes 1.6-2x less time; the CG refinement in double precision
         reaches the same residual (a few more iterations). ``"auto"``: single in 3D from
-        :attr:`single_precision_min_dof` unknowns on, double otherwise. A single-precision
+        :attr:`single_precision_min_dof` unknowns on, with rotations and every frictional
+        Ks/Kn at least :attr:`single_precision_min_ks_kn`; double otherwise. A single-precision
         attempt whose factorisation or refinement fails is redone in double precision
         (diagnostic ``factor_precision`` says which was used).
     residual_tol : float
@@ -377,6 +378,13 @@ class DiscreteCalculator(Calculator):
     #: unknowns on (1.4x there, 1.7x at 5.8e5); in 2D the factorisation is the smaller part
     #: of the time and the extra CG iterations make single slower (10^6 disks: 93 s vs 53 s).
     single_precision_min_dof: ClassVar[dict[int, int | None]] = {2: None, 3: 50_000}
+    #: ``precision="auto"`` picks single only with rotations modelled and every Ks/Kn of a
+    #: frictional contact at least this (measured at 3D 1.1e4: 4-5 CG iterations for Ks/Kn
+    #: 1e-4 to 1; at 1e-12 the soft modes below the 1e-6 tether defeat the refinement, and
+    #: with Ks = 0 (3 DOF per sphere) the factorisation is too cheap to gain).
+    single_precision_min_ks_kn: ClassVar[float] = 1e-4
+    #: CG iterations a single-precision attempt may take before it is redone in double.
+    single_precision_max_iterations: ClassVar[int] = 30
     default_parameters: ClassVar[dict[str, Any]] = {
         "solver": "auto",
         "precision": "auto",
@@ -473,7 +481,11 @@ class DiscreteCalculator(Calculator):
                 first_try = kept.precision
             elif prm["precision"] == "auto":
                 n_single = self.single_precision_min_dof.get(d)
-                first_try = "single" if n_single is not None and ndof >= n_single else "double"
+                softest = float(np.min(ks_s[tang] / kn_s[tang])) if rdim else 0.0
+                large = n_single is not None and ndof >= n_single
+                first_try = (
+                    "single" if large and softest >= self.single_precision_min_ks_kn else "double"
+                )
             else:
                 first_try = prm["precision"]
             attempts = ["single", "double"] if first_try == "single" else ["double"]
@@ -503,9 +515,10 @@ class DiscreteCalculator(Calculator):
                     continue  # single precision could not factorise: double
                 name, info = factor.name, factor.info
                 t2 = time.perf_counter()
-                rep = solvers.solve_consistent(
-                    upper, factor, rhs, scale=fscale, maxiter=int(prm["max_iterations"])
-                )
+                maxiter = int(prm["max_iterations"])
+                if not last:
+                    maxiter = min(maxiter, self.single_precision_max_iterations)
+                rep = solvers.solve_consistent(upper, factor, rhs, scale=fscale, maxiter=maxiter)
                 X, res, iters = rep.x, rep.residual, rep.iterations
                 if np.max(res) <= prm["residual_tol"] or last:
                     break
