@@ -201,6 +201,26 @@ class CellAverage:
         w = self.volumes / self.volumes.sum()
         return np.einsum("n,nab->ab", w, self.stiffness)
 
+    def cell_fields(self, cell_strains: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+        """The cell fields of (L, N, d, d) cell strains ``eps^n``.
+
+        ``cell_volume``, ``cell_stiffness``, ``cell_strain``, the cell stress
+        ``sigma^n = C^n eps^n`` (eqn 26; ``cell_stress``, (L, N, d, d)) and its volume
+        average (eqn 30; ``mean_stress``, (L, d, d)).
+        """
+        d = self.dim
+        L, n = cell_strains.shape[:2]
+        e = cell_strains.reshape(L, n, d * d)
+        sig = np.einsum("nab,Lnb->Lna", self.stiffness, e, optimize=True).reshape(L, n, d, d)
+        w = self.volumes / self.volumes.sum()
+        return {
+            "cell_volume": self.volumes,
+            "cell_stiffness": self.stiffness,
+            "cell_strain": np.array(cell_strains),
+            "cell_stress": sig,
+            "mean_stress": np.einsum("n,Lnij->Lij", w, sig),
+        }
+
 
 @dataclass(frozen=True, eq=False)
 class CellTensors(CellAverage):

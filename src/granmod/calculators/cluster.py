@@ -683,17 +683,8 @@ def cluster_fields(
     d, n = packing.dim, packing.n_particles
     L = cell_strains.shape[0]
     e = cell_strains.reshape(L, n, d * d)
-    sig = np.einsum("nab,Lnb->Lna", cells.stiffness, e, optimize=True).reshape(L, n, d, d)
-    w = cells.volumes / cells.volumes.sum()
     q = np.einsum("nqa,Lna->Lnq", cells.relaxation, e, optimize=True)
-    out = {
-        "cell_volume": cells.volumes,
-        "cell_stiffness": cells.stiffness,
-        "cell_strain": np.array(cell_strains),
-        "cell_stress": sig,
-        "mean_stress": np.einsum("n,Lnij->Lij", w, sig),
-        "displacement": q[..., :d],
-    }
+    out = {**cells.cell_fields(cell_strains), "displacement": q[..., :d]}
     if cells.relax_rotation:
         out["rotation"] = q[..., d:] / cells.radii[None, :, None]
     if cells.end_displacements is not None and packing.n_contacts:

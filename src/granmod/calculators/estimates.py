@@ -57,17 +57,10 @@ def estimate_fields(
     L = strains.shape[0]
     if cell_strains is None:
         cell_strains = np.broadcast_to(strains[:, None], (L, n, d, d))
-    e = cell_strains.reshape(L, n, d * d)
-    sig = np.einsum("nab,Lnb->Lna", cells.stiffness, e, optimize=True).reshape(L, n, d, d)
-    w = cells.volumes / cells.volumes.sum()
     delta = contact_relative_displacements(packing, cells, cell_strains)
     u, rot = particle_fluctuations(cells, cell_strains)
     out = {
-        "cell_volume": cells.volumes,
-        "cell_stiffness": cells.stiffness,
-        "cell_strain": np.array(cell_strains),
-        "cell_stress": sig,
-        "mean_stress": np.einsum("n,Lnij->Lij", w, sig),
+        **cells.cell_fields(cell_strains),
         "displacement": u,
         **contact_fields(packing, cells.kn, cells.ks, delta),
     }
