@@ -173,11 +173,7 @@ def _check_upper(upper: sp.spmatrix, precision: str = "double") -> sp.csr_matrix
         raise ParameterError(f"matrix must be square, got {upper.shape}")
     upper.sum_duplicates()
     upper.sort_indices()
-    if precision == "single":
-        upper = sp.csr_matrix(
-            (upper.data.astype(np.float32), upper.indices, upper.indptr), shape=upper.shape
-        )
-    return upper
+    return upper.astype(_DTYPES[precision], copy=False)
 
 
 #: PARDISO control parameters (1-based index -> value); everything not listed is 0.

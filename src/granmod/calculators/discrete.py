@@ -489,10 +489,13 @@ class DiscreteCalculator(Calculator):
             else:
                 first_try = prm["precision"]
             attempts = ["single", "double"] if first_try == "single" else ["double"]
+            # tether of the first factorisation, growth factor after a failure, last tether
+            tethers = {
+                "double": (prm["tether"], 1e3, 1e-6),
+                "single": (max(prm["tether"], solvers.SINGLE_TETHER), 10.0, 1e-4),
+            }
             for precision in attempts:
-                tau = prm["tether"]
-                if precision == "single":
-                    tau = max(tau, solvers.SINGLE_TETHER)
+                tau, grow, last_tau = tethers[precision]
                 factor = None
                 if kept is not None:  # same network, new stiffnesses: keep the analysis
                     try:
@@ -506,11 +509,11 @@ class DiscreteCalculator(Calculator):
                     try:
                         factor = solvers.factorize(tethered(tau), prm["solver"], precision)
                     except SolverError:
-                        if tau >= (1e-4 if precision == "single" else 1e-6):
+                        if tau >= last_tau:
                             if last:
                                 raise
                             break
-                        tau *= 10.0 if precision == "single" else 1e3
+                        tau *= grow
                 if factor is None:
                     continue  # single precision could not factorise: double
                 name, info = factor.name, factor.info
