@@ -191,6 +191,23 @@ def _coefficients(beta: NDArray[np.float64]) -> dict[str, float]:
     return dict(zip(FOURIER_NAMES, [float(2 * np.pi * c0), *map(float, rel)], strict=True))
 
 
+def _binned(theta: NDArray[np.float64], q: NDArray[np.float64], bins: int):
+    """Both orientations of every contact (weight 1/2 each) in ``bins`` angle bins.
+
+    Returns the bin centres (rad), the contact count per bin, the density
+    ``sum q / (M width)`` and the bin mean over ``2 pi`` (NaN in empty bins).
+    """
+    th2 = np.concatenate([theta, np.mod(theta + np.pi, 2 * np.pi)])
+    q2 = np.concatenate([q, q])
+    edges = np.linspace(0.0, 2 * np.pi, bins + 1)
+    width = edges[1] - edges[0]
+    cnt, _ = np.histogram(th2, bins=edges, weights=np.full(th2.shape, 0.5))
+    s, _ = np.histogram(th2, bins=edges, weights=0.5 * q2)
+    full = cnt > 0
+    average = np.where(full, s / np.where(full, cnt, 1), np.nan) / (2 * np.pi)
+    return 0.5 * (edges[1:] + edges[:-1]), cnt, s / (len(q) * width), average
+
+
 def directional_distribution(
     ds: xr.Dataset,
     packing: Packing,
@@ -228,20 +245,10 @@ def directional_distribution(
     """
     theta = contact_angles(packing)
     q = _contact_values(ds, quantity, load, absolute)
-    th2 = np.concatenate([theta, np.mod(theta + np.pi, 2 * np.pi)])
-    q2 = np.concatenate([q, q])
-    edges = np.linspace(0.0, 2 * np.pi, bins + 1)
-    width = edges[1] - edges[0]
-    cnt, _ = np.histogram(th2, bins=edges, weights=np.full(th2.shape, 0.5))
-    s, _ = np.histogram(th2, bins=edges, weights=0.5 * q2)
-    if weighting == "density":
-        dist = s / (len(q) * width)
-    elif weighting == "average":
-        with np.errstate(invalid="ignore", divide="ignore"):
-            dist = np.where(cnt > 0, s / np.where(cnt > 0, cnt, 1), np.nan) / (2 * np.pi)
-    else:
+    if weighting not in ("density", "average"):
         raise ParameterError(f"weighting must be 'density' or 'average', got {weighting!r}")
-    centres = 0.5 * (edges[1:] + edges[:-1])
+    centres, cnt, density, average = _binned(theta, q, bins)
+    dist = density if weighting == "density" else average
     coef = fourier_coefficients(
         ds, packing, quantity, load=load, weighting=weighting, bins=bins, absolute=absolute
     )
@@ -300,17 +307,10 @@ def fourier_coefficients(
         raise ParameterError(f"method must be 'projection' or 'lstsq', got {method!r}")
     if weighting not in ("density", "average"):
         raise ParameterError(f"weighting must be 'density' or 'average', got {weighting!r}")
-    th2 = np.concatenate([theta, np.mod(theta + np.pi, 2 * np.pi)])
-    q2 = np.concatenate([q, q])
-    edges = np.linspace(0.0, 2 * np.pi, bins + 1)
-    width = edges[1] - edges[0]
-    cnt, _ = np.histogram(th2, bins=edges, weights=np.full(th2.shape, 0.5))
-    s, _ = np.histogram(th2, bins=edges, weights=0.5 * q2)
-    centres = 0.5 * (edges[1:] + edges[:-1])
+    centres, cnt, density, average = _binned(theta, q, bins)
     if weighting == "density":
-        y, keep = s / (len(q) * width), np.ones(bins, bool)
+        y, keep = density, np.ones(bins, bool)
     else:
-        keep = cnt > 0
-        y = np.where(keep, s / np.where(keep, cnt, 1), 0.0) / (2 * np.pi)
+        y, keep = average, cnt > 0
     beta = np.linalg.lstsq(_basis(centres[keep]), y[keep], rcond=None)[0]
     return _coefficients(beta)
