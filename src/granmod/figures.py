@@ -20,11 +20,11 @@ Examples
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
@@ -33,6 +33,7 @@ from matplotlib.ticker import MaxNLocator
 from numpy.typing import NDArray
 
 from . import analysis
+from .io import atomic_write
 from .packing import Packing
 from .study import DISPLACEMENT_QUANTITIES, METHOD_LABELS, MODULI, REFERENCE, ordered_methods
 
@@ -336,12 +337,8 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) ->
     """Save ``fig`` atomically (temporary file in the same directory, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # the format from the target's suffix (the temporary file ends in .tmp)
+    fmt = path.suffix.lstrip(".") or matplotlib.rcParams["savefig.format"]
+    with atomic_write(path) as (tmp,):
+        fig.savefig(tmp, dpi=dpi, format=fmt)
     return path

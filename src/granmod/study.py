@@ -34,7 +34,6 @@ import json
 import os
 import re
 import subprocess
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +44,7 @@ import pandas as pd
 import xarray as xr
 
 from .errors import ParameterError
+from .io import atomic_write
 from .packing import Packing
 
 #: Dimensions of the study grid, in the order of the study dataset.
@@ -690,14 +690,8 @@ def write_study(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
         for name, var in ds.data_vars.items()
         if var.dtype.kind == "f" and var.ndim > 0
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_write(path) as (tmp,):
         ds.to_netcdf(tmp, encoding=encoding)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 
@@ -807,9 +801,8 @@ def write_table(
 def _write_text(path: str | os.PathLike[str], text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_write(path) as (tmp,):
+        tmp.write_text(text)
 
 
 def modulus_ratio_summary(ds: xr.Dataset) -> pd.DataFrame:
