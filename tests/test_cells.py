@@ -11,12 +11,12 @@ from granmod.cells import (
     batched_pinv_psd,
     cell_tensors,
     cell_volumes,
-    contact_fields,
     contact_relative_displacements,
     particle_fluctuations,
 )
 from granmod.errors import ParameterError
 from granmod.laws import LinearContactLaw
+from granmod.network import contact_fields
 from granmod.packing import Packing
 from granmod.tensors import rotate_stiffness, rotation_matrix, symmetric_projector
 
@@ -217,7 +217,7 @@ def test_contact_estimates_reproduce_cell_stress(p2, p3, relax):
         ct = cell_tensors(p, law, relax=relax)
         eps = np.random.default_rng(2).normal(size=(2, n, d, d))
         delta = contact_relative_displacements(p, ct, eps)
-        fields = contact_fields(p, ct.kn, ct.ks, delta)
+        fields = contact_fields(p.normals, ct.kn, ct.ks, delta)
         f = fields["contact_force"]
         mean_contacts = np.einsum("ci,Lcj->Lij", p.branch_vectors, f) / p.volume
         sig = np.einsum("nab,Lnb->Lna", ct.stiffness, eps.reshape(2, n, d * d))

@@ -60,6 +60,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ParameterError
 from .laws import LinearContactLaw
+from .network import ContactNetwork, affine_relative_displacements
 from .packing import Packing
 
 Relax = Literal["none", "translation", "rotation"]
@@ -307,28 +308,12 @@ def _incidence(packing: Packing, signed: bool) -> sp.csc_matrix:
 
 
 def _rotation_arms(packing: Packing) -> NDArray[np.float64]:
-    """(M, d, r) ``j`` with ``J_w = s_e j`` for the radius-scaled rotation ``R w``.
+    """(M, d, r) rotation arm ``j`` of every contact (:attr:`ContactNetwork.rotation_arm`).
 
-    At end ``e`` of particle ``p`` (sign ``s_e = +1`` at ``a``, ``-1`` at ``b``),
-    ``w x r_e / R_p = s_e (w x l) / (R_a + R_b)``: 2D ``j = (-l_y, l_x) / (R_a + R_b)``;
-    3D ``j = -[l]_x / (R_a + R_b)`` with ``[l]_x b = l x b``. ``j`` is normal to ``l``.
+    At end ``e`` of particle ``p`` (sign ``s_e = +1`` at ``a``, ``-1`` at ``b``), the radius-
+    scaled rotation ``R w`` moves the contact point by ``s_e j (R w)``.
     """
-    l = packing.branch_vectors
-    rsum = packing.radii[packing.contacts[:, 0]] + packing.radii[packing.contacts[:, 1]]
-    if packing.dim == 2:
-        j = np.stack([-l[:, 1], l[:, 0]], axis=1)[:, :, None]
-    else:
-        z = np.zeros(len(l))
-        cross = np.stack(
-            [
-                np.stack([z, -l[:, 2], l[:, 1]], -1),
-                np.stack([l[:, 2], z, -l[:, 0]], -1),
-                np.stack([-l[:, 1], l[:, 0], z], -1),
-            ],
-            axis=1,
-        )
-        j = -cross
-    return j / rsum[:, None, None]
+    return ContactNetwork.from_packing(packing, rotations=True).rotation_arm
 
 
 def _sym_moments(n: NDArray[np.float64], order: int) -> tuple[list, dict]:
@@ -594,34 +579,9 @@ def contact_relative_displacements(
     l = packing.branch_vectors
     q = np.einsum("nqa,Lna->Lnq", cells.relaxation, e.reshape(-1, n, d * d), optimize=True)
     ea, eb = e[:, a], e[:, b]
-    delta = 0.5 * np.einsum("Lckj,ck->Lcj", ea + eb, l, optimize=True)
+    delta = 0.5 * affine_relative_displacements(l, ea + eb)
     delta += 0.5 * (q[:, b, :d] - q[:, a, :d])
     if cells.relax == "rotation":
         jr = _rotation_arms(packing)
         delta -= 0.5 * np.einsum("cjr,Lcr->Lcj", jr, q[:, a, d:] + q[:, b, d:])
     return delta
-
-
-def contact_fields(
-    packing: Packing, kn: NDArray[np.float64], ks: NDArray[np.float64], delta: NDArray[np.float64]
-) -> dict[str, NDArray[np.float64]]:
-    """Forces and normal/tangential parts of (L, M, d) relative displacements ``delta``.
-
-    Returns a dict of result fields: ``relative_displacement``, ``normal_displacement``
-    (opening positive), ``tangential_displacement`` (2D: along ``t = (-n_y, n_x)``; 3D: the
-    magnitude), ``contact_force`` ``f = K delta = Ks delta + (Kn - Ks)(delta . n) n`` (on
-    ``b`` by ``a``, tension positive), ``normal_force``, ``tangential_force``.
-    """
-    nrm = packing.normals
-    dn = np.einsum("Lci,ci->Lc", delta, nrm)
-    f = ks[None, :, None] * delta + ((kn - ks)[None, :] * dn)[..., None] * nrm[None]
-    out = {"relative_displacement": delta, "contact_force": f}
-    for name, v in (("displacement", delta), ("force", f)):
-        vn = np.einsum("Lci,ci->Lc", v, nrm)
-        out[f"normal_{name}"] = vn
-        if packing.dim == 2:
-            t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
-            out[f"tangential_{name}"] = np.einsum("Lci,ci->Lc", v, t)
-        else:
-            out[f"tangential_{name}"] = np.linalg.norm(v - vn[..., None] * nrm, axis=-1)
-    return out

@@ -69,9 +69,10 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from ..cells import CellAverage, cell_volumes, contact_fields
+from ..cells import CellAverage, cell_volumes
 from ..errors import ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
+from ..network import ContactNetwork, contact_fields
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
@@ -146,27 +147,6 @@ def cluster_members(packing: Packing, k: int) -> sp.csr_matrix:
     return reach
 
 
-def _arms(packing: Packing, p: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(M, d, p) maps ``[u, theta] -> u + omega x r`` at the ends a and b (``theta = R omega``)."""
-    d, m = packing.dim, packing.n_contacts
-    a, b = packing.contacts[:, 0], packing.contacts[:, 1]
-    ra, rb = packing.contact_arms
-    out = []
-    for r, rad in ((ra, packing.radii[a]), (rb, packing.radii[b])):
-        S = np.zeros((m, d, p))
-        S[:, np.arange(d), np.arange(d)] = 1.0
-        if p > d:
-            q = r / rad[:, None]
-            if d == 2:  # omega x r = omega (-r_y, r_x)
-                S[:, 0, 2], S[:, 1, 2] = -q[:, 1], q[:, 0]
-            else:  # (omega x q)_i = e_ijk omega_j q_k
-                S[:, 0, 4], S[:, 0, 5] = q[:, 2], -q[:, 1]
-                S[:, 1, 3], S[:, 1, 5] = -q[:, 2], q[:, 0]
-                S[:, 2, 3], S[:, 2, 4] = q[:, 1], -q[:, 0]
-        out.append(S)
-    return out[0], out[1]
-
-
 @dataclass(frozen=True, eq=False)
 class ClusterCells(CellAverage):
     """Cell tensors of the cluster estimate of order ``k``, one per particle.
@@ -219,44 +199,13 @@ class ClusterCells(CellAverage):
 
 def _block_system(packing, kn, ks, p):
     """Per-particle diagonal blocks, merged pair blocks and affine forces of the network."""
-    d, n = packing.dim, packing.n_particles
-    a, b = packing.contacts[:, 0], packing.contacts[:, 1]
-    l = packing.branch_vectors
-    nrm = packing.normals
-    K = contact_stiffness_tensors(nrm, kn, ks)
-    Sa, Sb = _arms(packing, p)
-    aff = np.zeros((len(l), d, d, d))  # [c, j, k, m] = l_k delta_jm
-    for j in range(d):
-        aff[:, j, :, j] = l
-    aff = aff.reshape(len(l), d, d * d)
-    KSa, KSb = K @ Sa, K @ Sb
-    Kaa = np.einsum("cip,ciq->cpq", Sa, KSa)
-    Kbb = np.einsum("cip,ciq->cpq", Sb, KSb)
-    Kab = -np.einsum("cip,ciq->cpq", Sa, KSb)
-    Kaff = K @ aff
-    fa = np.einsum("cip,ciq->cpq", Sa, Kaff)  # affine force on a's DOFs (rhs)
-    fb = -np.einsum("cip,ciq->cpq", Sb, Kaff)
-    Kd = np.zeros((n, p, p))
-    np.add.at(Kd, a, Kaa)
-    np.add.at(Kd, b, Kbb)
-    rhs = np.zeros((n, p, d * d))
-    np.add.at(rhs, a, fa)
-    np.add.at(rhs, b, fb)
-    self_c = a == b
-    if self_c.any():
-        s = np.flatnonzero(self_c)
-        np.add.at(Kd, a[s], Kab[s] + np.swapaxes(Kab[s], 1, 2))
-    # off-diagonal blocks merged per unordered pair (lo, hi): block (lo, hi)
-    o = np.flatnonzero(~self_c)
-    lo, hi = np.minimum(a[o], b[o]), np.maximum(a[o], b[o])
-    blk = np.where((a[o] < b[o])[:, None, None], Kab[o], np.swapaxes(Kab[o], 1, 2))
-    key = lo * n + hi
-    ukey, inv = np.unique(key, return_inverse=True)
-    P = np.zeros((ukey.size, p, p))
-    np.add.at(P, inv, blk)
-    plo, phi = ukey // n, ukey % n
-    pptr = np.searchsorted(plo, np.arange(n + 1))
-    return K, Sa, Sb, aff, Kd, rhs, P, plo, phi, pptr
+    net = ContactNetwork.from_packing(packing, rotations=p > packing.dim)
+    K = contact_stiffness_tensors(net.normals, kn, ks)
+    Sa, Sb = net.arm_maps()
+    blocks = net.particle_blocks(K)
+    pptr = np.searchsorted(blocks.pair_lo, np.arange(packing.n_particles + 1))
+    return (K, Sa, Sb, net.affine_map(), blocks.diag, blocks.rhs, blocks.pair, blocks.pair_lo,
+            blocks.pair_hi, pptr)  # fmt: skip
 
 
 def _expand(ptr: NDArray[np.int64], rows: NDArray[np.int64]):
@@ -694,7 +643,7 @@ def cluster_fields(
             np.einsum("cja,Lca->Lcj", De[0::2], e[:, a], optimize=True)
             + np.einsum("cja,Lca->Lcj", De[1::2], e[:, b], optimize=True)
         )
-        out.update(contact_fields(packing, cells.kn, cells.ks, delta))
+        out.update(contact_fields(packing.normals, cells.kn, cells.ks, delta))
     return out
 
 

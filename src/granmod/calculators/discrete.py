@@ -85,43 +85,21 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dpstrf
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-from .. import solvers
+from .. import iterative, solvers
+from ..cells import cell_volumes
 from ..errors import GranmodWarning, MechanismWarning, ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
+from ..network import ContactNetwork, affine_map, contact_fields, rotation_components
 from ..packing import Packing
 from ..results import CalculationOutput
-from ..tensors import VOIGT_NAMES, voigt_to_full
+from ..tensors import VOIGT_NAMES, symmetric_projector, voigt_to_full
 from .base import Calculator
 
 #: Largest number of DOFs for which the floppy modes are counted exactly (dense eigenvalues).
 DENSE_FLOPPY_LIMIT = 1500
-
-
-# --------------------------------------------------------------------------- kinematics
-def _arm_matrices(r: NDArray[np.float64], radius: NDArray[np.float64], rdim: int):
-    """(M, d, d + rdim) map ``[u, theta] -> u + omega x r`` with ``theta = R omega``."""
-    m, d = r.shape
-    S = np.zeros((m, d, d + rdim))
-    S[:, np.arange(d), np.arange(d)] = 1.0
-    if rdim:
-        q = r / radius[:, None]
-        if d == 2:  # omega x r = omega (-r_y, r_x)
-            S[:, 0, 2] = -q[:, 1]
-            S[:, 1, 2] = q[:, 0]
-        else:  # (omega x r)_i = e_ijk omega_j r_k
-            S[:, 0, 4], S[:, 0, 5] = q[:, 2], -q[:, 1]
-            S[:, 1, 3], S[:, 1, 5] = -q[:, 2], q[:, 0]
-            S[:, 2, 3], S[:, 2, 4] = q[:, 1], -q[:, 0]
-    return S
-
-
-def _affine(l: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(M, d, d*d) relative displacement of the unit strains: ``delta_j = eps_kj l_k``."""
-    m, d = l.shape
-    out = np.zeros((m, d, d, d))  # [c, j, k, m'] = l_k delta_jm'
-    for j in range(d):
-        out[:, j, :, j] = l
-    return out.reshape(m, d, d * d)
+#: Relative residual ``|K x - f| / |f_affine|`` the iterative solver iterates to (as the
+#: refinement of the factorised route).
+ITERATIVE_RTOL = 1e-13
 
 
 # ------------------------------------------------------------------------------ pruning
@@ -223,60 +201,6 @@ def _periodic_components(N: int, a, b, shifts, keep_c, keep_p):
     return labels, w, z, periodic
 
 
-# ----------------------------------------------------------------------------- assembly
-def _assemble(N, a, b, Kc, Sa, Sb, has_t, has_r, d, rdim):
-    """Upper triangle (CSR) of the stiffness on the listed DOFs, particle-major numbering."""
-    p = d + rdim
-    nt = np.where(has_t, d, 0)
-    nr = np.where(has_r, rdim, 0)
-    off = np.concatenate([[0], np.cumsum(nt + nr)])
-    ndof = int(off[-1])
-    dof = np.full((N, p), -1, np.int64)
-    tmask = np.broadcast_to(has_t[:, None], (N, d))
-    dof[:, :d] = np.where(tmask, off[:-1, None] + np.arange(d), -1)
-    if rdim:
-        rmask = np.broadcast_to(has_r[:, None], (N, rdim))
-        dof[:, d:] = np.where(rmask, off[:-1, None] + nt[:, None] + np.arange(rdim), -1)
-    idx_t = np.int32 if ndof < 2**31 - 1 else np.int64
-    dof = dof.astype(idx_t)
-    KSb = Kc @ Sb
-    Kaa = Sa.transpose(0, 2, 1) @ (Kc @ Sa)
-    Kbb = Sb.transpose(0, 2, 1) @ KSb
-    Kab = -(Sa.transpose(0, 2, 1) @ KSb)
-    selfc = a == b
-    iu, ju = np.triu_indices(p)
-    diag = np.empty((N, iu.size))
-    for e, (i, j) in enumerate(zip(iu, ju, strict=True)):
-        v = np.bincount(a, Kaa[:, i, j], minlength=N) + np.bincount(b, Kbb[:, i, j], minlength=N)
-        if selfc.any():
-            v += np.bincount(a[selfc], Kab[selfc, i, j] + Kab[selfc, j, i], minlength=N)
-        diag[:, e] = v
-    ns = np.flatnonzero(~selfc)
-    fwd = (a[ns] < b[ns])[:, None, None]
-    da = dof[a[ns]][:, :, None]  # row index of entry (i, j) of K_ab when a < b
-    db = dof[b[ns]][:, None, :]
-    # a > b: the upper-triangle block is K_ab^T, i.e. entry (i, j) goes to (dof_b j, dof_a i)
-    r = np.concatenate([dof[:, iu].ravel(), np.where(fwd, da, db).ravel()])
-    c = np.concatenate([dof[:, ju].ravel(), np.where(fwd, db, da).ravel()])
-    v = np.concatenate([diag.ravel(), Kab[ns].ravel()])
-    ok = (r >= 0) & (c >= 0)
-    upper = sp.coo_matrix((v[ok], (r[ok], c[ok])), shape=(ndof, ndof)).tocsr()
-    upper.sum_duplicates()
-    upper.sort_indices()
-    return upper, dof
-
-
-def _scatter(dof_a, dof_b, va, vb, ndof):
-    """Sum per-contact DOF vectors ``va`` (Mc, p, q) at ``dof_a`` and ``vb`` at ``dof_b``."""
-    idx = np.concatenate([dof_a, dof_b]).ravel()
-    val = np.concatenate([va, vb]).reshape(idx.size, va.shape[-1])
-    ok = idx >= 0
-    idx, val = idx[ok], val[ok]
-    return np.stack(
-        [np.bincount(idx, val[:, q], minlength=ndof) for q in range(val.shape[1])], axis=1
-    )
-
-
 @dataclass
 class _Mechanisms:
     n_zero: int
@@ -296,7 +220,7 @@ def _clean_stiffness(R: NDArray[np.float64], d: int, rtol: float, s_ref: float):
     P = voigt_to_full(d)
     nv = P.shape[1]
     C = R.T @ R
-    Psym = P @ np.linalg.pinv(P)  # projector onto symmetric strains (full space)
+    Psym = symmetric_projector(d)  # onto symmetric strains (full space)
     RP = R @ P
     s = np.linalg.svd(RP, compute_uv=False) if RP.size else np.zeros(0)
     smax = float(s.max()) if s.size else 0.0
@@ -331,6 +255,420 @@ def _clean_stiffness(R: NDArray[np.float64], d: int, rtol: float, s_ref: float):
     return C, mech
 
 
+# ------------------------------------------------------------------- reduced problem
+@dataclass(frozen=True)
+class NetworkReduction:
+    """The exact reductions of the fluctuation problem (docs/theory.md, "Null spaces").
+
+    Attributes
+    ----------
+    stage_p, stage_c : (N,) and (M,) int arrays
+        Pruning stage of every particle and contact (-1: kept).
+    n_stages : int
+    finite_p : (N,) bool array
+        Particles of the kept pieces that do not wrap around the cell (finite clusters).
+    images : (N, d) int array
+        Image of every particle in an unwrapped spanning tree of its piece.
+    periodic : (n_pieces,) bool array
+        Whether each kept piece wraps around the cell.
+    core_c : (M,) bool array
+        The load-bearing contacts (the core network).
+    has_translation, has_rotation : (N,) bool arrays
+        Particles with translation unknowns (the core minus one pin per piece) and rotation
+        unknowns (an end of a frictional core contact).
+    """
+
+    stage_p: NDArray[np.int64]
+    stage_c: NDArray[np.int64]
+    n_stages: int
+    finite_p: NDArray[np.bool_]
+    images: NDArray[np.int64]
+    periodic: NDArray[np.bool_]
+    core_c: NDArray[np.bool_]
+    has_translation: NDArray[np.bool_]
+    has_rotation: NDArray[np.bool_]
+
+    @property
+    def n_rattlers(self) -> int:
+        """Pruned particles (without contacts, dangling, or frictionless and under-braced)."""
+        return int((self.stage_p >= 0).sum())
+
+
+def reduce_network(net: ContactNetwork, tangential: NDArray[np.bool_]) -> NetworkReduction:
+    """Prune danglers, find finite clusters and pin one particle of every periodic piece.
+
+    Parameters
+    ----------
+    net : ContactNetwork
+        All the bonded contacts.
+    tangential : (M,) bool array
+        Contacts with ``Ks > 0``.
+    """
+    n, a, b = net.n_particles, net.tail, net.head
+    stage_p, stage_c, n_stages = _prune(n, a, b, tangential, net.normals, net.dim)
+    keep_p, keep_c = stage_p < 0, stage_c < 0
+    labels, images, _z, periodic = _periodic_components(n, a, b, net.shifts, keep_c, keep_p)
+    if periodic.size:
+        finite_p = keep_p & ~periodic[np.maximum(labels, 0)]
+    else:
+        finite_p = np.zeros(n, bool)
+    core_p = keep_p & ~finite_p
+    core_c = keep_c & core_p[a]
+    has_r = np.zeros(n, bool)
+    if net.rotations:
+        rc = core_c & tangential
+        has_r[a[rc]] = True
+        has_r[b[rc]] = True
+    has_t = core_p.copy()
+    pieces = labels[core_p]
+    if pieces.size:
+        has_t[np.flatnonzero(core_p)[np.unique(pieces, return_index=True)[1]]] = False
+    return NetworkReduction(
+        stage_p, stage_c, n_stages, finite_p, images, periodic, core_c, has_t, has_r
+    )
+
+
+@dataclass(frozen=True)
+class FluctuationSystem:
+    """The reduced fluctuation problem ``K x = f`` of the unit strains (lengths / ``R0``).
+
+    Attributes
+    ----------
+    network : ContactNetwork
+        Every bonded contact, lengths divided by ``R0``.
+    reduction : NetworkReduction
+    core : ContactNetwork
+        The load-bearing contacts.
+    stiffness, sqrt_stiffness : (Mc, d, d) arrays
+        Contact stiffnesses of the core contacts (divided by the mean ``Kn``) and their
+        square roots.
+    upper : scipy.sparse.csr_matrix
+        Upper triangle of ``K`` (sorted, diagonal stored).
+    dof : (N, p) int array
+        Unknown of every particle component (-1: none).
+    rhs : (ndof, d²) array
+        Affine forces ``f`` of the unit strains.
+    force_scale : (d²,) array
+        Norm of the contact forces of the affine field of each load case (residual scale).
+    """
+
+    network: ContactNetwork
+    reduction: NetworkReduction
+    core: ContactNetwork
+    stiffness: NDArray[np.float64]
+    sqrt_stiffness: NDArray[np.float64]
+    upper: sp.csr_matrix
+    dof: NDArray[np.int64]
+    rhs: NDArray[np.float64]
+    force_scale: NDArray[np.float64]
+
+    @property
+    def ndof(self) -> int:
+        """Number of unknowns."""
+        return int(self.upper.shape[0])
+
+    def particle_field(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, p, q) particle unknowns of the (ndof, q) solution ``x``."""
+        return self.network.gather(self.dof, x, x.shape[1:])
+
+    def core_relative_displacements(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(Mc, d, q) relative displacements of the core contacts under ``x`` (eqn 1)."""
+        return self.core.relative_displacements(self.particle_field(x))
+
+    def energy_factor(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``G = K^1/2 D`` (Mc d, q): the energy of the trial field ``x`` is ``G^T G / 2``."""
+        delta = self.core_relative_displacements(x)
+        return (self.sqrt_stiffness @ delta).reshape(-1, delta.shape[-1])
+
+
+def assemble_system(
+    net: ContactNetwork,
+    reduction: NetworkReduction,
+    kn: NDArray[np.float64],
+    ks: NDArray[np.float64],
+) -> FluctuationSystem:
+    """Stiffness and affine forces of the core network for (M,) scaled ``kn``, ``ks``."""
+    ci = np.flatnonzero(reduction.core_c)
+    core = net.subset(ci)
+    K = contact_stiffness_tensors(core.normals, kn[ci], ks[ci])
+    upper, dof = core.assemble_upper(K, reduction.has_translation, reduction.has_rotation)
+    fa, fb = core.affine_forces(K)
+    rhs = core.scatter(dof, fa, fb)
+    faff = K @ core.affine_map()
+    return FluctuationSystem(
+        network=net,
+        reduction=reduction,
+        core=core,
+        stiffness=K,
+        sqrt_stiffness=contact_stiffness_tensors(core.normals, np.sqrt(kn[ci]), np.sqrt(ks[ci])),
+        upper=upper,
+        dof=dof,
+        rhs=rhs,
+        force_scale=np.sqrt(np.einsum("ciq,ciq->q", faff, faff)),
+    )
+
+
+# --------------------------------------------------------------------- Gram stiffness
+@dataclass(frozen=True)
+class GramStiffness:
+    """Effective stiffness in the energy (Gram) form of a trial fluctuation field.
+
+    Attributes
+    ----------
+    stiffness : (d², d²) array
+        On symmetric strains, zero modes exactly 0 (in the law's stiffness unit / length^(d-2)).
+    raw : (d², d²) array
+        ``(1/V) D^T K D`` before projection and cleaning.
+    mechanisms : _Mechanisms
+    stress_energy_mismatch : float
+        ``max |stress form - energy form| / max |C|`` (0 at equilibrium).
+    antisymmetric_residual : float
+        Relative size of what the projection onto symmetric strains removes.
+    """
+
+    stiffness: NDArray[np.float64]
+    raw: NDArray[np.float64]
+    mechanisms: _Mechanisms
+    stress_energy_mismatch: float
+    antisymmetric_residual: float
+
+
+def gram_stiffness(
+    system: FluctuationSystem, x: NDArray[np.float64], unit: float, zero_modulus_rtol: float
+) -> GramStiffness:
+    """``C = (unit) D^T K D`` of the trial field ``x`` (ndof, d²), cleaned of zero modes.
+
+    ``unit`` converts the scaled ``D^T K D`` to a stiffness: ``k0 R0² / V``.
+    """
+    core, d = system.core, system.network.dim
+    q = d * d
+    delta = system.core_relative_displacements(x)
+    G = (system.sqrt_stiffness @ delta).reshape(-1, q)
+    R = np.linalg.qr(G, mode="r") if G.shape[0] else np.zeros((0, q))
+    raw = unit * (R.T @ R)
+    G_aff = (system.sqrt_stiffness @ core.affine_map()).reshape(-1, q) @ voigt_to_full(d)
+    s_ref = float(np.sqrt(max(np.linalg.eigvalsh(G_aff.T @ G_aff).max(), 0.0)))
+    C, mech = _clean_stiffness(R, d, zero_modulus_rtol, s_ref)
+    cnorm = np.abs(raw).max() if raw.size else 0.0
+    stress_form = unit * np.einsum("ck,cjq->kjq", core.branch, system.stiffness @ delta).reshape(
+        q, q
+    )
+    Psym = symmetric_projector(d)
+    return GramStiffness(
+        stiffness=unit * C,
+        raw=raw,
+        mechanisms=mech,
+        stress_energy_mismatch=float(np.abs(stress_form - raw).max() / cnorm) if cnorm else 0.0,
+        antisymmetric_residual=(
+            float(np.abs(raw - Psym @ raw @ Psym).max() / cnorm) if cnorm else 0.0
+        ),
+    )
+
+
+def warn_mechanisms(mech: _Mechanisms, dim: int, zero_modulus_rtol: float) -> None:
+    """A :class:`MechanismWarning` naming the strain modes the network cannot carry."""
+    if not mech.n_zero:
+        return
+    names = VOIGT_NAMES[dim]
+    modes = [
+        " + ".join(f"{v:.3g} {names[i]}" for i, v in enumerate(col) if v != 0)
+        for col in mech.null_voigt.T
+    ]
+    warnings.warn(
+        f"the contact network cannot carry {mech.n_zero} symmetric strain mode(s) "
+        f"(Voigt: {'; '.join(modes)}): modulus set to 0 on them "
+        f"(eigenvalue <= {zero_modulus_rtol:.0e} x the uniform-strain scale)",
+        MechanismWarning,
+        stacklevel=4,
+    )
+
+
+# ------------------------------------------------------------------------ fields
+def reconstruct(
+    packing: Packing,
+    system: FluctuationSystem,
+    xp: NDArray[np.float64],
+    length_scale: float,
+) -> NDArray[np.float64]:
+    """Unknowns of finite clusters and pruned particles that make their contacts force-free.
+
+    ``xp`` (N, p, q) holds the core solution; the returned copy adds the affine-cancelling
+    motion ``u = -eps^T y`` of every finite cluster and, stage by stage in reverse, the
+    displacement of every pruned particle that relaxes its contacts (back-substitution).
+    """
+    net, red = system.network, system.reduction
+    d = net.dim
+    xp = xp.copy()
+    if red.finite_p.any():
+        y = (packing.positions + red.images @ packing.cell.T) / length_scale
+        f = np.flatnonzero(red.finite_p)
+        xp[f, :d] = -affine_map(y[f])
+    Sa, Sb = net.arm_maps()
+    affine = net.affine_map()
+    a, b = net.tail, net.head
+    for s in reversed(range(red.n_stages)):
+        cs = np.flatnonzero(red.stage_c == s)
+        if cs.size == 0:
+            continue
+        ca, cb = a[cs], b[cs]
+        own_b = red.stage_p[cb] == s
+        owner = np.where(own_b, cb, ca)
+        sgn = np.where(own_b, 1.0, -1.0)
+        rest = affine[cs] - Sa[cs] @ xp[ca] + Sb[cs] @ xp[cb]  # owner's unknowns are still 0
+        cnt = np.bincount(owner, minlength=net.n_particles)
+        single = cnt[owner] == 1
+        xp[owner[single], :d] = -sgn[single, None, None] * rest[single]
+        multi = ~single
+        if multi.any():
+            om, cm = owner[multi], np.flatnonzero(multi)
+            order = np.argsort(om, kind="stable")
+            om, cm = om[order], cm[order]
+            uo, first = np.unique(om, return_index=True)
+            slot = np.searchsorted(uo, om)
+            row = np.arange(om.size) - first[slot]
+            A = np.zeros((uo.size, d, d))
+            rhs = np.zeros((uo.size, d, d * d))
+            A[slot, row] = sgn[cm, None] * net.normals[cs[cm]]
+            rhs[slot, row] = -np.einsum("ci,ciq->cq", net.normals[cs[cm]], rest[cm])
+            xp[uo, :d] = np.linalg.pinv(A) @ rhs
+    return xp
+
+
+def network_fields(
+    packing: Packing,
+    system: FluctuationSystem,
+    xp: NDArray[np.float64],
+    kn: NDArray[np.float64],
+    ks: NDArray[np.float64],
+    strains: NDArray[np.float64],
+    length_scale: float,
+    loaded: NDArray[np.bool_] | None = None,
+) -> dict[str, NDArray[np.float64]]:
+    """Particle, contact and cell fields of the (L, d, d) ``strains`` (physical units).
+
+    ``xp`` (N, p, d²) is the field of the unit strains (:func:`reconstruct`), ``kn``, ``ks``
+    the (M,) contact stiffnesses in the law's unit; only the ``loaded`` contacts (default: the
+    core; the others are force-free by the reconstruction) carry force.
+    """
+    net, d = system.network, packing.dim
+    n, m = packing.n_particles, packing.n_contacts
+    if strains.ndim != 3 or strains.shape[1:] != (d, d):
+        raise ParameterError(f"strains must have shape (L, {d}, {d}), got {strains.shape}")
+    L = strains.shape[0]
+    E = strains.reshape(L, d * d)
+    D = net.relative_displacements(xp)  # (M, d, d²), lengths / R0
+    delta = length_scale * np.einsum("cjq,Lq->Lcj", D, E, optimize=True)
+    on = system.reduction.core_c if loaded is None else loaded
+    out = contact_fields(net.normals, np.where(on, kn, 0.0), np.where(on, ks, 0.0), delta)
+    f = out["contact_force"]
+    lp = packing.branch_vectors
+    lf = lp[None, :, :, None] * f[:, :, None, :]  # (L, M, d, d)
+    inc = sp.coo_matrix(
+        (np.ones(2 * m), (np.concatenate([net.tail, net.head]), np.tile(np.arange(m), 2))),
+        shape=(n, m),
+    ).tocsr()
+    vcell = cell_volumes(packing)
+    cell = (inc @ lf.transpose(1, 0, 2, 3).reshape(m, -1)).reshape(n, L, d, d)
+    cell = cell.transpose(1, 0, 2, 3) / (2.0 * vcell[None, :, None, None])
+    # cell strain: least-squares fit delta_j = eps_kj l_k over the particle's contacts,
+    # eps^n = pinv(sum l l) sum l delta (exact under a uniform strain; pseudo-inverse in
+    # the directions its contacts do not span, zero for a particle without contacts)
+    ll = (inc @ (lp[:, :, None] * lp[:, None, :]).reshape(m, -1)).reshape(n, d, d)
+    ld = (lp[None, :, :, None] * delta[:, :, None, :]).transpose(1, 0, 2, 3)
+    ld = (inc @ ld.reshape(m, -1)).reshape(n, L, d, d)
+    scale2 = np.maximum(np.einsum("nii->n", ll), np.finfo(float).tiny)
+    fit = np.linalg.pinv(ll / scale2[:, None, None], rcond=1e-10) / scale2[:, None, None]
+    rotation = np.zeros((L, n, rotation_components(d)))
+    if net.rotations:
+        theta = np.einsum("nrq,Lq->Lnr", xp[:, d:], E, optimize=True)
+        rotation = theta * length_scale / packing.radii[None, :, None]
+    out.update(
+        {
+            "displacement": length_scale * np.einsum("njq,Lq->Lnj", xp[:, :d], E, optimize=True),
+            "rotation": rotation,
+            "cell_volume": vcell,
+            "cell_stress": cell,
+            "cell_strain": np.einsum("nki,nLij->Lnkj", fit, ld, optimize=True),
+            "mean_stress": lf.sum(axis=1) / packing.volume,
+            "energy": 0.5 * np.einsum("Lci,Lci->L", delta, f),
+        }
+    )
+    return out
+
+
+# ------------------------------------------------------------------- diagnostics
+def network_diagnostics(
+    packing: Packing,
+    net: ContactNetwork,
+    reduction: NetworkReduction,
+    kn: NDArray[np.float64],
+    ks: NDArray[np.float64],
+    mech: _Mechanisms,
+) -> dict[str, Any]:
+    """Null-space counts of the network (scaled ``kn``, ``ks``; see the module docstring)."""
+    d, r = net.dim, net.rotation_dim
+    tang = ks > 0
+    ranks = np.where(tang, d, 1)
+    active = packing.contacts_per_particle > 0
+    has_r_all = np.zeros(net.n_particles, bool)
+    if r:
+        has_r_all[net.tail[tang]] = True
+        has_r_all[net.head[tang]] = True
+    ndof_all = d * int(active.sum()) + r * int(has_r_all.sum())
+    maxwell = ndof_all - int(ranks.sum()) - d
+    floppy, exact = _floppy_modes(net, kn, ks, active, has_r_all, ndof_all, maxwell)
+    return {
+        "n_rattlers": reduction.n_rattlers,
+        "n_cluster_particles": int(reduction.finite_p.sum()),
+        "n_load_bearing_contacts": int(reduction.core_c.sum()),
+        "n_periodic_pieces": int(reduction.periodic.sum()),
+        "n_floppy_modes": floppy,
+        "floppy_modes_exact": exact,
+        "maxwell_count": maxwell,
+        "n_zero_modes": mech.n_zero,
+        "carries_compression": mech.carries_compression,
+        "carries_shear": mech.carries_shear,
+        "n_rotational_dof": int(reduction.has_rotation.sum()) * r,
+    }
+
+
+def _floppy_modes(
+    net: ContactNetwork,
+    kn: NDArray[np.float64],
+    ks: NDArray[np.float64],
+    active: NDArray[np.bool_],
+    has_rotation: NDArray[np.bool_],
+    ndof_all: int,
+    maxwell: int,
+) -> tuple[int, bool]:
+    """Zero-energy modes beyond the global translation: exact if small, else a bound."""
+    if ndof_all > DENSE_FLOPPY_LIMIT or net.n_contacts == 0:
+        return max(0, maxwell), False
+    K_c = contact_stiffness_tensors(net.normals, kn, ks)
+    upper, _ = net.assemble_upper(K_c, active, has_rotation)
+    K = solvers.full_from_upper(upper).toarray()
+    dg = np.diag(K)
+    s = np.zeros_like(dg)
+    s[dg > 0] = 1.0 / np.sqrt(dg[dg > 0])  # a zero row is a floppy mode by itself
+    # rank-revealing (pivoted) Cholesky of the Jacobi-scaled matrix, n^3/3 flops
+    _, _, rank, _ = dpstrf(K * s[:, None] * s[None, :], tol=1e-12)
+    return K.shape[0] - int(rank) - net.dim, True
+
+
+# ---------------------------------------------------------------------- the solve
+@dataclass
+class _Solution:
+    x: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    iterations: int
+    tether: float
+    solver: str
+    factor_nnz: int
+    precision: str
+    reused: bool
+    time_factorisation: float
+
+
 # --------------------------------------------------------------------------- calculator
 class DiscreteCalculator(Calculator):
     """Exact effective stiffness and fields of the bonded contact network (eqns 8-11).
@@ -339,8 +677,11 @@ class DiscreteCalculator(Calculator):
     ----------
     law : LinearContactLaw
         Contact stiffnesses (scalars or one value per contact).
-    solver : {"auto", "pardiso", "superlu", "splu_default"}
+    solver : {"auto", "pardiso", "superlu", "splu_default", "iterative"}
         Sparse factorisation (:mod:`granmod.solvers`); ``"auto"``: PARDISO if available.
+        ``"iterative"``: no factor; block conjugate gradients preconditioned by smoothed-
+        aggregation multigrid (:mod:`granmod.iterative`) to the same residual check, at most
+        ``max_iterations`` iterations (memory linear in the network's size).
     tether : float
         Relative regularisation ``tau`` of the factorised ``K + tau diag(K)`` (at least
         :data:`granmod.solvers.SINGLE_TETHER` for a single-precision factor).
@@ -394,13 +735,12 @@ class DiscreteCalculator(Calculator):
         "zero_modulus_rtol": 1e-18,
     }
 
-    def calculate(
-        self, packing: Packing, strains: NDArray[np.float64] | None
-    ) -> CalculationOutput:
-        """Stiffness, and the fields of the (L, d, d) mean ``strains`` if given."""
+    def _check_parameters(self) -> None:
         prm = self.parameters
-        if prm["solver"] not in solvers.SOLVERS:
-            raise ParameterError(f"solver must be one of {solvers.SOLVERS}, got {prm['solver']!r}")
+        if prm["solver"] not in (*solvers.SOLVERS, "iterative"):
+            raise ParameterError(
+                f"solver must be one of {(*solvers.SOLVERS, 'iterative')}, got {prm['solver']!r}"
+            )
         if prm["precision"] not in ("auto", *solvers.PRECISIONS):
             raise ParameterError(
                 f"precision must be one of {('auto', *solvers.PRECISIONS)}, "
@@ -409,365 +749,200 @@ class DiscreteCalculator(Calculator):
         for key in ("tether", "residual_tol", "zero_modulus_rtol"):
             if not (np.isfinite(prm[key]) and 0 < prm[key] < 1):
                 raise ParameterError(f"{key} must be in (0, 1), got {prm[key]!r}")
+
+    def calculate(
+        self, packing: Packing, strains: NDArray[np.float64] | None
+    ) -> CalculationOutput:
+        """Stiffness, and the fields of the (L, d, d) mean ``strains`` if given.
+
+        Stages: reduce the network (exact null-space reductions), assemble, factorise with
+        the tether ladder and solve, Gram stiffness, fields, diagnostics.
+        """
+        self._check_parameters()
+        prm = self.parameters
         t0 = time.perf_counter()
-        d = packing.dim
-        N, M = packing.n_particles, packing.n_contacts
         kn, ks = self.law.per_contact(packing)
         R0 = float(packing.radii.mean())
-        k0 = float(kn.mean()) if M else 1.0
+        k0 = float(kn.mean()) if packing.n_contacts else 1.0
         kn_s, ks_s = kn / k0, ks / k0
-        a, b = packing.contacts[:, 0], packing.contacts[:, 1]
-        l = packing.branch_vectors / R0
-        nrm = packing.normals
-        ra, rb = packing.contact_arms
-        rad = packing.radii / R0
-        rot = bool(np.any(ks > 0))
-        rdim = (1 if d == 2 else 3) if rot else 0
         tang = ks > 0
-
-        # ---- null spaces: pruning, finite clusters, pinning
-        stage_p, stage_c, n_stages = _prune(N, a, b, tang, nrm, d)
-        keep_p, keep_c = stage_p < 0, stage_c < 0
-        labels, w, _z, periodic = _periodic_components(N, a, b, packing.shifts, keep_c, keep_p)
-        finite_p = keep_p & ~periodic[np.maximum(labels, 0)] if periodic.size else keep_p & False
-        core_p = keep_p & ~finite_p
-        core_c = keep_c & core_p[a]
-        ci = np.flatnonzero(core_c)
-        ac, bc = a[ci], b[ci]
-        has_r = np.zeros(N, bool)
-        if rot:
-            has_r[ac[tang[ci]]] = True
-            has_r[bc[tang[ci]]] = True
-        has_t = core_p.copy()
-        comps = labels[core_p]
-        if comps.size:
-            pins = np.flatnonzero(core_p)[np.unique(comps, return_index=True)[1]]
-            has_t[pins] = False
-        Kc = contact_stiffness_tensors(nrm[ci], kn_s[ci], ks_s[ci])
-        Sa = _arm_matrices(ra[ci] / R0, rad[ac], rdim)
-        Sb = _arm_matrices(rb[ci] / R0, rad[bc], rdim)
-        upper, dof = _assemble(N, ac, bc, Kc, Sa, Sb, has_t, has_r, d, rdim)
-        ndof = upper.shape[0]
-        daff = _affine(l[ci])
-        faff = Kc @ daff  # (Mc, d, d*d)
-        rhs = _scatter(
-            dof[ac], dof[bc],
-            np.einsum("cip,ciq->cpq", Sa, faff), -np.einsum("cip,ciq->cpq", Sb, faff), ndof,
-        )  # fmt: skip
-        fscale = np.sqrt(np.einsum("ciq,ciq->q", faff, faff))
+        net = ContactNetwork.from_packing(packing, rotations=bool(tang.any()), length_scale=R0)
+        system = assemble_system(net, reduce_network(net, tang), kn_s, ks_s)
         t1 = time.perf_counter()
 
-        # ---- factorise once (tether), solve all d*d unit load cases
-        X = np.zeros((ndof, d * d))
-        res = np.zeros(d * d)
-        iters, tau, name, info = 0, prm["tether"], "none", {}
-        t2 = t1
-        reused = False
-        factor_precision = "none"
-        if ndof:
-            diagK = upper.diagonal()
-            first = upper.indptr[:-1]  # sorted upper triangle: the diagonal comes first
-            if not np.array_equal(upper.indices[first], np.arange(ndof)):
-                raise SolverError("discrete: assembled matrix lacks a stored diagonal")
-
-            def tethered(tau: float) -> sp.csr_matrix:
-                # same pattern as K whatever the values (no zero is dropped): refactorable
-                m = upper.copy()
-                m.data[first] += tau * diagK
-                return m
-
-            kept, self._kept_factor = self._kept_factor, None
-            if kept is not None:  # the analysis to reuse fixes the precision
-                first_try = kept.precision
-            elif prm["precision"] == "auto":
-                n_single = self.single_precision_min_dof.get(d)
-                softest = float(np.min(ks_s[tang] / kn_s[tang])) if rdim else 0.0
-                large = n_single is not None and ndof >= n_single
-                first_try = (
-                    "single" if large and softest >= self.single_precision_min_ks_kn else "double"
-                )
-            else:
-                first_try = prm["precision"]
-            attempts = ["single", "double"] if first_try == "single" else ["double"]
-            # tether of the first factorisation, growth factor after a failure, last tether
-            tethers = {
-                "double": (prm["tether"], 1e3, 1e-6),
-                "single": (max(prm["tether"], solvers.SINGLE_TETHER), 10.0, 1e-4),
-            }
-            for precision in attempts:
-                tau, grow, last_tau = tethers[precision]
-                factor = None
-                if kept is not None:  # same network, new stiffnesses: keep the analysis
-                    try:
-                        kept.refactor(tethered(tau))
-                        factor, reused = kept, kept.name == "pardiso"  # SuperLU: fresh
-                    except (ParameterError, SolverError):  # other pattern / not definite
-                        kept.free()
-                    kept = None
-                last = precision == attempts[-1]
-                while factor is None:
-                    try:
-                        factor = solvers.factorize(tethered(tau), prm["solver"], precision)
-                    except SolverError:
-                        if tau >= last_tau:
-                            if last:
-                                raise
-                            break
-                        tau *= grow
-                if factor is None:
-                    continue  # single precision could not factorise: double
-                name, info = factor.name, factor.info
-                t2 = time.perf_counter()
-                maxiter = int(prm["max_iterations"])
-                if not last:
-                    maxiter = min(maxiter, self.single_precision_max_iterations)
-                rep = solvers.solve_consistent(upper, factor, rhs, scale=fscale, maxiter=maxiter)
-                X, res, iters = rep.x, rep.residual, rep.iterations
-                if np.max(res) <= prm["residual_tol"] or last:
-                    break
-                factor.free()  # single precision did not refine to the tolerance: double
-            if prm["precision"] == "single" and factor.precision == "double":
-                warnings.warn(
-                    "discrete: the single-precision factorisation failed or did not refine "
-                    "to residual_tol; solved with a double-precision factorisation",
-                    GranmodWarning,
-                    stacklevel=3,
-                )
-            factor_precision = factor.precision
-            if self._keep_analysis:
-                self._kept_factor = factor
-            else:
-                factor.free()
-            if np.max(res) > prm["residual_tol"]:
-                raise SolverError(
-                    f"discrete solve: relative residual {np.max(res):.3g} above residual_tol "
-                    f"{prm['residual_tol']:.3g} after {iters} refinement iterations"
-                )
+        if prm["solver"] == "iterative":
+            y = (packing.positions + system.reduction.images @ packing.cell.T) / R0
+            sol = self._iterate(system, y, packing.radii / R0)
+        else:
+            softest = float(np.min(ks_s[tang] / kn_s[tang])) if net.rotations else 0.0
+            sol = self._factorise_and_solve(system, softest)
         t3 = time.perf_counter()
 
-        # ---- stiffness from the equilibrium relative displacements (Gram form)
-        p = d + rdim
-        Xp = np.zeros((N, p, d * d))
-        valid = dof >= 0
-        Xp[valid] = X[dof[valid]]
-        Dc = daff - Sa @ Xp[ac] + Sb @ Xp[bc]  # (Mc, d, d*d)
-        sqK = contact_stiffness_tensors(nrm[ci], np.sqrt(kn_s[ci]), np.sqrt(ks_s[ci]))
-        G = (sqK @ Dc).reshape(-1, d * d)
-        R = np.linalg.qr(G, mode="r") if G.shape[0] else np.zeros((0, d * d))
-        scale = k0 * R0**2 / packing.volume
-        C_raw = scale * (R.T @ R)
-        G_aff = (sqK @ daff).reshape(-1, d * d) @ voigt_to_full(d)
-        s_ref = float(np.sqrt(max(np.linalg.eigvalsh(G_aff.T @ G_aff).max(), 0.0)))
-        C, mech = _clean_stiffness(R, d, prm["zero_modulus_rtol"], s_ref)
-        C = scale * C
-        cnorm = np.abs(C_raw).max() if C_raw.size else 0.0
-        stress_form = scale * np.einsum("ck,cjq->kjq", l[ci], Kc @ Dc).reshape(d * d, d * d)
-        mismatch = float(np.abs(stress_form - C_raw).max() / cnorm) if cnorm > 0 else 0.0
-        Psym = voigt_to_full(d) @ np.linalg.pinv(voigt_to_full(d))
-        anti = float(np.abs(C_raw - Psym @ C_raw @ Psym).max() / cnorm) if cnorm > 0 else 0.0
-
-        # ---- fields
+        gram = gram_stiffness(system, sol.x, k0 * R0**2 / packing.volume, prm["zero_modulus_rtol"])
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:
-            Xp = self._reconstruct(
-                packing, Xp, stage_p, stage_c, n_stages, finite_p, w, l, nrm, ra, rb, rad,
-                rdim, R0,
-            )  # fmt: skip
-            fields = self._fields(
-                packing, np.asarray(strains, float), Xp, kn, ks, core_c, l, nrm, ra, rb, rad,
-                rdim, R0,
-            )  # fmt: skip
+            xp = reconstruct(packing, system, system.particle_field(sol.x), R0)
+            fields = network_fields(packing, system, xp, kn, ks, np.asarray(strains, float), R0)
         t4 = time.perf_counter()
 
-        if mech.n_zero:
-            names = VOIGT_NAMES[d]
-            modes = [
-                " + ".join(f"{v:.3g} {names[i]}" for i, v in enumerate(col) if v != 0)
-                for col in mech.null_voigt.T
-            ]
-            warnings.warn(
-                f"the contact network cannot carry {mech.n_zero} symmetric strain mode(s) "
-                f"(Voigt: {'; '.join(modes)}): modulus set to 0 on them "
-                f"(eigenvalue <= {prm['zero_modulus_rtol']:.0e} x the uniform-strain scale)",
-                MechanismWarning,
-                stacklevel=3,
-            )
-        n_rot_all = int(has_r.sum()) if rot else 0
-        ranks = np.where(tang, d, 1)
-        active = packing.contacts_per_particle > 0
-        has_r_all = np.zeros(N, bool)
-        if rot:
-            has_r_all[a[tang]] = True
-            has_r_all[b[tang]] = True
-        ndof_all = d * int(active.sum()) + rdim * int(has_r_all.sum())
-        maxwell = ndof_all - int(ranks.sum()) - d
-        floppy, exact = self._floppy_modes(
-            N,
-            a,
-            b,
-            nrm,
-            kn_s,
-            ks_s,
-            ra,
-            rb,
-            packing.radii,
-            active,
-            has_r_all,
-            d,
-            rdim,
-            ndof_all,
-            maxwell,
+        warn_mechanisms(gram.mechanisms, packing.dim, prm["zero_modulus_rtol"])
+        diag = network_diagnostics(packing, net, system.reduction, kn_s, ks_s, gram.mechanisms)
+        diag.update(
+            {
+                "n_dof": system.ndof,
+                "max_residual": float(np.max(sol.residual)) if sol.residual.size else 0.0,
+                "refinement_iterations": sol.iterations,
+                "tether": sol.tether,
+                "stress_energy_mismatch": gram.stress_energy_mismatch,
+                "antisymmetric_residual": gram.antisymmetric_residual,
+                "solver": sol.solver,
+                "factor_precision": sol.precision,
+                "factor_nnz": sol.factor_nnz,
+                "analysis_reused": sol.reused,
+                "time_assembly": t1 - t0,
+                "time_factorisation": sol.time_factorisation,
+                "time_solve": t3 - t1 - sol.time_factorisation,
+                "time_fields": t4 - t3,
+            }
         )
-        diag = {
-            "n_rattlers": int((stage_p >= 0).sum()),
-            "n_cluster_particles": int(finite_p.sum()),
-            "n_load_bearing_contacts": int(ci.size),
-            "n_periodic_pieces": int(periodic.sum()),
-            "n_floppy_modes": floppy,
-            "floppy_modes_exact": exact,
-            "maxwell_count": maxwell,
-            "n_zero_modes": mech.n_zero,
-            "carries_compression": mech.carries_compression,
-            "carries_shear": mech.carries_shear,
-            "n_dof": ndof,
-            "n_rotational_dof": n_rot_all * rdim,
-            "max_residual": float(np.max(res)) if res.size else 0.0,
-            "refinement_iterations": int(iters),
-            "tether": float(tau),
-            "stress_energy_mismatch": mismatch,
-            "antisymmetric_residual": anti,
-            "solver": name,
-            "factor_precision": factor_precision,
-            "factor_nnz": int(info.get("factor_nnz", 0)),
-            "analysis_reused": reused,
-            "time_assembly": t1 - t0,
-            "time_factorisation": t2 - t1,
-            "time_solve": t3 - t2,
-            "time_fields": t4 - t3,
-        }
-        return CalculationOutput(stiffness=C, fields=fields, diagnostics=diag)
+        return CalculationOutput(stiffness=gram.stiffness, fields=fields, diagnostics=diag)
 
-    # ----------------------------------------------------------------------- helpers
-    @staticmethod
-    def _reconstruct(packing, Xp, stage_p, stage_c, n_stages, finite_p, w, l, nrm, ra, rb, rad,
-                     rdim, R0):  # fmt: skip
-        """DOFs of finite clusters and pruned particles that make their contacts force-free."""
-        d = packing.dim
-        a, b = packing.contacts[:, 0], packing.contacts[:, 1]
-        if finite_p.any():
-            y = (packing.positions + w @ packing.cell.T) / R0
-            f = np.flatnonzero(finite_p)
-            U = np.zeros((f.size, d, d, d))  # [n, j, k, m] = -y_k delta_jm
-            for j in range(d):
-                U[:, j, :, j] = -y[f]
-            Xp[f, :d] = U.reshape(f.size, d, d * d)
-        for s in reversed(range(n_stages)):
-            cs = np.flatnonzero(stage_c == s)
-            if cs.size == 0:
-                continue
-            ca, cb = a[cs], b[cs]
-            own_b = stage_p[cb] == s
-            owner = np.where(own_b, cb, ca)
-            sgn = np.where(own_b, 1.0, -1.0)
-            Sa = _arm_matrices(ra[cs] / R0, rad[ca], rdim)
-            Sb = _arm_matrices(rb[cs] / R0, rad[cb], rdim)
-            rest = _affine(l[cs]) - Sa @ Xp[ca] + Sb @ Xp[cb]  # owner's DOFs are still 0
-            cnt = np.bincount(owner, minlength=packing.n_particles)
-            single = cnt[owner] == 1
-            Xp[owner[single], :d] = -sgn[single, None, None] * rest[single]
-            multi = ~single
-            if multi.any():
-                om, cm = owner[multi], np.flatnonzero(multi)
-                order = np.argsort(om, kind="stable")
-                om, cm = om[order], cm[order]
-                uo, first = np.unique(om, return_index=True)
-                slot = np.searchsorted(uo, om)
-                row = np.arange(om.size) - first[slot]
-                A = np.zeros((uo.size, d, d))
-                rhs = np.zeros((uo.size, d, d * d))
-                A[slot, row] = sgn[cm, None] * nrm[cs[cm]]
-                rhs[slot, row] = -np.einsum("ci,ciq->cq", nrm[cs[cm]], rest[cm])
-                Xp[uo, :d] = np.linalg.pinv(A) @ rhs
-        return Xp
+    def _iterate(
+        self, system: FluctuationSystem, positions: NDArray[np.float64], radii: NDArray[np.float64]
+    ) -> _Solution:
+        """Block conjugate gradients preconditioned by multigrid, to the solver residual.
 
-    def _fields(self, packing, strains, Xp, kn, ks, core_c, l, nrm, ra, rb, rad, rdim, R0):
-        d = packing.dim
-        N, M = packing.n_particles, packing.n_contacts
-        if strains.ndim != 3 or strains.shape[1:] != (d, d):
-            raise ParameterError(f"strains must have shape (L, {d}, {d}), got {strains.shape}")
-        L = strains.shape[0]
-        E = strains.reshape(L, d * d)
-        a, b = packing.contacts[:, 0], packing.contacts[:, 1]
-        Sa = _arm_matrices(ra / R0, rad[a], rdim)
-        Sb = _arm_matrices(rb / R0, rad[b], rdim)
-        D = _affine(l) - Sa @ Xp[a] + Sb @ Xp[b]  # (M, d, d*d), lengths / R0
-        delta = R0 * np.einsum("cjq,Lq->Lcj", D, E, optimize=True)
-        K = contact_stiffness_tensors(nrm, np.where(core_c, kn, 0.0), np.where(core_c, ks, 0.0))
-        f = np.einsum("cij,Lcj->Lci", K, delta, optimize=True)
-        lp = packing.branch_vectors
-        lf = lp[None, :, :, None] * f[:, :, None, :]  # (L, M, d, d)
-        inc = sp.coo_matrix(
-            (np.ones(2 * M), (np.concatenate([a, b]), np.tile(np.arange(M), 2))), shape=(N, M)
-        ).tocsr()
-        vcell = packing.particle_volumes * (1.0 + packing.void_ratio)
-        cell = (inc @ lf.transpose(1, 0, 2, 3).reshape(M, -1)).reshape(N, L, d, d)
-        cell = cell.transpose(1, 0, 2, 3) / (2.0 * vcell[None, :, None, None])
-        # cell strain: least-squares fit delta_j = eps_kj l_k over the particle's contacts,
-        # eps^n = pinv(sum l l) sum l delta (exact under a uniform strain; pseudo-inverse in
-        # the directions its contacts do not span, zero for a particle without contacts)
-        ll = (inc @ (lp[:, :, None] * lp[:, None, :]).reshape(M, -1)).reshape(N, d, d)
-        ld = (lp[None, :, :, None] * delta[:, :, None, :]).transpose(1, 0, 2, 3)
-        ld = (inc @ ld.reshape(M, -1)).reshape(N, L, d, d)
-        scale2 = np.maximum(np.einsum("nii->n", ll), np.finfo(float).tiny)
-        fit = np.linalg.pinv(ll / scale2[:, None, None], rcond=1e-10) / scale2[:, None, None]
-        cell_strain = np.einsum("nki,nLij->Lnkj", fit, ld, optimize=True)
-        if d == 2:
-            t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
-            tan_d = np.einsum("Lci,ci->Lc", delta, t)
-            tan_f = np.einsum("Lci,ci->Lc", f, t)
+        ``positions`` (unwrapped) and ``radii`` in units of ``R0`` give the rigid-body modes
+        of the multigrid's near-null space.
+        """
+        prm = self.parameters
+        ndof, q = system.ndof, system.rhs.shape[1]
+        x, residual, k = np.zeros((ndof, q)), np.zeros(q), 0
+        if ndof:
+            t0 = time.perf_counter()
+            K = solvers.full_from_upper(system.upper)
+            M = iterative.preconditioner(
+                "amg", K, system.dof, positions, radii, system.network.rotations
+            )
+            t_setup = time.perf_counter() - t0
+            scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
+            residual = np.linalg.norm(system.rhs, axis=0) / scale
+            iterates = iterative.block_conjugate_gradients(
+                lambda v: K @ v, M, system.rhs, int(prm["max_iterations"])
+            )
+            for k, (x, r) in enumerate(iterates, start=1):  # noqa: B007 - used after
+                residual = np.linalg.norm(r, axis=0) / scale
+                if residual.max() <= ITERATIVE_RTOL:
+                    break
+            residual = np.linalg.norm(system.rhs - K @ x, axis=0) / scale  # true residual
+            if residual.max() > prm["residual_tol"]:
+                raise SolverError(
+                    f"discrete solve (iterative): relative residual {residual.max():.3g} above "
+                    f"residual_tol {prm['residual_tol']:.3g} after {k} iterations "
+                    f"(max_iterations={prm['max_iterations']})"
+                )
         else:
-            dn = np.einsum("Lci,ci->Lc", delta, nrm)
-            fn = np.einsum("Lci,ci->Lc", f, nrm)
-            tan_d = np.linalg.norm(delta - dn[..., None] * nrm, axis=-1)
-            tan_f = np.linalg.norm(f - fn[..., None] * nrm, axis=-1)
-        nax = 1 if d == 2 else 3
-        rotation = np.zeros((L, N, nax))
-        if rdim:
-            theta = np.einsum("nrq,Lq->Lnr", Xp[:, d:], E, optimize=True)
-            rotation = theta * R0 / packing.radii[None, :, None]
-        return {
-            "displacement": R0 * np.einsum("njq,Lq->Lnj", Xp[:, :d], E, optimize=True),
-            "rotation": rotation,
-            "relative_displacement": delta,
-            "normal_displacement": np.einsum("Lci,ci->Lc", delta, nrm),
-            "tangential_displacement": tan_d,
-            "contact_force": f,
-            "normal_force": np.einsum("Lci,ci->Lc", f, nrm),
-            "tangential_force": tan_f,
-            "cell_volume": vcell,
-            "cell_stress": cell,
-            "cell_strain": cell_strain,
-            "mean_stress": lf.sum(axis=1) / packing.volume,
-            "energy": 0.5 * np.einsum("Lci,Lci->L", delta, f),
-        }
+            t_setup = 0.0
+        return _Solution(x, residual, k, 0.0, "iterative", 0, "double", False, t_setup)
 
-    @staticmethod
-    def _floppy_modes(N, a, b, nrm, kn_s, ks_s, ra, rb, radii, active, has_r, d, rdim, ndof_all,
-                      maxwell):  # fmt: skip
-        """Zero-energy modes beyond the global translation: exact if small, else a bound."""
-        if ndof_all > DENSE_FLOPPY_LIMIT or a.size == 0:
-            return max(0, maxwell), False
-        Kc = contact_stiffness_tensors(nrm, kn_s, ks_s)
-        Sa = _arm_matrices(ra, radii[a], rdim)  # only r / R enters: any length unit
-        Sb = _arm_matrices(rb, radii[b], rdim)
-        upper, _ = _assemble(N, a, b, Kc, Sa, Sb, active, has_r, d, rdim)
-        K = solvers.full_from_upper(upper).toarray()
-        dg = np.diag(K)
-        s = np.zeros_like(dg)
-        s[dg > 0] = 1.0 / np.sqrt(dg[dg > 0])  # a zero row is a floppy mode by itself
-        # rank-revealing (pivoted) Cholesky of the Jacobi-scaled matrix, n^3/3 flops
-        _, _, rank, _ = dpstrf(K * s[:, None] * s[None, :], tol=1e-12)
-        return K.shape[0] - int(rank) - d, True
+    def _first_precision(self, system: FluctuationSystem, softest: float) -> str:
+        """The precision of the first factorisation (``precision="auto"``: by size and Ks/Kn)."""
+        prm = self.parameters
+        if prm["precision"] != "auto":
+            return str(prm["precision"])
+        n_single = self.single_precision_min_dof.get(system.network.dim)
+        large = n_single is not None and system.ndof >= n_single
+        soft_ok = system.network.rotations and softest >= self.single_precision_min_ks_kn
+        return "single" if large and soft_ok else "double"
+
+    def _factorise_and_solve(self, system: FluctuationSystem, softest: float) -> _Solution:
+        """Factorise ``K + tau diag(K)`` with the tether ladder; solve all unit load cases.
+
+        A single-precision attempt whose factorisation fails or whose refinement does not
+        reach ``residual_tol`` is redone in double precision; a factorisation that fails
+        raises the tether by the precision's growth factor up to its last tether.
+        """
+        prm = self.parameters
+        upper, ndof, q = system.upper, system.ndof, system.rhs.shape[1]
+        kept, self._kept_factor = self._kept_factor, None
+        empty = _Solution(np.zeros((ndof, q)), np.zeros(q), 0, prm["tether"], "none", 0,
+                          "none", False, 0.0)  # fmt: skip
+        if not ndof:
+            return empty
+        diagK = upper.diagonal()
+        first = upper.indptr[:-1]  # sorted upper triangle: the diagonal comes first
+        if not np.array_equal(upper.indices[first], np.arange(ndof)):
+            raise SolverError("discrete: assembled matrix lacks a stored diagonal")
+
+        def tethered(tau: float) -> sp.csr_matrix:
+            # same pattern as K whatever the values (no zero is dropped): refactorable
+            m = upper.copy()
+            m.data[first] += tau * diagK
+            return m
+
+        # the analysis to reuse fixes the precision
+        first_try = kept.precision if kept is not None else self._first_precision(system, softest)
+        attempts = ["single", "double"] if first_try == "single" else ["double"]
+        # tether of the first factorisation, growth factor after a failure, last tether
+        ladder = {
+            "double": (prm["tether"], 1e3, 1e-6),
+            "single": (max(prm["tether"], solvers.SINGLE_TETHER), 10.0, 1e-4),
+        }
+        t_start = time.perf_counter()
+        for precision in attempts:
+            tau, grow, last_tau = ladder[precision]
+            factor, reused = None, False
+            if kept is not None:  # same network, new stiffnesses: keep the analysis
+                try:
+                    kept.refactor(tethered(tau))
+                    factor, reused = kept, kept.name == "pardiso"  # SuperLU: fresh
+                except (ParameterError, SolverError):  # other pattern / not definite
+                    kept.free()
+                kept = None
+            last = precision == attempts[-1]
+            while factor is None:
+                try:
+                    factor = solvers.factorize(tethered(tau), prm["solver"], precision)
+                except SolverError:
+                    if tau >= last_tau:
+                        if last:
+                            raise
+                        break
+                    tau *= grow
+            if factor is None:
+                continue  # single precision could not factorise: double
+            t_factor = time.perf_counter() - t_start
+            maxiter = int(prm["max_iterations"])
+            if not last:
+                maxiter = min(maxiter, self.single_precision_max_iterations)
+            rep = solvers.solve_consistent(
+                upper, factor, system.rhs, scale=system.force_scale, maxiter=maxiter
+            )
+            if np.max(rep.residual) <= prm["residual_tol"] or last:
+                break
+            factor.free()  # single precision did not refine to the tolerance: double
+        assert factor is not None
+        if prm["precision"] == "single" and factor.precision == "double":
+            warnings.warn(
+                "discrete: the single-precision factorisation failed or did not refine "
+                "to residual_tol; solved with a double-precision factorisation",
+                GranmodWarning,
+                stacklevel=4,
+            )
+        sol = _Solution(rep.x, rep.residual, int(rep.iterations), float(tau), factor.name,
+                        int(factor.info.get("factor_nnz", 0)), factor.precision, reused,
+                        t_factor)  # fmt: skip
+        if self._keep_analysis:
+            self._kept_factor = factor
+        else:
+            factor.free()
+        if np.max(sol.residual) > prm["residual_tol"]:
+            raise SolverError(
+                f"discrete solve: relative residual {np.max(sol.residual):.3g} above "
+                f"residual_tol {prm['residual_tol']:.3g} after {sol.iterations} refinement "
+                "iterations"
+            )
+        return sol
 
 
 def sweep_stiffness(

@@ -31,11 +31,11 @@ from ..cells import (
     PINV_RTOL,
     CellTensors,
     cell_tensors,
-    contact_fields,
     contact_relative_displacements,
     particle_fluctuations,
 )
 from ..errors import ParameterError
+from ..network import contact_fields
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
@@ -62,7 +62,7 @@ def estimate_fields(
     out = {
         **cells.cell_fields(cell_strains),
         "displacement": u,
-        **contact_fields(packing, cells.kn, cells.ks, delta),
+        **contact_fields(packing.normals, cells.kn, cells.ks, delta),
     }
     if rot is not None:
         out["rotation"] = rot

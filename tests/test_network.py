@@ -1,0 +1,163 @@
+"""The contact network: kinematics against their definitions, rigid motions, assembly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from granmod import solvers
+from granmod.laws import contact_stiffness_tensors
+from granmod.network import ContactNetwork, affine_relative_displacements
+from test_discrete import random_packing
+
+
+def network(dim: int, seed: int = 0, rotations: bool = True) -> ContactNetwork:
+    n_side = 6 if dim == 2 else 8
+    return ContactNetwork.from_packing(
+        random_packing(seed=seed, dim=dim, n_side=n_side), rotations=rotations
+    )
+
+
+def cross(w: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``w x v`` for 2D (scalar w, in-plane v) or 3D vectors, batched over rows."""
+    if v.shape[-1] == 2:
+        return w[..., 0:1] * np.stack([-v[..., 1], v[..., 0]], axis=-1)
+    return np.cross(w, v)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_arm_maps_are_translation_plus_rotation_at_the_contact_point(dim):
+    packing = random_packing(seed=1, dim=dim, n_side=6 if dim == 2 else 8)
+    net = ContactNetwork.from_packing(packing, rotations=True)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(net.n_particles, net.dofs_per_particle))
+    a, b = net.tail, net.head
+    omega = x[:, dim:] / packing.radii[:, None]  # theta = R omega
+    ra, rb = packing.contact_arms
+    expected_a = x[a, :dim] + cross(omega[a], ra)
+    expected_b = x[b, :dim] + cross(omega[b], rb)
+    Sa, Sb = net.arm_maps()
+    np.testing.assert_allclose(np.einsum("cip,cp->ci", Sa, x[a]), expected_a, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("cip,cp->ci", Sb, x[b]), expected_b, atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@settings(max_examples=20, deadline=None)
+@given(data=st.data())
+def test_rigid_motions_do_not_stretch_any_contact(dim, data):
+    net = network(dim, seed=2)
+    r = net.rotation_dim
+    t = np.array(data.draw(st.lists(st.floats(-1, 1), min_size=dim, max_size=dim)))
+    w = np.array(data.draw(st.lists(st.floats(-1, 1), min_size=r, max_size=r)))
+    radius_sum = net.radius_sum
+    # a rigid rotation: mean gradient eps_kj l_k = (w x l)_j, every particle turned by w
+    W = np.stack([cross(w[None], e[None])[0] for e in np.eye(dim)])  # W[k] = w x e_k
+    affine = affine_relative_displacements(net.branch, W[None])[0]
+    # theta = R w: with unit radii sums split evenly it is enough that theta_a + theta_b
+    # = (R_a + R_b) w; take theta_n = w R_n by giving each end half the radius sum
+    x = np.zeros((net.n_particles, net.dofs_per_particle))
+    x[:, :dim] = t  # plus a uniform translation
+    radii = np.zeros(net.n_particles)
+    np.add.at(radii, net.tail, 0.5 * radius_sum)
+    np.add.at(radii, net.head, 0.5 * radius_sum)
+    count = np.bincount(np.concatenate([net.tail, net.head]), minlength=net.n_particles)
+    radii = radii / np.maximum(count, 1)
+    x[:, dim:] = radii[:, None] * w
+    net_r = ContactNetwork(
+        net.n_particles, net.tail, net.head, net.branch,
+        radii[net.tail] + radii[net.head], net.shifts, True,
+    )  # fmt: skip
+    delta = net_r.relative_displacements(x[:, :, None], affine[:, :, None])[:, :, 0]
+    assert np.abs(delta).max() <= 1e-12 * max(1.0, np.abs(affine).max())
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_affine_map_is_the_transposed_gradient_times_the_branch(dim):
+    net = network(dim)
+    rng = np.random.default_rng(1)
+    eps = rng.normal(size=(dim, dim))
+    got = net.affine_map() @ eps.ravel()
+    np.testing.assert_allclose(got, net.branch @ eps, atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("rotations", [True, False])
+def test_assembled_energy_is_the_sum_of_contact_energies(dim, rotations):
+    net = network(dim, rotations=rotations)
+    rng = np.random.default_rng(2)
+    K = contact_stiffness_tensors(net.normals, rng.uniform(0.5, 2, net.n_contacts), 0.3)
+    x = rng.normal(size=(net.n_particles, net.dofs_per_particle, 1))
+    zero = np.zeros((net.n_contacts, dim, 1))
+    delta = net.relative_displacements(x, zero)[:, :, 0]
+    energy = 0.5 * np.einsum("ci,cij,cj->", delta, K, delta)
+    every = np.ones(net.n_particles, bool)
+    upper, dof = net.assemble_upper(K, every, every)
+    full = solvers.full_from_upper(upper)
+    v = np.zeros(upper.shape[0])
+    v[dof.ravel()] = x[:, :, 0].ravel()
+    assert 0.5 * v @ (full @ v) == pytest.approx(energy, rel=1e-12)
+    # the per-particle blocks hold the same matrix
+    pb = net.particle_blocks(K)
+    n, p = net.n_particles, net.dofs_per_particle
+    dense = np.zeros((n * p, n * p))
+    for i in range(n):
+        dense[i * p : (i + 1) * p, i * p : (i + 1) * p] = pb.diag[i]
+    for blk, lo, hi in zip(pb.pair, pb.pair_lo, pb.pair_hi, strict=True):
+        dense[lo * p : (lo + 1) * p, hi * p : (hi + 1) * p] += blk
+        dense[hi * p : (hi + 1) * p, lo * p : (lo + 1) * p] += blk.T
+    perm = dof.ravel()
+    np.testing.assert_allclose(dense, full.toarray()[np.ix_(perm, perm)], atol=1e-12)
+
+
+def test_affine_forces_are_minus_the_gradient_of_the_affine_energy():
+    net = network(2)
+    K = contact_stiffness_tensors(net.normals, 1.0, 0.4)
+    every = np.ones(net.n_particles, bool)
+    upper, dof = net.assemble_upper(K, every, every)
+    rhs = net.scatter(dof, *net.affine_forces(K))
+    # energy(x) = 1/2 |affine + S x|_K: its gradient at x = 0 is -rhs
+    A = net.affine_map()
+    rng = np.random.default_rng(3)
+    h = 1e-6 * rng.normal(size=(net.n_particles, net.dofs_per_particle))
+    hv = np.zeros(upper.shape[0])
+    hv[dof.ravel()] = h.ravel()
+    for q in range(A.shape[-1]):
+        aff = A[:, :, q : q + 1]
+        e = [
+            0.5 * np.einsum("ci,cij,cj->", d, K, d)
+            for d in (net.relative_displacements(s * h[:, :, None], aff)[:, :, 0] for s in (1, -1))
+        ]
+        assert (e[0] - e[1]) / 2 == pytest.approx(-rhs[:, q] @ hv, rel=1e-6, abs=1e-16)
+
+
+def test_dof_numbering_skips_held_components_and_gather_inverts_it():
+    net = network(2)
+    has_t = np.ones(net.n_particles, bool)
+    has_t[0] = False
+    has_r = np.zeros(net.n_particles, bool)
+    has_r[::2] = True
+    dof = net.dof_numbering(has_t, has_r)
+    valid = dof[dof >= 0]
+    assert np.array_equal(np.sort(valid), np.arange(valid.size))
+    assert np.all(dof[0, :2] == -1)
+    assert np.all(dof[1::2, 2] == -1)
+    x = np.arange(valid.size, dtype=float)[:, None]
+    back = net.gather(dof, x, (1,))
+    assert np.array_equal(back[dof >= 0][:, 0], x[dof[dof >= 0], 0])
+    assert np.all(back[dof < 0] == 0)
+
+
+def test_subset_keeps_the_selected_contacts():
+    net = network(3)
+    sel = np.arange(0, net.n_contacts, 3)
+    sub = net.subset(sel)
+    assert sub.n_contacts == sel.size
+    np.testing.assert_array_equal(sub.branch, net.branch[sel])
+    np.testing.assert_array_equal(sub.arm_maps()[0], net.arm_maps()[0][sel])
+    assert sp.issparse(sub.assemble_upper(
+        contact_stiffness_tensors(sub.normals, 1.0, 0.5),
+        np.ones(sub.n_particles, bool), np.ones(sub.n_particles, bool),
+    )[0])  # fmt: skip
