@@ -39,7 +39,7 @@ figures:
 tradeoff:
   sizes: {2: [100, 1000, 10000, 100000], 3: [100, 1000]}
   ks_kn: [0.001, 0.01, 0.1, 1.0]
-  methods: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3]
+  methods: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, krylov0.1, krylov0.03, krylov0.01, krylov0.001]
   figure_ks_kn: 0.1
   seed: 0
   max_n: {cluster1@2: 10000, cluster2@2: 10000, cluster3@2: 10000, cluster3@3: 10000}

@@ -14,7 +14,7 @@ $defs:
     enum: [discrete, uniform, local, sc]
   tradeoff_method:
     type: string
-    enum: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, sc_cluster1]
+    enum: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, sc_cluster1, krylov0.1, krylov0.03, krylov0.01, krylov0.001]
   law:
     type: object
     additionalProperties: false

@@ -422,3 +422,20 @@ def test_subprocess_entry_point(tmp_path):
         capture_output=True, text=True, env=env, check=False,
     )  # fmt: skip
     assert version.stdout.startswith("granmod ")
+
+
+def test_moduli_krylov_with_the_dial_options(capsys, tmp_path):
+    path = tmp_path / "p.nc"
+    gio.write_packing(random_packing(seed=3), path)
+    args = ("moduli", path, "--method", "krylov", "--kn", "1", "--ks-kn", "0.1", "--no-fields")
+    code, out, err = run(capsys, *args, "--option", "rtol=1e-3", "--json")
+    assert code == 0, err
+    res = json.loads(out)
+    assert res["diagnostics"]["upper_bound"] is True
+    assert 0 <= res["diagnostics"]["error_estimate"] <= 1e-3
+    code, out, err = run(capsys, *args, "--option", "iterations=0", "--json")
+    assert code == 0, err
+    assert json.loads(out)["diagnostics"]["iterations"] == 0
+    code, out, err = run(capsys, *args, "--option", "preconditioner=jacobi", "--json")
+    assert code == 0, err
+    assert json.loads(out)["diagnostics"]["preconditioner"] == "jacobi"

@@ -224,11 +224,10 @@ def build_result(
             },
         )
     for name, value in out.diagnostics.items():
-        if isinstance(value, bool):
-            value = int(value)
-        ds[name] = xr.DataArray(
-            value, attrs={"long_name": name.replace("_", " "), "role": "diagnostic"}
-        )
+        attrs = {"long_name": name.replace("_", " "), "role": "diagnostic"}
+        if isinstance(value, bool):  # netCDF has no booleans: 0/1, marked as a flag
+            value, attrs["flag"] = int(value), 1
+        ds[name] = xr.DataArray(value, attrs=attrs)
     params = {
         "kn": _scalar_or_summary(law.kn),
         "ks": _scalar_or_summary(law.ks),
@@ -262,6 +261,8 @@ def diagnostics(ds: xr.Dataset) -> dict[str, Any]:
     for name, var in ds.data_vars.items():
         if var.attrs.get("role") == "diagnostic":
             v = var.values.item()
+            if var.attrs.get("flag"):
+                v = bool(v)
             out[str(name)] = v.decode() if isinstance(v, bytes) else v
     return out
 

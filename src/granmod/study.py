@@ -743,6 +743,8 @@ METHOD_LABELS = {
     "uniform": "uniform strain",
     "local": "local fluctuation",
     "sc": "self-consistent (present)",
+    "cluster": "cluster estimate",
+    "krylov": "krylov (energy upper bound)",
 }
 
 

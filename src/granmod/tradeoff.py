@@ -60,6 +60,10 @@ METHOD_SPECS: dict[str, tuple[str, dict[str, Any]]] = {
     "cluster2": ("cluster", {"k": 2}),
     "cluster3": ("cluster", {"k": 3}),
     "sc_cluster1": ("cluster", {"k": 1, "average": "self_consistent"}),
+    "krylov0.1": ("krylov", {"rtol": 0.1}),
+    "krylov0.03": ("krylov", {"rtol": 0.03}),
+    "krylov0.01": ("krylov", {"rtol": 0.01}),
+    "krylov0.001": ("krylov", {"rtol": 0.001}),
 }
 DEFAULT_METHODS: tuple[str, ...] = (
     "discrete",
@@ -69,6 +73,10 @@ DEFAULT_METHODS: tuple[str, ...] = (
     "cluster1",
     "cluster2",
     "cluster3",
+    "krylov0.1",
+    "krylov0.03",
+    "krylov0.01",
+    "krylov0.001",
 )
 ERRORS: tuple[str, ...] = (
     "stiffness_error",
@@ -349,6 +357,8 @@ def _style(method: str) -> dict[str, Any]:
 def _label(method: str) -> str:
     if method.startswith("sc_cluster"):
         return f"sc over cluster k={method[10:]}"
+    if method.startswith("krylov"):
+        return f"krylov rtol={method[6:]}"
     return f"cluster k={method[7:]}" if method.startswith("cluster") else method
 
 

@@ -6,6 +6,8 @@
 ``local``      local fluctuation: eqn 34 with the full eqn 28
 ``sc``         self-consistent: eqn 56 (Misra & Chang)
 ``cluster``    cluster estimate of order k: k contact hops relaxed exactly (beyond the paper)
+``krylov``     block conjugate gradients from the affine field: an energy upper bound of
+               ``discrete`` to a chosen accuracy (beyond the paper)
 =============  =================================================================
 """
 
@@ -30,6 +32,7 @@ METHODS: dict[str, str] = {
     "local": "granmod.calculators.estimates:LocalFluctuationCalculator",
     "sc": "granmod.calculators.selfconsistent:SelfConsistentCalculator",
     "cluster": "granmod.calculators.cluster:ClusterCalculator",
+    "krylov": "granmod.calculators.krylov:KrylovCalculator",
 }
 
 

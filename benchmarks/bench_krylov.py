@@ -1,0 +1,148 @@
+"""Benchmark of the krylov estimate against the exact discrete solve (run by hand).
+
+For synthetic periodic networks (:func:`granmod.synthetic.lattice_network`, z = 4.5 in 2D,
+6.5 in 3D) and each Ks/Kn: the discrete solve (time, stiffness C), then the krylov estimate
+for every preconditioner and ``rtol``: wall time, iterations, the estimated relative error
+and the true one ``|C_k - C|_F / |C|_F`` (Voigt), and whether ``C_k - C`` is positive
+semi-definite. Every case runs in one process, one after the other, so that the ratios
+of one line were measured under the same load.
+
+Examples
+--------
+python benchmarks/bench_krylov.py --dim 2 --n 10000 100000
+python benchmarks/bench_krylov.py --dim 3 --n 10000 --ks-kn 0.01 0.1
+python benchmarks/bench_krylov.py --honesty    # the error estimate against the true error
+
+``--honesty`` runs every preconditioner to ``rtol = 1e-9`` on 2D and 3D networks over
+Ks/Kn = 1e-3 ... 1, keeps the iterates ``C_k`` and replays the stopping rule for ``rtol`` =
+1e-1 ... 1e-6: how often the iterate it stops at is further than ``rtol`` from discrete,
+by how much at worst, and how many iterations it takes against the first iterate that is
+within ``rtol``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import warnings
+
+import numpy as np
+
+
+def run(n: int, dim: int, ks_kn: float, rtols: list[float], preconditioners: list[str]) -> list:
+    from granmod.calculators.discrete import DiscreteCalculator
+    from granmod.calculators.krylov import KrylovCalculator
+    from granmod.laws import LinearContactLaw
+    from granmod.synthetic import lattice_network
+
+    packing = lattice_network(n, dim, seed=0)
+    law = LinearContactLaw.from_ratio(1.0, ks_kn)
+    rows = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t = time.perf_counter()
+        ref = DiscreteCalculator(law).compute(packing, fields=False).result
+        t_discrete = time.perf_counter() - t
+        C = ref["stiffness_voigt"].values
+        for pc in preconditioners:
+            for rtol in rtols:
+                t = time.perf_counter()
+                ds = KrylovCalculator(law, rtol=rtol, preconditioner=pc, max_iter=20000)
+                ds = ds.compute(packing, fields=False).result
+                wall = time.perf_counter() - t
+                Ck = ds["stiffness_voigt"].values
+                rows.append(
+                    {
+                        "dim": dim,
+                        "n": packing.n_particles,
+                        "ks_kn": ks_kn,
+                        "preconditioner": pc,
+                        "rtol": rtol,
+                        "iterations": int(ds["iterations"]),
+                        "error_estimate": float(ds["error_estimate"]),
+                        "true_error": float(np.linalg.norm(Ck - C) / np.linalg.norm(C)),
+                        "upper_bound_holds": bool(
+                            np.linalg.eigvalsh(Ck - C).min() >= -1e-10 * np.abs(C).max()
+                        ),
+                        "time_krylov": wall,
+                        "time_iterations": float(ds["time_iterations"]),
+                        "time_discrete": t_discrete,
+                        "speedup": t_discrete / wall,
+                    }
+                )
+                print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def honesty(sizes: dict[int, list[int]], preconditioners: list[str]) -> None:
+    from granmod.calculators.discrete import DiscreteCalculator
+    from granmod.calculators.krylov import KrylovCalculator, relative_error_estimate, tail_estimate
+    from granmod.laws import LinearContactLaw
+    from granmod.synthetic import lattice_network
+
+    rtols = [1e-1, 1e-2, 1e-3, 1e-4, 1e-6]
+    stats = {pc: {"stops": 0, "above": 0, "worst": 1.0, "overhead": []} for pc in preconditioners}
+    for dim, ns in sizes.items():
+        for n in ns:
+            packing = lattice_network(n, dim, seed=1)
+            for ks_kn in (1e-3, 1e-2, 1e-1, 1.0):
+                law = LinearContactLaw.from_ratio(1.0, ks_kn)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    C = DiscreteCalculator(law).compute(packing, fields=False).result
+                    C = C["stiffness_voigt"].values
+                    for pc in preconditioners:
+                        calc = KrylovCalculator(law, rtol=1e-9, preconditioner=pc, max_iter=20000)
+                        calc.compute(packing, fields=False)
+                        core = calc.history[1:]
+                        true = [np.linalg.norm(c - C) / np.linalg.norm(C) for c in core]
+                        est = [
+                            relative_error_estimate(core[k], tail_estimate(core[: k + 1]))
+                            for k in range(len(core))
+                        ]
+                        s = stats[pc]
+                        for rtol in rtols:
+                            stop = next((k for k, e in enumerate(est) if e <= rtol), None)
+                            need = next((k for k, e in enumerate(true) if e <= rtol), None)
+                            if stop is None or need is None:
+                                continue
+                            s["stops"] += 1
+                            if true[stop] > rtol:
+                                s["above"] += 1
+                                s["worst"] = max(s["worst"], true[stop] / rtol)
+                            s["overhead"].append(stop / max(need, 1))
+    for pc, s in stats.items():
+        print(
+            json.dumps(
+                {
+                    "preconditioner": pc,
+                    "stops": s["stops"],
+                    "true_error_above_rtol": s["above"],
+                    "worst_true_over_rtol": round(s["worst"], 2),
+                    "mean_iterations_over_needed": round(float(np.mean(s["overhead"])), 2),
+                    "max_iterations_over_needed": round(float(np.max(s["overhead"])), 2),
+                }
+            )
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dim", type=int, default=2)
+    ap.add_argument("--n", type=int, nargs="+", default=[10000])
+    ap.add_argument("--ks-kn", type=float, nargs="+", default=[0.01, 0.1])
+    ap.add_argument("--rtol", type=float, nargs="+", default=[1e-1, 1e-2, 1e-3])
+    ap.add_argument("--preconditioner", nargs="+", default=["amg", "jacobi"])
+    ap.add_argument("--honesty", action="store_true", help="replay the stopping rule")
+    args = ap.parse_args()
+    if args.honesty:
+        honesty({2: [500, 2000, 8000], 3: [500, 2000]}, args.preconditioner)
+        return
+    for n in args.n:
+        for r in args.ks_kn:
+            run(n, args.dim, r, args.rtol, args.preconditioner)
+
+
+if __name__ == "__main__":
+    main()

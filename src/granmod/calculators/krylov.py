@@ -1,0 +1,316 @@
+"""The Krylov estimate: an energy upper bound whose accuracy the user chooses.
+
+For an imposed mean strain, every kinematically admissible fluctuation field has at least the
+energy of the equilibrium field (minimum potential energy; docs/theory.md, "Bounds"). The
+Krylov estimate minimises the network's energy for all the Voigt unit strains together over a
+preconditioned block Krylov space of the discrete method's reduced fluctuation problem
+``K x = f`` (:func:`granmod.calculators.discrete.assemble_system`: the same pruning of
+danglers, finite clusters, pins and rotational unknowns), by breakdown-free block conjugate
+gradients (Ji & Li 2017: the search block is re-orthonormalised every iteration and its
+directions that became dependent are dropped). Iterate ``k`` gives the trial field ``x_k``;
+its stiffness is the Gram (energy) form
+
+    ``C_k = (1/V) D_k^T K D_k``,    ``D_k = A - S x_k`` (relative displacements, eqn 1),
+
+so that ``C_k - C`` is positive semi-definite whatever the arithmetic error of ``x_k``: an
+upper bound of the discrete stiffness as a quadratic form. ``C_k`` decreases with ``k`` and
+equals the discrete stiffness at convergence.
+
+* Iteration 0 is the affine field of the whole network: exactly the ``uniform`` estimate
+  (rattlers and finite clusters included, as uniform strain has them). From iteration 1 the
+  exact reductions act: danglers and finite clusters are given the motion that makes their
+  contacts force-free (their energy is then zero for any field of the core).
+* Error estimate (after the a-posteriori estimates of the conjugate-gradient energy error
+  from the decrease over a window of iterations, Strakos & Tichy 2002, here on the matrix
+  ``C_k``): with ``Delta_k = |C_{k-w} - C_k|_F`` the decrease over the last ``w =``
+  :data:`ERROR_WINDOW` iterations and ``rho = Delta_k / Delta_{k-w}``, the error is estimated
+  by the geometric tail ``|C_k - C|_F <= sum_{i>=1} |C_{k+(i-1)w} - C_{k+iw}|_F ~ Delta_k
+  rho / (1 - rho)``, and at least ``Delta_k`` (the triangle inequality gives the first
+  bound, every decrease being positive semi-definite; the second holds while the iteration
+  keeps contracting at least as fast as over the last window). It is reported relative to
+  ``|C_k|_F - estimate``, a lower bound of ``|C|_F``, of the Voigt matrix, and is available
+  from iteration ``2 w`` on. It extrapolates, so it is only as honest as the convergence is
+  regular: with the multigrid preconditioner the error of the long-wavelength modes decays
+  with the others and the estimate held in every case measured, while block Jacobi leaves
+  plateaus that it can miss (docs/benchmarks.md, "Krylov error estimate").
+
+Options: ``rtol`` (stop when the estimated relative error is at most ``rtol``; default
+1e-2), ``iterations`` (a fixed number of iterations instead; 0 gives ``uniform``),
+``preconditioner`` (``"jacobi"``: the inverse of every particle's diagonal block; ``"amg"``:
+one V-cycle of pyamg's smoothed aggregation with the rigid-body motions as near-null space;
+``"none"``; ``"auto"``: what was measured fastest for the dimension, docs/benchmarks.md),
+``max_iter``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from .. import iterative, solvers
+from ..errors import ConvergenceError, ParameterError
+from ..laws import contact_stiffness_tensors
+from ..network import ContactNetwork
+from ..packing import Packing
+from ..results import CalculationOutput
+from ..tensors import voigt_to_full
+from .base import Calculator
+from .discrete import (
+    FluctuationSystem,
+    _clean_stiffness,
+    assemble_system,
+    network_diagnostics,
+    network_fields,
+    reconstruct,
+    reduce_network,
+    warn_mechanisms,
+)
+
+#: Iterations ``w`` of the window whose decrease and contraction give the error estimate.
+ERROR_WINDOW = 4
+#: Largest contraction per window taken at face value (a stagnating iteration).
+MAX_CONTRACTION = 0.999
+#: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
+PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
+
+
+# ------------------------------------------------------------------- error estimate
+def tail_estimate(history: list[NDArray[np.float64]], window: int = ERROR_WINDOW) -> float:
+    """Estimated ``|C_k - C|_F`` of the last of the iterates ``history``.
+
+    With ``Delta_k = |C_{k-w} - C_k|_F`` the decrease over the last ``w = window`` iterations
+    and ``rho = Delta_k / Delta_{k-w}`` its contraction, the tail ``Delta_k rho / (1 - rho)``
+    of a geometric sequence, and at least ``Delta_k``. ``nan`` until ``2 w`` iterations.
+    """
+    k = len(history) - 1
+    if k < 2 * window:
+        return float("nan")
+    recent = float(np.linalg.norm(history[k - window] - history[k]))
+    if recent == 0.0:
+        return 0.0
+    before = float(np.linalg.norm(history[k - 2 * window] - history[k - window]))
+    rho = min(recent / before, MAX_CONTRACTION) if before > 0 else 0.0
+    return recent * max(1.0, rho / (1.0 - rho))
+
+
+def relative_error_estimate(C_k: NDArray[np.float64], tail: float) -> float:
+    """``tail / (|C_k|_F - tail)``: relative to a lower bound of ``|C|_F`` (inf if none)."""
+    lower = float(np.linalg.norm(C_k)) - tail
+    return tail / lower if lower > 0 else float("inf")
+
+
+# ------------------------------------------------------------------------ calculator
+@dataclass
+class _Iterate:
+    iterations: int
+    x: NDArray[np.float64]  # (ndof, n_voigt) in scaled units
+    error_estimate: float
+    history: list[NDArray[np.float64]]
+
+
+class KrylovCalculator(Calculator):
+    """Krylov (Rayleigh-Ritz) estimate: a certified upper bound of the discrete stiffness.
+
+    Parameters
+    ----------
+    law : LinearContactLaw
+    rtol : float
+        Stop when the estimated relative error of C (Frobenius norm of the Voigt matrix) is
+        at most ``rtol``, in (0, 1).
+    iterations : int or None
+        A fixed number of iterations (0: the uniform-strain estimate); ``rtol`` then only
+        labels the result.
+    preconditioner : {"auto", "jacobi", "amg", "none"}
+    max_iter : int
+        Largest number of iterations before :class:`ConvergenceError`.
+    zero_modulus_rtol : float
+        As for ``discrete``: modes of C below this fraction of the uniform-strain scale are
+        mechanisms (exactly 0, :class:`MechanismWarning`).
+
+    Examples
+    --------
+    >>> from granmod.lattices import hexagonal
+    >>> from granmod.laws import LinearContactLaw
+    >>> calc = KrylovCalculator(LinearContactLaw(1.0, 0.5), rtol=1e-8).compute(hexagonal(3, 3))
+    >>> bool(calc.result["upper_bound"])
+    True
+    """
+
+    name: ClassVar[str] = "krylov"
+    #: Voigt stiffness ``C_k`` of every iterate of the last :meth:`compute` (raw Gram form,
+    #: before the zero modes are cleaned): ``[C_0 (uniform), C_0 of the core, C_1, ...]``.
+    history: list[NDArray[np.float64]]
+    #: ``preconditioner="auto"`` by dimension (measured: docs/benchmarks.md).
+    auto: ClassVar[dict[int, str]] = {2: "amg", 3: "amg"}
+    default_parameters: ClassVar[dict[str, Any]] = {
+        "rtol": 1e-2,
+        "iterations": None,
+        "preconditioner": "auto",
+        "max_iter": 10_000,
+        "zero_modulus_rtol": 1e-18,
+    }
+
+    def _check_parameters(self) -> None:
+        prm = self.parameters
+        rtol = prm["rtol"]
+        if isinstance(rtol, bool) or not isinstance(rtol, int | float) or not 0 < rtol < 1:
+            raise ParameterError(f"rtol must be a number in (0, 1), got {rtol!r}")
+        it = prm["iterations"]
+        if it is not None and (isinstance(it, bool) or not isinstance(it, int) or it < 0):
+            raise ParameterError(f"iterations must be an integer >= 0 or None, got {it!r}")
+        mi = prm["max_iter"]
+        if isinstance(mi, bool) or not isinstance(mi, int) or mi < 1:
+            raise ParameterError(f"max_iter must be an integer >= 1, got {mi!r}")
+        if prm["preconditioner"] not in PRECONDITIONERS:
+            raise ParameterError(
+                f"preconditioner must be one of {PRECONDITIONERS}, got {prm['preconditioner']!r}"
+            )
+        z = prm["zero_modulus_rtol"]
+        if not (isinstance(z, int | float) and 0 < z < 1):
+            raise ParameterError(f"zero_modulus_rtol must be in (0, 1), got {z!r}")
+
+    def calculate(
+        self, packing: Packing, strains: NDArray[np.float64] | None
+    ) -> CalculationOutput:
+        """Stiffness (upper bound), and the fields of the trial field for ``strains``."""
+        self._check_parameters()
+        prm = self.parameters
+        t0 = time.perf_counter()
+        d = packing.dim
+        P = voigt_to_full(d)
+        Q = np.linalg.pinv(P)  # full strain -> Voigt (engineering shear)
+        kn, ks = self.law.per_contact(packing)
+        R0 = float(packing.radii.mean())
+        k0 = float(kn.mean())
+        kn_s, ks_s = kn / k0, ks / k0
+        tang = ks > 0
+        unit = k0 * R0**2 / packing.volume
+        net = ContactNetwork.from_packing(packing, rotations=bool(tang.any()), length_scale=R0)
+        reduction = reduce_network(net, tang)
+        system = assemble_system(net, reduction, kn_s, ks_s)
+
+        # iteration 0: the affine field of the whole network (the uniform-strain estimate)
+        sqK_all = contact_stiffness_tensors(net.normals, np.sqrt(kn_s), np.sqrt(ks_s))
+        G0 = (sqK_all @ net.affine_map() @ P).reshape(-1, P.shape[1])
+        s_ref = float(np.linalg.norm(G0, 2))
+        C0 = unit * (G0.T @ G0)
+        name = self._preconditioner_name(d)
+        t1 = time.perf_counter()
+        it = self._iterate(system, packing, C0, P, unit, name, R0)
+        self.history = it.history
+        t2 = time.perf_counter()
+
+        if it.iterations == 0:
+            R = np.linalg.qr(G0, mode="r")
+            loaded = np.ones(net.n_contacts, bool)
+        else:
+            R = np.linalg.qr(self._energy_factor(system, it.x, P), mode="r")
+            loaded = reduction.core_c
+        C, mech = _clean_stiffness(R @ Q, d, prm["zero_modulus_rtol"], s_ref)
+        fields: dict[str, NDArray[np.float64]] = {}
+        if strains is not None:
+            xp = system.particle_field(it.x @ Q)
+            if it.iterations:
+                xp = reconstruct(packing, system, xp, R0)
+            eps = np.asarray(strains, float)  # the antisymmetric part is a rigid rotation
+            eps = 0.5 * (eps + np.swapaxes(eps, 1, 2))
+            fields = network_fields(packing, system, xp, kn, ks, eps, R0, loaded=loaded)
+        t3 = time.perf_counter()
+        warn_mechanisms(mech, d, prm["zero_modulus_rtol"])
+        diag = network_diagnostics(packing, net, reduction, kn_s, ks_s, mech)
+        diag.update(
+            {
+                "n_dof": system.ndof,
+                "iterations": it.iterations,
+                "error_estimate": it.error_estimate,
+                "upper_bound": True,
+                "preconditioner": name,
+                "time_setup": t1 - t0,
+                "time_iterations": t2 - t1,
+                "time_fields": t3 - t2,
+            }
+        )
+        return CalculationOutput(stiffness=unit * C, fields=fields, diagnostics=diag)
+
+    # ------------------------------------------------------------------- stages
+    def _preconditioner_name(self, dim: int) -> str:
+        name = str(self.parameters["preconditioner"])
+        return self.auto[dim] if name == "auto" else name
+
+    @staticmethod
+    def _energy_factor(
+        system: FluctuationSystem, x: NDArray[np.float64], P: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``K^1/2 D`` (Mc d, n_voigt) of the Voigt trial field ``x`` on the core contacts."""
+        core = system.core
+        delta = core.relative_displacements(system.particle_field(x), core.affine_map() @ P)
+        return (system.sqrt_stiffness @ delta).reshape(-1, P.shape[1])
+
+    def _iterate(
+        self,
+        system: FluctuationSystem,
+        packing: Packing,
+        C0: NDArray[np.float64],
+        P: NDArray[np.float64],
+        unit: float,
+        preconditioner: str,
+        length_scale: float,
+    ) -> _Iterate:
+        """Block CG until the error estimate is below ``rtol`` (or ``iterations`` are done)."""
+        prm = self.parameters
+        fixed = prm["iterations"]
+        nv = P.shape[1]
+        x = np.zeros((system.ndof, nv))
+        history = [C0]
+        if fixed == 0 or system.ndof == 0:
+            return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
+        K = solvers.full_from_upper(system.upper)
+        M = self._preconditioner(system, K, packing, preconditioner, length_scale)
+        # iterate 0 of the core: its affine field (the reductions act from here on)
+        G = self._energy_factor(system, x, P)
+        history = [C0, unit * (G.T @ G)]
+        limit = int(fixed) if fixed is not None else int(prm["max_iter"])
+        k, est = 0, float("nan")
+        iterates = iterative.block_conjugate_gradients(lambda v: K @ v, M, system.rhs @ P, limit)
+        for k, (x, _residual) in enumerate(iterates, start=1):  # noqa: B007 - used after
+            G = self._energy_factor(system, x, P)
+            history.append(unit * (G.T @ G))
+            est = relative_error_estimate(history[-1], tail_estimate(history[1:]))
+            if fixed is None and est <= prm["rtol"]:
+                break
+        else:
+            if k < limit:  # the Krylov space became invariant: x is the exact solution
+                est = 0.0
+            elif fixed is None:
+                raise ConvergenceError(
+                    f"krylov: estimated relative error {est:.3g} above rtol "
+                    f"{prm['rtol']:.3g} after max_iter={limit} iterations"
+                )
+        return _Iterate(k, x, est, history)
+
+    @staticmethod
+    def _preconditioner(
+        system: FluctuationSystem,
+        K: sp.csr_matrix,
+        packing: Packing,
+        name: str,
+        length_scale: float,
+    ) -> iterative.Operator:
+        y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
+        return iterative.preconditioner(
+            name, K, system.dof, y, packing.radii / length_scale, system.network.rotations
+        )
+
+
+__all__ = [
+    "ERROR_WINDOW",
+    "PRECONDITIONERS",
+    "KrylovCalculator",
+    "relative_error_estimate",
+    "tail_estimate",
+]

@@ -1,0 +1,184 @@
+"""The Krylov estimate: iteration 0 is uniform strain, every iterate bounds discrete from above,
+the bound decreases, the error estimate is honoured, and convergence reaches discrete exactly."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from granmod.calculators.discrete import DiscreteCalculator
+from granmod.calculators.estimates import UniformStrainCalculator
+from granmod.calculators.krylov import ERROR_WINDOW, KrylovCalculator, tail_estimate
+from granmod.errors import ConvergenceError, MechanismWarning, ParameterError
+from granmod.lattices import fcc, hexagonal, square
+from granmod.laws import LinearContactLaw
+from test_discrete import _with_extras, random_packing
+
+
+def law(ks_kn: float) -> LinearContactLaw:
+    return LinearContactLaw.from_ratio(1.0, ks_kn)
+
+
+def krylov(packing, ks_kn=0.3, fields=False, **params):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MechanismWarning)
+        return KrylovCalculator(law(ks_kn), **params).compute(packing, fields=fields).result
+
+
+def discrete(packing, ks_kn=0.3, fields=False):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MechanismWarning)
+        return DiscreteCalculator(law(ks_kn)).compute(packing, fields=fields).result
+
+
+def voigt(ds) -> np.ndarray:
+    return ds["stiffness_voigt"].values
+
+
+PACKINGS = {
+    "2d": lambda: random_packing(seed=3),
+    "2d-extras": lambda: _with_extras(random_packing(seed=7))[0],
+    "3d": lambda: random_packing(seed=4, dim=3, n_side=8),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("ks_kn", [0.0, 0.3])
+def test_iteration_zero_is_uniform_strain(name, ks_kn):
+    p = PACKINGS[name]()
+    C0 = voigt(krylov(p, ks_kn, iterations=0))
+    Cu = voigt(UniformStrainCalculator(law(ks_kn)).compute(p, fields=False).result)
+    np.testing.assert_allclose(C0, Cu, rtol=0, atol=1e-12 * np.abs(Cu).max())
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("preconditioner", ["jacobi", "amg", "none"])
+def test_iterates_are_decreasing_upper_bounds(name, preconditioner):
+    p = PACKINGS[name]()
+    C = voigt(discrete(p))
+    scale = np.abs(C).max()
+    calc = KrylovCalculator(law(0.3), iterations=12, preconditioner=preconditioner)
+    calc.compute(p, fields=False)
+    history = calc.history
+    assert len(history) >= 4
+    for k, Ck in enumerate(history):
+        assert np.linalg.eigvalsh(Ck - C).min() >= -1e-11 * scale, k
+        if k:
+            assert np.linalg.eigvalsh(history[k - 1] - Ck).min() >= -1e-11 * scale, k
+    # and the bound improves: well below uniform strain after the iterations
+    assert np.linalg.norm(history[-1] - C) < 0.5 * np.linalg.norm(history[0] - C)
+    np.testing.assert_allclose(history[-1], voigt(calc.result), rtol=0, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("ks_kn", [0.0, 1e-6, 0.3])
+def test_converges_to_discrete(name, ks_kn):
+    p = PACKINGS[name]()
+    C = voigt(discrete(p, ks_kn))
+    ds = krylov(p, ks_kn, rtol=1e-10)
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
+    assert bool(ds["upper_bound"])
+    assert int(ds["iterations"]) >= 1
+
+
+def test_mechanisms_are_zero_modes_as_in_discrete():
+    p = random_packing(seed=11, remove=0.2)  # frictionless and floppy
+    with pytest.warns(MechanismWarning):
+        ds = KrylovCalculator(law(0.0), rtol=1e-10).compute(p, fields=False).result
+    ref = discrete(p, 0.0)
+    assert int(ds["n_zero_modes"]) == int(ref["n_zero_modes"]) >= 1
+    C = voigt(ref)
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
+
+
+@pytest.mark.parametrize("lattice", [hexagonal(3, 3), square(3, 3), fcc(2)])
+def test_lattices_affine_is_exact(lattice):
+    ks_kn = 0.5
+    C = voigt(discrete(lattice, ks_kn))
+    ds = krylov(lattice, ks_kn, rtol=1e-6)
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-12 * np.abs(C).max())
+
+
+@pytest.mark.parametrize(("name", "ks_kn"), [("2d", 0.01), ("3d", 0.3)])
+@pytest.mark.parametrize("rtol", [1e-1, 1e-2, 1e-3])
+def test_rtol_is_honoured(name, ks_kn, rtol):
+    p = PACKINGS[name]()
+    C = voigt(discrete(p, ks_kn))
+    ds = krylov(p, ks_kn, rtol=rtol)
+    err = np.linalg.norm(voigt(ds) - C) / np.linalg.norm(C)
+    assert err <= rtol
+    assert float(ds["error_estimate"]) <= rtol
+
+
+def test_fields_converge_to_discrete_fields():
+    p, n0 = _with_extras(random_packing(seed=7))
+    ref = discrete(p, 0.4, fields=True)
+    ds = krylov(p, 0.4, fields=True, rtol=1e-12)
+    for name in ("relative_displacement", "contact_force", "cell_stress", "mean_stress"):
+        a, b = ds[name].values, ref[name].values
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 * np.abs(b).max(), err_msg=name)
+    # rattlers and the finite cluster carry no force, as in discrete
+    assert (
+        np.abs(ds["contact_force"].values[:, p.n_contacts - 5 :]).max()
+        <= 1e-12 * np.abs(ref["contact_force"].values).max()
+    )
+    assert n0 < p.n_particles
+
+
+def test_iteration_zero_fields_are_affine():
+    p = random_packing(seed=3)
+    ds = krylov(p, 0.3, fields=True, iterations=0)
+    uni = UniformStrainCalculator(law(0.3)).compute(p).result
+    a, b = ds["relative_displacement"].values, uni["relative_displacement"].values
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
+
+
+@pytest.mark.parametrize("q", [0.9, 0.95])
+def test_tail_estimate_of_a_slow_geometric_sequence_is_its_tail(q):
+    Cinf = np.eye(3)
+    hist = [Cinf + q**k * np.diag([1.0, 2.0, 3.0]) for k in range(12)]
+    true = np.linalg.norm(hist[-1] - Cinf)
+    assert tail_estimate(hist) == pytest.approx(true, rel=1e-10)
+
+
+def test_tail_estimate_never_below_the_last_window_decrease():
+    Cinf = np.eye(3)
+    hist = [Cinf + 0.3**k * np.diag([1.0, 2.0, 3.0]) for k in range(12)]
+    window = np.linalg.norm(hist[-1 - ERROR_WINDOW] - hist[-1])
+    assert tail_estimate(hist) == pytest.approx(window, rel=1e-12)
+    assert tail_estimate(hist) >= np.linalg.norm(hist[-1] - Cinf)
+    assert np.isnan(tail_estimate(hist[: 2 * ERROR_WINDOW]))
+
+
+def test_max_iter_raises_naming_the_error_reached():
+    p = random_packing(seed=3)
+    with pytest.raises(ConvergenceError, match=r"estimated relative error .* max_iter=5"):
+        krylov(p, 0.01, rtol=1e-9, max_iter=5, preconditioner="jacobi")
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("rtol", 0.0), ("rtol", 2.0), ("iterations", -1), ("iterations", 1.5),
+     ("preconditioner", "ilu"), ("max_iter", 0)],
+)  # fmt: skip
+def test_bad_options_name_the_option(option, value):
+    with pytest.raises(ParameterError, match=option):
+        krylov(random_packing(seed=3), **{option: value})
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("ks_kn", [0.0, 0.3])
+def test_discrete_iterative_solver_equals_the_factorised_one(name, ks_kn):
+    p = PACKINGS[name]()
+    ref = discrete(p, ks_kn, fields=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MechanismWarning)
+        ds = DiscreteCalculator(law(ks_kn), solver="iterative").compute(p).result
+    assert float(ds["max_residual"]) <= 1e-10
+    assert str(ds["solver"].values) == "iterative"
+    C = voigt(ref)
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-9 * np.abs(C).max())
+    f, g = ds["contact_force"].values, ref["contact_force"].values
+    np.testing.assert_allclose(f, g, rtol=0, atol=1e-8 * np.abs(g).max())
