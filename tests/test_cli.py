@@ -195,7 +195,7 @@ def test_export_refuses_a_general_cell(capsys, tmp_path):
 class AffineCalculator(Calculator):
     """Test-local method: the uniform-strain stiffness C_ijkl = (1/V) sum_c l_i l_k K_jl.
 
-    Exact for the square lattice (C11 = Kn, C12 = 0, C66 = Ks/2, DESIGN.md). ``fail`` and
+    Exact for the square lattice (C11 = Kn, C12 = 0, C66 = Ks/2, docs/theory.md §11). ``fail`` and
     ``warn`` options exercise the error and warning paths of the command line.
     """
 

@@ -42,7 +42,7 @@ def small(**kw):
 
 # ---------------------------------------------------------------------- presets
 def test_table1_sizes_are_radii():
-    # the pitfall of DESIGN.md: the listed "diameters" add up to Table 1 only as radii
+    # docs/theory.md §2.4: the listed "diameters" add up to Table 1 only as radii
     for counts, e, _, area, _ in TABLE1.values():
         solid = np.pi * sum(c * r**2 for r, c in counts.items())
         assert solid * (1 + e) == pytest.approx(area, rel=0.01)

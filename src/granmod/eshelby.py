@@ -5,8 +5,8 @@ homogeneous medium of stiffness ``C`` (major symmetry only, on the non-symmetric
 of :mod:`granmod.tensors`) has a uniform interior strain
 :math:`\Delta\varepsilon_{pq} = E_{pqrs}\,\varepsilon^*_{rs}` (eqn 51 of the paper).
 
-Derivation (DESIGN.md; the paper's eqn 65 places the indices of ``B`` differently)
----------------------------------------------------------------------------------
+Derivation (docs/theory.md §7.1; the paper's eqn 65 places the indices of ``B`` differently)
+-----------------------------------------------------------------------------------------
 With :math:`\varepsilon_{kl} = \partial\phi_l/\partial x_k` and
 :math:`\sigma_{ij} = C_{ijkl}(\varepsilon_{kl} - \varepsilon^*_{kl})`, equilibrium
 :math:`\sigma_{ij,i} = 0` reads :math:`C_{ijkl}\phi_{l,ki} = C_{ijkl}\varepsilon^*_{kl,i}`. In

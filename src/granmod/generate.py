@@ -101,7 +101,7 @@ class SizeDistribution:
     """The radii of a packing: a discrete list or a continuous law with a particle count.
 
     Sizes are **radii**, in the length unit of the packing (Table 1 of the paper says
-    "diameter", but its areas and void ratios only add up for radii; DESIGN.md).
+    "diameter", but its areas and void ratios only add up for radii; docs/theory.md §2.4).
 
     Parameters
     ----------
@@ -691,7 +691,7 @@ def generate_packing(
 
 
 # ----------------------------------------------------------------------- presets
-#: Table 1 of Misra & Chang (sizes are radii in mm, see DESIGN.md): keyword arguments of
+#: Table 1 of Misra & Chang (sizes are radii in mm, docs/theory.md §2.4): keyword arguments of
 #: :func:`generate_packing`.
 PRESETS: dict[str, dict[str, Any]] = {
     "A": {

@@ -1,6 +1,6 @@
 """Regular periodic lattices of equal disks and spheres: the analytic test cases.
 
-With linear springs and free rotations (DESIGN.md): hexagonal ``K = (sqrt 3 / 2) Kn``,
+With linear springs and free rotations (docs/theory.md §11): hexagonal ``K = (sqrt 3 / 2) Kn``,
 ``G = (sqrt 3 / 4)(Kn + Ks)``; square ``C11 = Kn``, ``C12 = 0``, ``C66 = Ks / 2``; in both
 the uniform-strain estimate is exact.
 """

@@ -295,7 +295,7 @@ class Packing:
 
         The contact point splits the branch vector in proportion to the radii:
         ``r_a = l R_a / (R_a + R_b)``, ``r_b = -l R_b / (R_a + R_b)``, so that
-        ``r_a - r_b = l`` also across a gap or an overlap (DESIGN.md).
+        ``r_a - r_b = l`` also across a gap or an overlap (docs/theory.md §2.2).
         """
         ra = self.radii[self.contacts[:, 0]]
         rb = self.radii[self.contacts[:, 1]]

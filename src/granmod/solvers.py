@@ -7,8 +7,7 @@ and :func:`solve_consistent` solves a possibly singular but consistent system ``
 relative residual, using a factorisation of a regularised ``A + tau diag(A)`` as
 preconditioner of conjugate gradients (the residual of every column is checked and reported).
 
-Backends, chosen by measurement on this machine (DESIGN.md "Sparse solver notes",
-docs/benchmarks.md "Discrete solver"):
+Backends, chosen by measurement (docs/benchmarks.md "Discrete solver"):
 
 ``"pardiso"``
     Intel MKL PARDISO through pypardiso: real symmetric positive definite (``mtype = 2``),
@@ -27,7 +26,7 @@ docs/benchmarks.md "Discrete solver"):
 
 Precision: every backend factorises in ``"double"`` or ``"single"`` precision (PARDISO
 ``iparm(28) = 1``; SuperLU ``sgstrf``). A single-precision factor takes about half the memory
-and, on this machine, 1.6-2x less time for large 3D networks (docs/benchmarks.md); its
+and, measured on 2 cores, 1.6-2x less time for large 3D networks (docs/benchmarks.md); its
 solves are accurate to ~1e-7 only, so it is meant as the preconditioner of
 :func:`solve_consistent`, which refines every right-hand side in double precision on the
 original matrix to the same residual as a double-precision factor would. Its round-off

@@ -1,7 +1,7 @@
 """Index conventions of granmod: non-symmetric strain space, Voigt form, isotropic moduli.
 
-Conventions (DESIGN.md)
------------------------
+Conventions (docs/theory.md §2)
+-------------------------------
 * Strain is the non-symmetric tensor ``eps[k, l] = d phi_l / d x_k`` (first index: the
   derivative direction). Stress ``sig[i, j] = (1/V) sum_c l_i f_j`` (first index: branch
   direction, second: force direction). Stiffness ``sig_ij = C_ijkl eps_kl``.

@@ -10,7 +10,7 @@ Definition
 ----------
 Unknowns of the cluster: the translation fluctuation ``u`` and (``relax_rotation=True``) the
 radius-scaled rotation ``theta = R omega`` of every member. For a mean (cell) strain ``eps``
-the relative displacement at a contact ``c = (a, b)`` is (eqn 1, DESIGN.md conventions)
+the relative displacement at a contact ``c = (a, b)`` is (eqn 1, docs/theory.md §2)
 
     ``delta_c = eps^T l + S_b x_b - S_a x_a``,   ``S_p x = u + omega x r_p``,
 

@@ -3,7 +3,7 @@
 A mean displacement gradient ``eps_kl = d phi_l / d x_k`` is imposed on the periodic cell;
 the unknowns are the periodic fluctuation of every particle translation ``u`` (``d`` per
 particle) and every rotation ``omega`` (1 in 2D, 3 in 3D); the spring energy
-``1/2 sum_c delta . K . delta`` with (eqn 1, DESIGN.md conventions)
+``1/2 sum_c delta . K . delta`` with (eqn 1, docs/theory.md §2)
 
     delta_j = eps_kj l_k + u^b_j - u^a_j + (omega^b x r^b - omega^a x r^a)_j,
 
@@ -37,7 +37,7 @@ Scaling (conditioning)
     (``precision``; ``tau >= 1e-6`` there), which halves the factorisation's time and memory;
     the refinement in double precision reaches the same residual in a few more iterations.
 
-Null spaces (DESIGN.md), each handled exactly
+Null spaces (docs/theory.md §4.3), each handled exactly
     * particles without contacts, with one contact, or (frictionless contacts only) with
       ``k <= d`` contacts of independent normals are pruned, iteratively (dangling chains):
       their own DOFs can bring the stiff part of every one of their contacts to zero, so their
