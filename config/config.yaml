@@ -28,7 +28,7 @@ studies:
 
 figures:
   dpi: 150
-  colors: {discrete: black, uniform: "tab:red", local: "tab:green", sc: "tab:blue"}
+  # colors: {sc: "tab:purple"}   # per-method overrides of granmod.styles.METHOD_COLORS
   bins: 20
   polar_bins: 36
 

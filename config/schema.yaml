@@ -173,16 +173,14 @@ properties:
         type: object
         propertyNames: {$ref: "#/$defs/method"}
         additionalProperties: {type: string}
-        default: {discrete: black, uniform: "tab:red", local: "tab:green", sc: "tab:blue"}
+        default: {}
+        description: per-method overrides of the colours of granmod.styles.METHOD_COLORS
       labels:
         type: object
         propertyNames: {$ref: "#/$defs/method"}
         additionalProperties: {type: string}
-        default:
-          discrete: discrete (computer simulation)
-          uniform: uniform strain
-          local: local fluctuation
-          sc: self-consistent (present)
+        default: {}
+        description: per-method overrides of the labels of granmod.styles.METHOD_LABELS
       bins: {type: integer, minimum: 2, default: 20, description: histogram bins (Figs 4-5)}
       polar_bins: {type: integer, minimum: 4, default: 36, description: direction bins (Fig. 6)}
       stress_methods:

@@ -13,6 +13,7 @@ from granmod.analysis import (
     contact_angles,
     directional_distribution,
     fourier_coefficients,
+    fourier_series,
 )
 from granmod.calculators import compute_moduli
 from granmod.errors import ParameterError
@@ -71,6 +72,18 @@ def test_projection_recovers_known_coefficients():
     got2 = fourier_coefficients(_fake(flipped, q, q), flipped)
     for k in COEF:
         assert got2[k] == pytest.approx(got[k], abs=1e-13)
+
+
+def test_fourier_series_is_eqn75():
+    """The one evaluation of eqn 75: the written-out series, from a mapping or a sequence;
+    its mean over a period times 2 pi is C (the harmonics integrate to zero)."""
+    theta = np.linspace(0, 2 * np.pi, 97, endpoint=False)
+    np.testing.assert_allclose(fourier_series(COEF, theta), _eqn75(theta, COEF), rtol=1e-14)
+    seq = [COEF[k] for k in ("C", "a2", "b2", "a4", "b4")]
+    np.testing.assert_array_equal(fourier_series(seq, theta), fourier_series(COEF, theta))
+    assert fourier_series(COEF, theta).mean() * 2 * np.pi == pytest.approx(COEF["C"], rel=1e-14)
+    with pytest.raises(ParameterError, match="coefficients"):
+        fourier_series(seq[:4], theta)
 
 
 @pytest.mark.parametrize("weighting", ["density", "average"])

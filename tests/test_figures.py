@@ -96,12 +96,6 @@ def test_cell_stress_figure_marks_the_mean_stress(field_results):
         assert mean_line == pytest.approx(sig.mean())
 
 
-def test_fourier_curve_integrates_to_C():
-    coef = np.array([2.5, -0.9, 0.1, 0.05, -0.02])
-    t = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
-    assert gf.fourier_curve(coef, t).mean() * 2 * np.pi == pytest.approx(2.5)
-
-
 def test_relative_displacement_figure_draws_the_eqn75_fit(packing, field_results, tmp_path):
     data = {m: [(packing, r) for r in rs] for m, rs in field_results.items()}
     fig = gf.relative_displacement_figure(data, bins=24)
@@ -110,7 +104,7 @@ def test_relative_displacement_figure_draws_the_eqn75_fit(packing, field_results
     c = analysis.fourier_coefficients(field_results["uniform"][0], packing)
     coef = np.array([c[k] for k in analysis.FOURIER_NAMES])
     fit = next(ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("uniform"))
-    ratio = fit.get_ydata() / gf.fourier_curve(coef, fit.get_xdata())
+    ratio = fit.get_ydata() / analysis.fourier_series(coef, fit.get_xdata())
     np.testing.assert_allclose(ratio, ratio[0])  # the curve, in the unit of the title
     assert np.log10(ratio[0]) == pytest.approx(round(np.log10(ratio[0])))
     assert f"{packing.length_unit}/rad" in fig.axes[0].get_title()

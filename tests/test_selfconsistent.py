@@ -232,3 +232,22 @@ def test_elliptical_cells_and_rotation_relaxation(p2):
     assert r.stiffness[0, 0] > r.stiffness[3, 3]  # holes along x weaken y more
     ds = get_calculator("sc", law, relax_rotation=True).compute(p2, fields=False).result
     assert float(ds["residual"]) < 1e-10
+
+
+def test_self_consistent_defaults_have_one_home():
+    """The solver's signature and both calculators that run the scheme read SC_DEFAULTS."""
+    import inspect
+
+    from granmod.calculators.cluster import ClusterCalculator
+    from granmod.calculators.selfconsistent import (
+        SC_DEFAULTS,
+        SelfConsistentCalculator,
+        self_consistent,
+    )
+
+    signature = inspect.signature(self_consistent).parameters
+    assert {k: signature[k].default for k in SC_DEFAULTS} == dict(SC_DEFAULTS)
+    for cls in (SelfConsistentCalculator, ClusterCalculator):
+        assert {k: cls.default_parameters[k] for k in SC_DEFAULTS} == dict(SC_DEFAULTS)
+    with pytest.raises(TypeError):
+        SC_DEFAULTS["tol"] = 1.0  # type: ignore[index]

@@ -38,6 +38,7 @@ coefficients are a least-squares fit of eqn 75 to the non-empty bins.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Literal
 
 import numpy as np
@@ -184,6 +185,48 @@ def _basis(theta: NDArray[np.float64]) -> NDArray[np.float64]:
     )
 
 
+def fourier_series(
+    coefficients: Mapping[str, float] | Sequence[float] | NDArray[np.float64],
+    theta: ArrayLike,
+) -> NDArray[np.float64]:
+    """Eqn 75 at the angles ``theta``: the one evaluation of the series in granmod.
+
+    ``delta(theta) = C / (2 pi) (1 + a2 cos 2theta + b2 sin 2theta + a4 cos 4theta +
+    b4 sin 4theta)``.
+
+    Parameters
+    ----------
+    coefficients : mapping or sequence of float
+        ``C, a2, b2, a4, b4``: a mapping with the keys of :data:`FOURIER_NAMES` (the output
+        of :func:`fourier_coefficients`) or five numbers in that order. ``C`` carries the
+        unit of the distributed quantity; the others are dimensionless.
+    theta : array_like
+        Angles (rad).
+
+    Returns
+    -------
+    ndarray
+        The series, shape of ``theta``, in the unit of ``C`` per radian.
+
+    Examples
+    --------
+    >>> theta = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    >>> float(fourier_series([2.0, 0.5, 0.0, 0.1, 0.0], theta).mean() * 2 * np.pi)
+    2.0
+    """
+    if isinstance(coefficients, Mapping):
+        coef = np.array([coefficients[name] for name in FOURIER_NAMES], dtype=float)
+    else:
+        coef = np.asarray(coefficients, dtype=float)
+    if coef.shape != (len(FOURIER_NAMES),):
+        raise ParameterError(
+            f"coefficients must be the {len(FOURIER_NAMES)} values {FOURIER_NAMES}, "
+            f"got shape {coef.shape}"
+        )
+    ones = np.array([1.0, *coef[1:]])
+    return coef[0] / (2 * np.pi) * (_basis(np.asarray(theta, dtype=float)) @ ones)
+
+
 def _coefficients(beta: NDArray[np.float64]) -> dict[str, float]:
     c0 = beta[0]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -252,17 +295,7 @@ def directional_distribution(
     coef = fourier_coefficients(
         ds, packing, quantity, load=load, weighting=weighting, bins=bins, absolute=absolute
     )
-    fit = (
-        coef["C"]
-        / (2 * np.pi)
-        * (
-            1
-            + coef["a2"] * np.cos(2 * centres)
-            + coef["b2"] * np.sin(2 * centres)
-            + coef["a4"] * np.cos(4 * centres)
-            + coef["b4"] * np.sin(4 * centres)
-        )
-    )
+    fit = fourier_series(coef, centres)
     return xr.Dataset(
         {
             "distribution": ("theta", dist),

@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from .errors import PackingError
+from .periodic import wrap_into_cell
 
 #: Largest number of periodic images searched along a lattice vector.
 MAX_IMAGE_REACH = 64
@@ -43,22 +44,17 @@ def candidate_pairs(
     x = np.asarray(positions, dtype=float)
     H = np.asarray(cell, dtype=float)
     n, d = x.shape
-    frac = np.linalg.solve(H, x.T).T
-    frac -= np.floor(frac)
+    y, image = wrap_into_cell(x, H)  # positions = y + image @ H.T
     orth = np.allclose(H, np.diag(np.diag(H)))
     L = np.diag(H)
     # fast path: orthogonal box larger than twice the cutoff -> periodic KD-tree
     if orth and np.all(L > 2.0 * cutoff) and n > 1:
-        y = frac * L
-        y[y >= L] = 0.0  # floor(frac) can leave frac == 1 by round-off
         tree = cKDTree(y, boxsize=L)
         pairs = tree.query_pairs(cutoff, output_type="ndarray")
         a, b = pairs[:, 0], pairs[:, 1]
         dl = y[b] - y[a]
         img = -np.round(dl / L).astype(np.int64)
-        # shift relative to the stored (unwrapped) positions
-        wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
-        shifts = img - wrap[b] + wrap[a]
+        shifts = img - image[b] + image[a]  # relative to the stored (unwrapped) positions
         lo = np.minimum(a, b)
         hi = np.maximum(a, b)
         shifts = np.where((a > b)[:, None], -shifts, shifts)
@@ -73,7 +69,6 @@ def candidate_pairs(
             f"images of the cell (plane spacings {widths.tolist()}): particles too large for it"
         )
     reach = reach_f.astype(int)
-    y = frac @ H.T
     tree = cKDTree(y)
     A, B, S = [], [], []
     for s in itertools.product(*[range(-r, r + 1) for r in reach]):

@@ -35,26 +35,20 @@ from numpy.typing import NDArray
 from . import analysis
 from .io import atomic_write
 from .packing import Packing
-from .study import DISPLACEMENT_QUANTITIES, METHOD_LABELS, MODULI, REFERENCE, ordered_methods
+from .study import DISPLACEMENT_QUANTITIES, MODULI, REFERENCE, ordered_methods
+from .styles import METHOD_COLORS, METHOD_LABELS, method_marker
 
-DEFAULT_COLORS = {
-    "discrete": "black",
-    "uniform": "tab:red",
-    "local": "tab:green",
-    "sc": "tab:blue",
-}
 MODULUS_LABELS = {
     "c2222": "$C_{2222}$ (loading $\\varepsilon_{yy}$; the paper's M)",
     "bulk_modulus": "bulk modulus $K$",
     "shear_modulus": "shear modulus $G$",
     "youngs_modulus": "Young's modulus $E$",
 }
-MARKERS = {"uniform": "s", "local": "^", "sc": "o", "discrete": "D"}
 
 
 def _style(style: Mapping[str, Any] | None) -> tuple[dict[str, str], dict[str, str]]:
     style = style or {}
-    colors = {**DEFAULT_COLORS, **dict(style.get("colors", {}))}
+    colors = {**METHOD_COLORS, **dict(style.get("colors", {}))}
     labels = {**METHOD_LABELS, **dict(style.get("labels", {}))}
     return colors, labels
 
@@ -112,7 +106,7 @@ def modulus_ratio_figure(
             lo = rm.min("seed", skipna=True).values
             hi = rm.max("seed", skipna=True).values
             c = _color(colors, m, i)
-            ax.plot(ks, mean, marker=MARKERS.get(m, "o"), ms=4, color=c, label=labels.get(m, m))
+            ax.plot(ks, mean, marker=method_marker(m), ms=4, color=c, label=labels.get(m, m))
             if n_seeds > 1:
                 ax.fill_between(ks, lo, hi, color=c, alpha=0.18, lw=0)
         ax.set_xscale("log")
@@ -232,22 +226,6 @@ def cell_field_figure(
 
 
 # --------------------------------------------------------------------- Fig. 6
-def fourier_curve(coef: NDArray[np.float64], theta: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Eqn 75: ``C / (2 pi) (1 + a2 cos 2t + b2 sin 2t + a4 cos 4t + b4 sin 4t)``."""
-    C, a2, b2, a4, b4 = coef
-    return (
-        C
-        / (2 * np.pi)
-        * (
-            1
-            + a2 * np.cos(2 * theta)
-            + b2 * np.sin(2 * theta)
-            + a4 * np.cos(4 * theta)
-            + b4 * np.sin(4 * theta)
-        )
-    )
-
-
 def relative_displacement_figure(
     data: Mapping[str, Sequence[tuple[Packing, xr.Dataset]]],
     *,
@@ -292,7 +270,7 @@ def relative_displacement_figure(
                 dens[comp].append(dist["distribution"].values)
                 coefs[comp].append([dist.attrs[c] for c in analysis.FOURIER_NAMES])
         for comp in comps:
-            curve = fourier_curve(np.mean(coefs[comp], axis=0), fine)
+            curve = analysis.fourier_series(np.mean(coefs[comp], axis=0), fine)
             curves[comp].append((m, np.mean(dens[comp], axis=0), curve, centres))
     names = ("normal $\\delta_n$", "tangential $|\\delta_t|$")
     for ax, comp, name in zip(axes, comps, names, strict=True):
@@ -304,7 +282,7 @@ def relative_displacement_figure(
             c = _color(colors, m, i)
             label = f"{labels.get(m, m)} (eqn 75 fit)"
             ax.plot(fine, curve / scale, color=c, lw=1.6, label=label)
-            ax.plot(centres, d / scale, ls="none", marker=MARKERS.get(m, "o"), ms=3.5, color=c)
+            ax.plot(centres, d / scale, ls="none", marker=method_marker(m), ms=3.5, color=c)
             rmin = min(rmin, float(np.min(d)) / scale, float(np.min(curve)) / scale)
         unit = f"$10^{{{power}}}$ {length}/rad" if power else f"{length}/rad"
         ax.set_title(f"{name} ({unit})", fontsize=10, pad=30)

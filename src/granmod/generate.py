@@ -52,6 +52,7 @@ from . import _fire
 from .contacts import candidate_pairs
 from .errors import GenerationError, GranmodWarning
 from .packing import DEFAULT_GAP_TOLERANCE, Packing
+from .periodic import wrap_into_cell
 
 __all__ = [
     "DEFAULT_GAP_TOLERANCE",
@@ -616,11 +617,8 @@ def generate_packing(
     x_final[perm] = sys.x
 
     # true radii, positions wrapped into [0, L)
-    frac = x_final / box
-    frac -= np.floor(frac)
-    pos = frac * L
-    pos[(pos >= L) | (pos < 0)] = 0.0
     H = np.diag(np.full(dim, L))
+    pos, _ = wrap_into_cell(x_final / box * L, H)
     reach = 2.0 * float(radii.max()) * (1.0 + tol) * (1.0 + 1e-12)
     a, b, s = candidate_pairs(pos, H, reach)
     dist = np.linalg.norm(pos[b] + s * L - pos[a], axis=1)

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import GranmodWarning, PackingError
+from .periodic import wrap_into_cell
 
 #: Default accepted |gap| of a bonded contact, relative to R_a + R_b.
 DEFAULT_GAP_TOLERANCE = 0.25
@@ -195,28 +196,16 @@ class Packing:
                 f"positions: particle {i} at {pos[i].tolist()} is too far from the cell "
                 f"{cell.tolist()} (or the cell is degenerate)"
             )
-        wrap = np.floor(frac).astype(np.int64)
-        if np.any(wrap != 0):
-            moved = np.flatnonzero(np.any(wrap != 0, axis=1))
+        moved = np.flatnonzero(np.any(np.floor(frac) != 0, axis=1))
+        if moved.size:
+            wrapped, wrap = wrap_into_cell(pos, cell)
             warnings.warn(
                 f"{moved.size} particle centre(s) outside the cell were wrapped into it "
                 f"(first: particle {moved[0]} at {pos[moved[0]].tolist()})",
                 GranmodWarning,
                 stacklevel=3,
             )
-            frac = frac - wrap
-            # round-off can leave a wrapped coordinate at 1 (or the centre at the far face):
-            # put it on the near face instead, so that the packing never wraps again
-            for _ in range(3):
-                edge = frac >= 1.0
-                frac[edge] = 0.0
-                wrap[edge] += 1
-                pos = frac @ cell.T
-                check = np.floor(np.linalg.solve(cell, pos.T).T)
-                if not np.any(check != 0):
-                    break
-                wrap[check > 0] += 1
-                frac[check != 0] = 0.0
+            pos = wrapped
             if m:
                 shifts = shifts + wrap[con[:, 1]] - wrap[con[:, 0]]
         object.__setattr__(self, "positions", pos)

@@ -46,6 +46,7 @@ import xarray as xr
 from .errors import ParameterError
 from .io import atomic_write
 from .packing import Packing
+from .styles import METHOD_LABELS
 
 #: Dimensions of the study grid, in the order of the study dataset.
 GRID_DIMS = ("scene", "seed", "ks_kn", "method")
@@ -736,14 +737,6 @@ def fourier_table(ds: xr.Dataset) -> pd.DataFrame:
                 row["n_seeds"] = n
                 rows.append(row)
     return pd.DataFrame(rows)
-
-
-METHOD_LABELS = {
-    "discrete": "discrete (computer simulation)",
-    "uniform": "uniform strain",
-    "local": "local fluctuation",
-    "sc": "self-consistent (present)",
-}
 
 
 def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:

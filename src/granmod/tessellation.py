@@ -40,6 +40,7 @@ from scipy.spatial import ConvexHull, cKDTree
 
 from .errors import PackingError
 from .packing import Packing
+from .periodic import wrap_into_cell
 
 __all__ = ["Tessellation", "laguerre_cells", "laguerre_tessellation", "laguerre_volumes"]
 
@@ -229,10 +230,8 @@ def laguerre_tessellation(positions: ArrayLike, radii: ArrayLike, cell: ArrayLik
             f"positions (N, 2|3), radii (N,) and cell (d, d) expected, got {x.shape}, "
             f"{r.shape}, {H.shape}"
         )
+    x, _ = wrap_into_cell(x, H)
     frac = np.linalg.solve(H, x.T).T
-    frac -= np.floor(frac)
-    frac[frac >= 1.0] = 0.0
-    x = frac @ H.T
     volume = float(np.linalg.det(H))
     spacing = (volume / n) ** (1.0 / d)
     widths = 1.0 / np.linalg.norm(np.linalg.inv(H), axis=1)  # lattice-plane distances

@@ -47,6 +47,7 @@ from .calculators import get_calculator
 from .errors import GranmodError, ParameterError
 from .laws import LinearContactLaw
 from .packing import Packing
+from .styles import method_color, method_label, method_marker
 from .synthetic import lattice_network
 
 #: label -> (registry method, parameters)
@@ -331,25 +332,11 @@ def fit_exponents(ds: xr.Dataset, dim: int, ks_kn: float, n_min: int = 10_000) -
 
 
 def _style(method: str) -> dict[str, Any]:
-    colors = {
-        "discrete": "k",
-        "uniform": "tab:red",
-        "local": "tab:orange",
-        "sc": "tab:purple",
-        "cluster0": "tab:olive",
-        "cluster1": "tab:cyan",
-        "cluster2": "tab:blue",
-        "cluster3": "navy",
-        "sc_cluster1": "tab:pink",
-    }
-    markers = {"discrete": "s", "uniform": "v", "local": "^", "sc": "D"}
-    return {"color": colors.get(method, "gray"), "marker": markers.get(method, "o")}
+    return {"color": method_color(method), "marker": method_marker(method)}
 
 
 def _label(method: str) -> str:
-    if method.startswith("sc_cluster"):
-        return f"sc over cluster k={method[10:]}"
-    return f"cluster k={method[7:]}" if method.startswith("cluster") else method
+    return method_label(method, short=True)
 
 
 def pareto_figure(

@@ -75,6 +75,7 @@ from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
+from .selfconsistent import SC_DEFAULTS
 
 Form = Literal["stress", "energy"]
 #: Relative residual of every cluster solve after refinement.
@@ -603,11 +604,7 @@ class ClusterCalculator(Calculator):
         "average": "volume",
         "cell_volume": "paper",
         "tether": 1e-10,
-        "semi_axes": None,
-        "tol": 1e-10,
-        "max_iter": 200,
-        "acceleration": "anderson",
-        "n_quad": None,
+        **SC_DEFAULTS,
     }
 
     def calculate(

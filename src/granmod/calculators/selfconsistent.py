@@ -55,8 +55,9 @@ strains). As ``Ks/Kn -> 0`` the result tends to that one continuously (``P``, ``
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -70,6 +71,20 @@ from ..results import CalculationOutput
 from ..tensors import symmetric_projector
 from .base import Calculator
 from .estimates import cell_diagnostics, estimate_fields
+
+#: Default options of the self-consistent scheme (docs/theory.md §7.2): the one home of these
+#: values, read by :func:`self_consistent`, by the ``sc`` calculator and by the ``cluster``
+#: calculator's self-consistent average. ``semi_axes=None`` is the circle/sphere of the paper;
+#: ``n_quad=None`` the adaptive quadrature of the Hill polarisation.
+SC_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "semi_axes": None,
+        "tol": 1e-10,
+        "max_iter": 200,
+        "acceleration": "anderson",
+        "n_quad": None,
+    }
+)
 
 #: Relative size of the antisymmetric response below which cell tensors count as frictionless.
 SYMMETRIC_RTOL = 1e-12
@@ -214,15 +229,15 @@ def self_consistent(
     cell_stiffness: ArrayLike,
     cell_volumes: ArrayLike,
     *,
-    semi_axes: ArrayLike | None = None,
-    tol: float = 1e-10,
-    max_iter: int = 200,
-    acceleration: str = "anderson",
+    semi_axes: ArrayLike | None = SC_DEFAULTS["semi_axes"],
+    tol: float = SC_DEFAULTS["tol"],
+    max_iter: int = SC_DEFAULTS["max_iter"],
+    acceleration: str = SC_DEFAULTS["acceleration"],
     memory: int = 5,
     initial: ArrayLike | None = None,
     symmetric_space: bool | None = None,
     polarization: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
-    n_quad: int | None = None,
+    n_quad: int | None = SC_DEFAULTS["n_quad"],
 ) -> SelfConsistentResult:
     """Solve eqn 56 for given cell tensors and volumes (module docstring).
 
@@ -472,14 +487,10 @@ class SelfConsistentCalculator(Calculator):
 
     name: ClassVar[str] = "sc"
     default_parameters: ClassVar[dict[str, Any]] = {
-        "semi_axes": None,
-        "tol": 1e-10,
-        "max_iter": 200,
-        "acceleration": "anderson",
+        **SC_DEFAULTS,
         "relax_rotation": False,
         "cell_volume": "paper",
         "pinv_rtol": PINV_RTOL,
-        "n_quad": None,
     }
 
     def calculate(

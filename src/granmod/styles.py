@@ -1,0 +1,101 @@
+"""How methods are named and drawn: the one table of labels, colours and markers.
+
+The study tables, the paper's figures (:mod:`granmod.figures`), the speed/accuracy study
+(:mod:`granmod.tradeoff`) and the workflow's figure options all read these; a configuration
+may override labels and colours per method (``figures.colors``/``figures.labels`` of the
+workflow config), but the defaults live here only.
+
+Method keys are the registered method names (:data:`granmod.calculators.METHODS`) and the
+variants of the speed/accuracy study: ``cluster<k>`` (cluster estimate of order ``k``) and
+``sc_cluster<k>`` (self-consistent over order-``k`` cluster tensors).
+"""
+
+from __future__ import annotations
+
+import re
+
+__all__ = [
+    "METHOD_COLORS",
+    "METHOD_LABELS",
+    "METHOD_MARKERS",
+    "method_color",
+    "method_label",
+    "method_marker",
+]
+
+#: Labels of the paper's figures and tables (the paper's names in brackets).
+METHOD_LABELS: dict[str, str] = {
+    "discrete": "discrete (computer simulation)",
+    "uniform": "uniform strain",
+    "local": "local fluctuation",
+    "sc": "self-consistent (present)",
+    "cluster": "cluster estimate",
+    "krylov": "Krylov estimate",
+}
+#: Line and marker colours (matplotlib colour names).
+METHOD_COLORS: dict[str, str] = {
+    "discrete": "black",
+    "uniform": "tab:red",
+    "local": "tab:green",
+    "sc": "tab:blue",
+    "cluster": "tab:olive",
+    "krylov": "tab:orange",
+    "cluster0": "tab:olive",
+    "cluster1": "tab:cyan",
+    "cluster2": "tab:purple",
+    "cluster3": "navy",
+    "sc_cluster1": "tab:pink",
+}
+#: Marker symbols (matplotlib).
+METHOD_MARKERS: dict[str, str] = {
+    "discrete": "D",
+    "uniform": "s",
+    "local": "^",
+    "sc": "o",
+    "cluster": "p",
+    "krylov": "*",
+}
+_FALLBACK_COLOR = "gray"
+_FALLBACK_MARKER = "x"
+_VARIANT = re.compile(r"^(sc_)?cluster(\d+)$")
+
+
+def method_label(method: str, *, short: bool = False) -> str:
+    """Display name of ``method``.
+
+    Parameters
+    ----------
+    method : str
+        A method key (module docstring); unknown keys are returned unchanged.
+    short : bool
+        The method key itself for the registered methods, and ``"cluster k=<k>"`` /
+        ``"sc over cluster k=<k>"`` for the variants (the speed/accuracy tables), instead of
+        the figure labels of :data:`METHOD_LABELS`.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> method_label("sc"), method_label("cluster2", short=True)
+    ('self-consistent (present)', 'cluster k=2')
+    """
+    variant = _VARIANT.match(method)
+    if variant:
+        order = variant.group(2)
+        return f"sc over cluster k={order}" if variant.group(1) else f"cluster k={order}"
+    return method if short else METHOD_LABELS.get(method, method)
+
+
+def method_color(method: str) -> str:
+    """Colour of ``method`` (:data:`METHOD_COLORS`; gray for an unknown key)."""
+    return METHOD_COLORS.get(method, _FALLBACK_COLOR)
+
+
+def method_marker(method: str) -> str:
+    """Marker of ``method`` (:data:`METHOD_MARKERS`; the family's marker for ``cluster<k>``)."""
+    variant = _VARIANT.match(method)
+    if variant and not variant.group(1):
+        method = "cluster"
+    return METHOD_MARKERS.get(method, _FALLBACK_MARKER)
