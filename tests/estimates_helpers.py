@@ -1,43 +1,10 @@
-"""Shared helpers of the estimates tests: random periodic packings and reference cell tensors."""
+"""Reference cell tensors of the estimates tests (eqns 18/28 particle by particle)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from granmod.contacts import find_contacts
 from granmod.packing import Packing
-
-
-def random_packing_2d(
-    nx: int = 6, ny: int = 4, seed: int = 0, jitter: float = 0.12, gap: float = 0.12
-) -> Packing:
-    """Perturbed hexagonal lattice of polydisperse disks, contacts by ``find_contacts``.
-
-    A lattice of spacing 1 with the centres moved by up to ``jitter`` and radii in
-    ``[0.42, 0.5]``; pairs within ``gap * (R_a + R_b)`` are bonded. Random coordination
-    (about 4-6), some particles with few contacts.
-    """
-    rng = np.random.default_rng(seed)
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    pos = np.stack([(i + 0.5 * (j % 2)).ravel(), (j * np.sqrt(3) / 2).ravel()], 1) + 0.3
-    cell = np.diag([nx, ny * np.sqrt(3) / 2])
-    pos = pos + rng.uniform(-jitter, jitter, pos.shape)
-    radii = rng.uniform(0.42, 0.5, len(pos))
-    con, sh = find_contacts(pos, radii, cell, gap_tolerance=gap)
-    return Packing(pos, radii, cell, con, sh, gap_tolerance=0.5, length_unit="1")
-
-
-def random_packing_3d(n: int = 2, seed: int = 0, jitter: float = 0.08, gap: float = 0.1):
-    """Perturbed fcc lattice of polydisperse spheres (``4 n**3``), ``find_contacts``."""
-    rng = np.random.default_rng(seed)
-    a0 = np.sqrt(2.0)
-    basis = (np.array([[0, 0, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [0.5, 0.5, 0]]) + 0.25) * a0
-    g = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3) * a0
-    pos = (g[:, None] + basis[None]).reshape(-1, 3) + rng.uniform(-jitter, jitter, (4 * n**3, 3))
-    radii = rng.uniform(0.44, 0.5, len(pos))
-    cell = np.eye(3) * n * a0
-    con, sh = find_contacts(pos, radii, cell, gap_tolerance=gap)
-    return Packing(pos, radii, cell, con, sh, gap_tolerance=0.5, length_unit="1")
 
 
 def reference_cell_tensors(packing: Packing, kn: float, ks: float, relax: str):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from estimates_helpers import random_packing_2d, random_packing_3d
+from conftest import disk_network, sphere_network
 from granmod.analysis import (
     cell_histograms,
     component,
@@ -119,7 +119,7 @@ def test_uniform_strain_isotropic_limits():
 @pytest.mark.parametrize("method", ["uniform", "local", "sc"])
 def test_on_results(method):
     """Real results: C is the contact mean, coefficients finite, distribution consistent."""
-    p = random_packing_2d(seed=1, jitter=0.1, gap=0.2)
+    p = disk_network(seed=1, jitter=0.1, gap=0.2)
     ds = compute_moduli(p, method, kn=1.0, ks_kn=0.1)
     c = fourier_coefficients(ds, p)
     assert c["C"] == pytest.approx(float(ds["normal_displacement"].sel(load="paper").mean()))
@@ -128,7 +128,7 @@ def test_on_results(method):
 
 
 def test_histograms():
-    p = random_packing_2d(seed=2, jitter=0.1, gap=0.2)
+    p = disk_network(seed=2, jitter=0.1, gap=0.2)
     ds = compute_moduli(p, "sc", kn=1.0, ks_kn=0.1)
     h = cell_histograms(ds, "cell_stress")
     assert list(h["component"].values) == ["xx", "yy", "xy_sym"]
@@ -149,7 +149,7 @@ def test_histograms():
 
 
 def test_3d_histograms_and_2d_only_fourier():
-    p = random_packing_3d(seed=3)
+    p = sphere_network(seed=3)
     ds = compute_moduli(p, "local", kn=1.0, ks_kn=0.2)
     h = cell_histograms(ds, "cell_stress")
     assert list(h["component"].values) == ["xx", "yy", "zz", "yz_sym", "xz_sym", "xy_sym"]
@@ -168,7 +168,7 @@ def test_components():
 
 def test_discrete_results_analysed_alike():
     """The discrete dataset has the same variables: histograms and eqn 75 work on it."""
-    p = random_packing_2d(seed=4, jitter=0.1, gap=0.2)
+    p = disk_network(seed=4, jitter=0.1, gap=0.2)
     ds = compute_moduli(p, "discrete", kn=1.0, ks_kn=0.1)
     c = fourier_coefficients(ds, p)
     assert c["C"] == pytest.approx(float(ds["normal_displacement"].sel(load="paper").mean()))

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimates_helpers import random_packing_2d, random_packing_3d, reference_cell_tensors
+from conftest import disk_network, sphere_network
+from estimates_helpers import reference_cell_tensors
 from granmod.cells import (
     batched_inverse,
     batched_pinv_psd,
@@ -25,12 +26,12 @@ RELAX = ("none", "translation", "rotation")
 
 @pytest.fixture(scope="module")
 def p2():
-    return random_packing_2d(seed=3)
+    return disk_network(seed=3)
 
 
 @pytest.fixture(scope="module")
 def p3():
-    return random_packing_3d(seed=4)
+    return sphere_network(seed=4)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -40,8 +41,6 @@ def test_vectorised_equals_definition(p2, p3, dim, relax, ks):
     """The batched moments equal eqns 18/28 evaluated particle by particle."""
     p = p2 if dim == 2 else p3
     law = LinearContactLaw(2.0, ks)
-    if ks > 2.0:  # pragma: no cover
-        pytest.skip()
     ct = cell_tensors(p, law, relax=relax)
     C, G = reference_cell_tensors(p, 2.0, ks, relax)
     scale = np.abs(C).max()

@@ -17,13 +17,14 @@ import pytest
 
 import granmod
 import granmod.calculators as calculators
+from conftest import random_packing
+from granmod import generate as gen
 from granmod import io as gio
 from granmod.calculators.base import Calculator
 from granmod.cli import ProgressBar, main
 from granmod.errors import ConvergenceError, MechanismWarning
 from granmod.lattices import hexagonal, square
 from granmod.results import CalculationOutput
-from helpers_io import random_packing
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -336,12 +337,7 @@ def test_progress_bar_without_fraction_shows_elapsed_time():
 
 
 # --------------------------------------------------------------------------- pack
-def _generator():
-    return pytest.importorskip("granmod.generate", reason="generator (branch gen) not merged")
-
-
 def test_pack_preset_a(capsys, tmp_path):
-    _generator()
     out_nc = tmp_path / "A.nc"
     code, out, err = run(capsys, "pack", "--preset", "A", "--seed", "1", "-o", out_nc, "--json")
     assert code == 0, err
@@ -362,7 +358,6 @@ def test_pack_preset_a(capsys, tmp_path):
 
 
 def test_pack_radii_spec_and_text_output(capsys, tmp_path):
-    gen = _generator()
     args = ["pack", "--radii", "0.105:60,0.21:84", "--void-ratio", "0.202",
             "--coordination", "4.54", "--dim", "2", "--seed", "1",
             "-o", tmp_path / "p.nc"]  # fmt: skip
@@ -379,7 +374,6 @@ def test_pack_radii_spec_and_text_output(capsys, tmp_path):
 
 
 def test_pack_errors(capsys, tmp_path):
-    _generator()
     out_nc = tmp_path / "p.nc"
     code, _, err = run(capsys, "pack", "--preset", "A", "--radii", "0.1:10", "-o", out_nc)
     assert code == 2

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import json
+import platform
 import warnings
 
 import numpy as np
 import pytest
 
+from conftest import network
 from granmod import solvers
 from granmod.calculators.discrete import DiscreteCalculator
-from granmod.contacts import find_contacts
 from granmod.errors import GranmodWarning, MechanismWarning, PhysicalRangeWarning
 from granmod.lattices import fcc, hexagonal, simple_cubic, square
 from granmod.laws import LinearContactLaw
@@ -41,23 +42,13 @@ def uniform_stiffness(packing, kn=1.0, ks=0.5):
     return C.reshape(d * d, d * d)
 
 
-def random_packing(seed=0, n_side=8, dim=2, jitter=0.15, remove=0.0):
-    """Disks/spheres at jittered lattice sites, contacts from geometry (find_contacts)."""
-    rng = np.random.default_rng(seed)
-    if dim == 2:
-        base = hexagonal(n_side, n_side // 2)
-    else:
-        base = fcc(n_side // 4 + 1)
-    a = 2.0 * base.radii[0]
-    pos = base.positions + jitter * a * rng.uniform(-1, 1, base.positions.shape)
-    radii = base.radii * (1 + 0.1 * rng.uniform(-1, 1, base.n_particles))
-    con, sh = find_contacts(pos, radii, base.cell, gap_tolerance=0.2)
-    frac = np.linalg.solve(base.cell, pos.T).T
-    x = (frac - np.floor(frac)) @ base.cell.T
-    l = x[con[:, 1]] + sh @ base.cell.T - x[con[:, 0]]
-    gap = np.linalg.norm(l, axis=1) / (radii[con[:, 0]] + radii[con[:, 1]]) - 1
-    keep = (np.abs(gap) < 0.24) & (rng.random(len(con)) >= remove)
-    return Packing(x, radii, base.cell, con[keep], sh[keep], length_unit="1")
+def random_packing(seed=0, n_side=8, dim=2, remove=0.0):
+    """Jittered polydisperse lattice network (conftest.network) with the settings of these
+    tests: jitter 0.15, radii 0.5 (1 - 0.1 u), bonds within gap/overlap 0.25/0.24 (mean
+    coordination about 5.4 in 2D, 11 in 3D)."""
+    return network(
+        dim, n_side, seed=seed, jitter=0.15, poly=0.1, gap=0.25, overlap=0.24, remove=remove
+    )
 
 
 # ------------------------------------------------------------------ analytic lattices
@@ -276,7 +267,7 @@ def test_disconnected_periodic_networks_add():
 
 
 def test_underconstrained_frictionless_network_warns_and_stays_exact():
-    p = random_packing(seed=11, remove=0.2)  # z = 4 with rattlers: floppy without Ks
+    p = random_packing(seed=16, remove=0.25)  # z = 4.06 with rattlers: floppy without Ks
     with pytest.warns(MechanismWarning):
         ds = run(p, ks=0.0)
     C = ds.stiffness_voigt.values
@@ -423,8 +414,8 @@ def test_cell_strain_is_the_best_fit_of_the_relative_displacements():
 @pytest.mark.parametrize(("dim", "ratio"), [(2, 1e-12), (2, 0.1), (3, 0.1), (3, 1e3)])
 def test_single_precision_factor_reaches_double_precision_results(solver, dim, ratio):
     """A float32 factor is only the preconditioner: the refined results are the same."""
-    if solver == "pardiso" and not solvers.pardiso_available():
-        pytest.skip("pypardiso not available")
+    if solver == "pardiso" and platform.machine() != "x86_64":
+        pytest.skip("pypardiso is a dependency on x86_64 only (pyproject.toml)")
     p = random_packing(seed=21, dim=dim, n_side=8, remove=0.1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PhysicalRangeWarning)  # Ks/Kn > 1 is flagged

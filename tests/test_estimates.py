@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from estimates_helpers import random_packing_2d, random_packing_3d
+from conftest import disk_network, sphere_network
 from granmod.calculators import compute_moduli, get_calculator
 from granmod.errors import ParameterError, PhysicalRangeWarning
 from granmod.lattices import fcc, hexagonal, simple_cubic, square
@@ -68,7 +68,7 @@ def test_exact_on_regular_lattices(lattice, method, params):
 @pytest.mark.parametrize("ks", [0.0, 0.1, 1.0])
 def test_uniform_above_local(dim, ks):
     """uniform >= local >= local with rotation >= 0, as quadratic forms (full space)."""
-    p = random_packing_2d(seed=7) if dim == 2 else random_packing_3d(seed=8)
+    p = disk_network(seed=7) if dim == 2 else sphere_network(seed=8)
     law = LinearContactLaw(1.0, ks)
     C = [get_calculator(m, law, **kw).compute(p, fields=False).stiffness for m, kw in METHODS]
     scale = np.abs(C[0]).max()
@@ -81,7 +81,7 @@ def test_uniform_above_local(dim, ks):
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize(("method", "params"), METHODS)
 def test_rotating_the_packing_rotates_c(dim, method, params):
-    p = random_packing_2d(seed=9) if dim == 2 else random_packing_3d(seed=10)
+    p = disk_network(seed=9) if dim == 2 else sphere_network(seed=10)
     Q = rotation_matrix(dim, 1.1 if dim == 2 else [0.5, 0.2, -0.9])
     law = LinearContactLaw(1.0, 0.3)
     C = get_calculator(method, law, **params).compute(p, fields=False).stiffness
@@ -94,7 +94,7 @@ def test_rotating_the_packing_rotates_c(dim, method, params):
 def test_fields(dim, method, params):
     """Dataset: cell strain = applied, mean stress = C eps = contact-sum stress, dims of
     VARIABLES, summary keys."""
-    p = random_packing_2d(seed=11) if dim == 2 else random_packing_3d(seed=12)
+    p = disk_network(seed=11) if dim == 2 else sphere_network(seed=12)
     ds = get_calculator(method, LinearContactLaw(1.0, 0.2), **params).compute(p).result
     names, eps = load_cases(dim)
     assert list(ds["load"].values) == names
@@ -119,7 +119,7 @@ def test_fields(dim, method, params):
 
 def test_uniform_contacts_are_affine():
     """Uniform strain: every contact displacement is eps^T l."""
-    p = random_packing_2d(seed=13)
+    p = disk_network(seed=13)
     ds = compute_moduli(p, "uniform", kn=1.0, ks_kn=0.5)
     eps = ds["applied_strain"].values
     np.testing.assert_allclose(
@@ -132,7 +132,7 @@ def test_uniform_contacts_are_affine():
 @pytest.mark.parametrize("method", ["uniform", "local"])
 def test_frictionless_and_out_of_range(method):
     """Ks = 0: finite, C = S C S; Ks/Kn > 1: finite and flagged."""
-    p = random_packing_2d(seed=14)
+    p = disk_network(seed=14)
     C = compute_moduli(p, method, kn=1.0, ks_kn=0.0, fields=False)["stiffness"].values
     S = symmetric_projector(2)
     np.testing.assert_allclose(C, S @ C @ S, atol=1e-14)
@@ -162,7 +162,7 @@ def test_no_warning_in_physical_range():
 def test_laguerre_cell_volumes(dim):
     """Laguerre volumes sum to V; eqn 34 does not depend on them, the cell stresses and the
     self-consistent estimate do."""
-    p = random_packing_2d(seed=15, jitter=0.1, gap=0.2) if dim == 2 else random_packing_3d(seed=16)
+    p = disk_network(seed=15, jitter=0.1, gap=0.2) if dim == 2 else sphere_network(seed=16)
     law = LinearContactLaw(1.0, 0.2)
     res = {}
     for cv in ("paper", "laguerre"):
@@ -195,7 +195,7 @@ def test_every_method_equals_discrete_on_lattices(lattice):
 @pytest.mark.parametrize("ks", [0.0, 0.1])
 def test_uniform_above_discrete(dim, ks):
     """The uniform-strain estimate bounds the exact (discrete) stiffness from above."""
-    p = random_packing_2d(seed=17, jitter=0.1, gap=0.2) if dim == 2 else random_packing_3d(seed=18)
+    p = disk_network(seed=17, jitter=0.1, gap=0.2) if dim == 2 else sphere_network(seed=18)
     law = LinearContactLaw(1.0, ks)
     Cd = get_calculator("discrete", law).compute(p, fields=False).stiffness_voigt
     Cu = get_calculator("uniform", law).compute(p, fields=False).stiffness_voigt

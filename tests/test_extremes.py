@@ -12,11 +12,9 @@ import warnings
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
-from scipy.spatial import cKDTree
 
+from conftest import jammed_disks
 from granmod.calculators import get_calculator
-from granmod.contacts import find_contacts
 from granmod.errors import (
     ConvergenceError,
     MechanismWarning,
@@ -214,36 +212,6 @@ def test_rattlers_danglers_and_a_disconnected_cluster(net):
 
 
 # -------------------------------------------------------------------- polydispersity
-def _jammed(radii: np.ndarray, phi: float, seed: int) -> Packing:
-    """Periodic 2D packing at solid fraction ``phi``: overlap energy minimised (L-BFGS)."""
-    rng = np.random.default_rng(seed)
-    n = radii.size
-    L = np.sqrt(np.pi * np.sum(radii**2) / phi)
-    cut = 2 * radii.max()
-
-    def energy(xf):
-        x = np.mod(xf.reshape(n, 2), L)
-        pairs = cKDTree(x, boxsize=L).query_pairs(cut, output_type="ndarray")
-        if pairs.size == 0:
-            return 0.0, np.zeros_like(xf)
-        i, j = pairs.T
-        dx = x[j] - x[i]
-        dx -= L * np.round(dx / L)
-        r = np.linalg.norm(dx, axis=1)
-        ov = np.maximum(radii[i] + radii[j] - r, 0.0)
-        g = np.zeros((n, 2))
-        f = (ov / np.maximum(r, 1e-300))[:, None] * dx
-        np.add.at(g, i, f)
-        np.add.at(g, j, -f)
-        return 0.5 * float(np.sum(ov**2)), g.ravel()
-
-    x0 = rng.uniform(0, L, 2 * n)
-    x = minimize(energy, x0, jac=True, method="L-BFGS-B", options={"maxiter": 3000}).x
-    x = np.mod(x.reshape(n, 2), L)
-    con, sh = find_contacts(x, radii, [L, L])
-    return Packing(x, radii, [L, L], con, sh, length_unit="1")
-
-
 POLY = {
     "mono 1:1": np.full(80, 0.5),
     "bidisperse 1:1.4": np.r_[np.full(40, 0.5), np.full(40, 0.7)],
@@ -256,7 +224,7 @@ POLY = {
 def test_polydispersity(name):
     radii = POLY[name]
     assert radii.max() / radii.min() <= 20.0 + 1e-9
-    p = _jammed(radii, 0.90, seed=2)
+    p = jammed_disks(radii, 0.90, seed=2)
     law = LinearContactLaw.from_ratio(1.0, 0.3)
     ds = run("discrete", p, law, fields=True)
     Cd = ds["stiffness_voigt"].values

@@ -27,10 +27,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.control import current_build_context, event
 
+from conftest import random_packing
 from granmod import io as gio
 from granmod.errors import GranmodError, GranmodWarning
 from granmod.packing import Packing
-from helpers_io import random_packing
 
 FUZZ = settings(
     max_examples=150,

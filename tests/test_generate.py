@@ -305,8 +305,7 @@ def test_numba_and_numpy_kernels_give_the_same_packing_bit_for_bit(monkeypatch):
     # must not matter: a pair beyond contact adds exactly zero
     from granmod import _fire
 
-    if not _fire.HAVE_NUMBA:
-        pytest.skip("numba not installed: only the numpy kernel exists")
+    assert _fire.HAVE_NUMBA, "numba is a dependency of granmod (pyproject.toml)"
     for kw in (
         {},
         {

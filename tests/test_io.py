@@ -11,6 +11,7 @@ import pytest
 import xarray as xr
 
 import granmod
+from conftest import random_packing
 from granmod import io as gio
 from granmod.contacts import find_contacts
 from granmod.errors import GranmodError, GranmodWarning, PackingError, ReadError
@@ -18,7 +19,6 @@ from granmod.lattices import fcc, hexagonal
 from granmod.laws import LinearContactLaw
 from granmod.packing import Packing
 from granmod.results import CalculationOutput, build_result, load_cases
-from helpers_io import random_packing
 
 
 def assert_same_packing(p: Packing, q: Packing, attrs: bool = True) -> None:

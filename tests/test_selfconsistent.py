@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from estimates_helpers import random_packing_2d, random_packing_3d
+from conftest import disk_network, sphere_network
 from granmod.calculators import compute_moduli, get_calculator
 from granmod.calculators.selfconsistent import self_consistent
 from granmod.cells import cell_tensors
@@ -30,12 +30,12 @@ def _random_spd(k: int, rng, n: int = 1) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def p2():
-    return random_packing_2d(seed=1, jitter=0.1, gap=0.2)  # z ~ 5.4
+    return disk_network(seed=1, jitter=0.1, gap=0.2)  # z ~ 5.4
 
 
 @pytest.fixture(scope="module")
 def p3():
-    return random_packing_3d(seed=2)
+    return sphere_network(seed=2)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -156,10 +156,10 @@ def test_fails_loudly(p2):
     with pytest.raises(ConvergenceError, match="did not reach"):
         self_consistent(ct.stiffness, ct.volumes, acceleration="none", max_iter=3)
     # an under-coordinated frictionless network loses its stiffness: no silent zero
-    loose = random_packing_2d(seed=0)  # z ~ 3.4
+    loose = disk_network(seed=3)  # z ~ 3.1
     ct = cell_tensors(loose, LinearContactLaw(1.0, 0.0))
     for acc in ("anderson", "none"):
-        with pytest.raises(ConvergenceError, match=r"lost its stiffness|stagnated"):
+        with pytest.raises(ConvergenceError, match=r"lost its stiffness|stagnated|singular"):
             self_consistent(ct.stiffness, ct.volumes, acceleration=acc, max_iter=500)
     with pytest.raises(ParameterError, match="acceleration"):
         self_consistent(ct.stiffness, ct.volumes, acceleration="newton")

@@ -373,7 +373,8 @@ def test_config_error_message_names_the_key(schema, edit, key):
 
 
 def test_resize_distribution_keeps_the_mixture_proportions():
-    gen = pytest.importorskip("granmod.generate")
+    from granmod import generate as gen
+
     sizes = gen.PRESETS["A"]["sizes"]  # 60 x 0.105 + 84 x 0.21
     half = gs.resize_distribution(sizes, 72)
     assert half.counts == (30, 42)

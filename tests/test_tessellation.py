@@ -8,31 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
+from conftest import random_sequential
 from granmod import Packing, lattices
 from granmod.contacts import find_contacts
 from granmod.tessellation import laguerre_cells, laguerre_tessellation, laguerre_volumes
-
-
-def random_sequential(n, dim, ratio, seed, box=None, fill=None):
-    """Non-overlapping periodic disks/spheres, radii uniform in [1/ratio, 1] (RSA)."""
-    rng = np.random.default_rng(seed)
-    fill = (0.35 if dim == 2 else 0.22) if fill is None else fill
-    radii = np.sort(rng.uniform(1.0 / ratio, 1.0, n))[::-1]
-    unit = np.pi if dim == 2 else 4.0 / 3.0 * np.pi
-    vol = unit * np.sum(radii**dim) / fill
-    L = vol ** (1.0 / dim) if box is None else box
-    pos = np.zeros((n, dim))
-    for k in range(n):
-        for _ in range(10000):
-            p = rng.random(dim) * L
-            dx = pos[:k] - p
-            dx -= L * np.round(dx / L)
-            if k == 0 or np.all(np.linalg.norm(dx, axis=1) > radii[:k] + radii[k]):
-                pos[k] = p
-                break
-        else:  # pragma: no cover - fill chosen low enough
-            raise RuntimeError("RSA did not place a particle")
-    return pos, radii, np.full(dim, L)
 
 
 def brute_force_cell(x, w, H, n, reach=1):

@@ -43,8 +43,10 @@ def test_structure(study):
 
 
 def _ran(study):
-    t = study["time"].sel(method_label="discrete")
-    return np.isfinite(t.values)
+    """Grid points where the reference ran; never empty (a check over none passes vacuously)."""
+    ok = np.isfinite(study["time"].sel(method_label="discrete").values)
+    assert ok.any()
+    return ok
 
 
 def test_discrete_error_is_zero(study):
@@ -52,7 +54,9 @@ def test_discrete_error_is_zero(study):
     for k in T.ERRORS:
         v = study[k].sel(method_label="discrete").values[ok]
         assert np.all(v == 0.0), k
-    assert np.all(study["time"].values[np.isfinite(study["time"].values)] > 0)
+    timed = np.isfinite(study["time"].values)
+    assert timed.any()
+    assert np.all(study["time"].values[timed] > 0)
 
 
 def test_peak_memory_traced():

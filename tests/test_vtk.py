@@ -8,7 +8,9 @@ import pyvista as pv
 from matplotlib import colormaps
 from matplotlib.image import imread
 
+from conftest import disk_network, perturbed_lattice
 from granmod.errors import ParameterError
+from granmod.lattices import simple_cubic
 from granmod.tessellation import laguerre_cells
 from granmod.vtk import (
     base_name,
@@ -19,18 +21,20 @@ from granmod.vtk import (
     snapshot_png,
     write_scene_vtk,
 )
-from vtk_fixtures import perturbed_hexagonal, synthetic_results
+from vtk_fixtures import synthetic_results
 
 
 @pytest.fixture(scope="module")
 def scene2d():
-    p = perturbed_hexagonal(8, 9, seed=1)
+    p = disk_network(8, 5, seed=1, jitter=0.06, poly=0.3, gap=0.2, attrs={"scene": "test"})
     return p, synthetic_results(p)
 
 
 @pytest.fixture(scope="module")
 def scene3d():
-    p = perturbed_hexagonal(3, 0, seed=2, dim=3)
+    p = perturbed_lattice(
+        simple_cubic(3), seed=2, jitter=0.06, poly=0.3, gap=0.2, attrs={"scene": "test"}
+    )
     return p, synthetic_results(p)
 
 

@@ -6,7 +6,6 @@ folder, so nothing lands in the repository's results/.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import shutil
@@ -24,31 +23,9 @@ from granmod import study as gs
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEFILE = ROOT / "Snakefile"
 TEST_CONFIG = ROOT / "config" / "test.yaml"
-NEEDED = (
-    "granmod.generate",
-    "granmod.io",
-    "granmod.calculators.discrete",
-    "granmod.calculators.estimates",
-    "granmod.calculators.selfconsistent",
-    "granmod.vtk",
-)
 
-
-def _missing():
-    out = []
-    for name in NEEDED:
-        try:
-            found = importlib.util.find_spec(name) is not None
-        except ModuleNotFoundError:
-            found = False
-        if not found:
-            out.append(name)
-    return out
-
-
-needs_methods = pytest.mark.skipif(
-    bool(_missing()), reason=f"granmod modules not merged yet: {_missing()}"
-)
+#: Every test that runs snakemake as a subprocess: excluded by ``pytest -m "not slow"``.
+slow = pytest.mark.slow
 
 
 def snakemake(workdir, *args, check=True, source=ROOT / "src"):
@@ -95,6 +72,7 @@ def write_config(path, cfg):
 
 
 # --------------------------------------------------------------------------- dry runs
+@slow
 def test_dry_run_of_the_default_study(tmp_path):
     proc = snakemake(tmp_path, "-n", "--quiet", "rules")
     counts = job_counts(proc.stdout + proc.stderr)
@@ -114,6 +92,7 @@ def _mem_mb(text):
     return int(re.search(r"mem_mb=(\d+)", text).group(1))
 
 
+@slow
 def test_dry_run_of_the_tradeoff_target(tmp_path):
     """`snakemake tradeoff` schedules the one trade-study job, nothing of the default study;
     its memory scales with the largest N (default sizes up to 1e4 > the test config's 100)."""
@@ -129,6 +108,7 @@ def test_dry_run_of_the_tradeoff_target(tmp_path):
     assert not (tmp_path / "results").exists()
 
 
+@slow
 def test_dry_run_with_the_slurm_profile_declares_resources(tmp_path):
     proc = snakemake(tmp_path, "-n", "--profile", str(ROOT / "workflow" / "profiles" / "slurm"))
     out = proc.stdout + proc.stderr
@@ -142,6 +122,7 @@ def test_dry_run_with_the_slurm_profile_declares_resources(tmp_path):
     assert "runtime=" in out
 
 
+@slow
 def test_uniform_only_scene_never_schedules_a_discrete_solve(tmp_path):
     cfg = yaml.safe_load(TEST_CONFIG.read_text())
     cfg["studies"]["ci"]["defaults"].update(
@@ -154,6 +135,7 @@ def test_uniform_only_scene_never_schedules_a_discrete_solve(tmp_path):
     assert counts["estimate"] == 2
 
 
+@slow
 def test_varying_a_packing_parameter_multiplies_the_scenes(tmp_path):
     cfg = yaml.safe_load(TEST_CONFIG.read_text())
     cfg["studies"]["ci"]["grid"]["vary"] = {"coordination": [4.3, 4.5], "n": [72]}
@@ -171,6 +153,7 @@ def _bad(cfg_edit):
     return cfg
 
 
+@slow
 @pytest.mark.parametrize(
     ("edit", "key"),
     [
@@ -214,15 +197,13 @@ def test_config_errors_fail_before_any_job_naming_the_key(tmp_path, edit, key):
 # -------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
 def ci_run(tmp_path_factory):
-    if _missing():
-        pytest.skip(f"granmod modules not merged yet: {_missing()}")
     work = tmp_path_factory.mktemp("ci")
     cfg = write_config(work / "ci.yaml", yaml.safe_load(TEST_CONFIG.read_text()))
     proc = snakemake(work, "--cores", "2", "--configfile", str(cfg))
     return work, cfg, proc
 
 
-@needs_methods
+@slow
 def test_ci_study_runs_end_to_end(ci_run):
     work, _, proc = ci_run
     res = work / "results" / "ci"
@@ -246,7 +227,7 @@ def test_ci_study_runs_end_to_end(ci_run):
     )
 
 
-@needs_methods
+@slow
 def test_ci_study_dataset(ci_run):
     work, _, _ = ci_run
     with xr.open_dataset(work / "results" / "ci" / "study.nc") as ds:
@@ -272,7 +253,7 @@ def test_ci_study_dataset(ci_run):
         assert "ci" in ds.attrs["config"]
 
 
-@needs_methods
+@slow
 def test_fields_only_in_the_field_jobs(ci_run):
     from granmod import io
 
@@ -282,14 +263,14 @@ def test_fields_only_in_the_field_jobs(ci_run):
     assert "cell_stress" not in io.read_result(jobs / "ks_kn1.0" / "sc.nc")
 
 
-@needs_methods
+@slow
 def test_rerun_is_a_no_op(ci_run):
     work, cfg, _ = ci_run
     proc = snakemake(work, "--cores", "2", "--configfile", str(cfg))
     assert "Nothing to be done" in proc.stdout + proc.stderr
 
 
-@needs_methods
+@slow
 def test_figure_setting_reruns_figures_only(ci_run, tmp_path):
     work, cfg, _ = ci_run
     changed = yaml.safe_load(Path(cfg).read_text())
@@ -301,7 +282,7 @@ def test_figure_setting_reruns_figures_only(ci_run, tmp_path):
     assert {"figure_modulus_ratio", "figure_cell_stress"} <= set(counts)
 
 
-@needs_methods
+@slow
 def test_edited_library_reruns_what_it_computed(ci_run, tmp_path):
     """Every rule's params carry the granmod source fingerprint: an edit reruns all jobs."""
     work, cfg, _ = ci_run
@@ -320,7 +301,7 @@ def test_edited_library_reruns_what_it_computed(ci_run, tmp_path):
     assert "Nothing to be done" in proc.stdout + proc.stderr
 
 
-@needs_methods
+@slow
 def test_new_grid_value_reruns_only_its_jobs(ci_run, tmp_path):
     work, cfg, _ = ci_run
     changed = yaml.safe_load(Path(cfg).read_text())
@@ -332,7 +313,6 @@ def test_new_grid_value_reruns_only_its_jobs(ci_run, tmp_path):
     assert "packing" not in counts
 
 
-@needs_methods
 def test_same_config_gives_the_same_data():
     """The jobs' own calls, twice from scratch: identical values except the wall times.
 
@@ -367,15 +347,13 @@ def test_same_config_gives_the_same_data():
 # ------------------------------------------------------------ the trade study, for real
 @pytest.fixture(scope="module")
 def tradeoff_run(tmp_path_factory):
-    if _missing():
-        pytest.skip(f"granmod modules not merged yet: {_missing()}")
     work = tmp_path_factory.mktemp("tradeoff")
     cfg = write_config(work / "ci.yaml", yaml.safe_load(TEST_CONFIG.read_text()))
     proc = snakemake(work, "tradeoff", "--cores", "1", "--configfile", str(cfg))
     return work, cfg, proc
 
 
-@needs_methods
+@slow
 def test_tiny_tradeoff_target_runs(tradeoff_run):
     work, cfg, proc = tradeoff_run
     res = work / "results" / "tradeoff"
@@ -400,7 +378,7 @@ def test_tiny_tradeoff_target_runs(tradeoff_run):
     assert log.count("2D N=") == len(t["methods"]) * len(t["ks_kn"])
 
 
-@needs_methods
+@slow
 def test_tradeoff_reruns_only_when_its_own_section_changes(tradeoff_run, tmp_path):
     work, cfg, _ = tradeoff_run
     changed = yaml.safe_load(Path(cfg).read_text())

@@ -11,27 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from granmod import Packing
-from granmod.contacts import find_contacts
 from granmod.laws import LinearContactLaw
 from granmod.results import CalculationOutput, build_result, load_cases
-
-
-def perturbed_hexagonal(nx: int, ny: int, seed: int = 0, poly: float = 0.3, dim: int = 2):
-    """A jittered hexagonal (2D) or cubic (3D) arrangement of polydisperse particles."""
-    rng = np.random.default_rng(seed)
-    if dim == 2:
-        i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-        x = np.stack([i + 0.5 * (j % 2) + 0.25, (j + 0.5) * np.sqrt(3) / 2], -1).reshape(-1, 2)
-        cell = [float(nx), ny * np.sqrt(3) / 2]
-    else:
-        g = np.stack(np.meshgrid(*[np.arange(nx)] * 3, indexing="ij"), -1).reshape(-1, 3)
-        x = g + 0.5
-        cell = [float(nx)] * 3
-    n = len(x)
-    x = x + rng.uniform(-0.06, 0.06, x.shape)
-    radii = 0.5 * (1.0 - poly * rng.random(n))
-    con, shifts = find_contacts(x, radii, cell, gap_tolerance=0.2)
-    return Packing(x, radii, cell, con, shifts, gap_tolerance=0.25, attrs={"scene": "test"})
 
 
 def synthetic_result(packing: Packing, method: str, seed: int = 0, noise: float = 0.2):
