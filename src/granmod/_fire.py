@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,7 +32,7 @@ try:  # pragma: no cover - exercised by whichever is installed
 
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
-    numba = None
+    numba = None  # type: ignore[assignment]
     HAVE_NUMBA = False
 
 #: Return codes of :func:`fire_run`.
@@ -84,7 +86,8 @@ def _moved_np(x: NDArray[np.float64], xb: NDArray[np.float64], lim2: float) -> b
     return bool(s.max() > lim2)
 
 
-def _run_np(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):
+# PLR0913: numba-shaped kernel (numpy twin of _run_nb): arrays passed one by one
+def _run_np(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):  # noqa: PLR0913
     n = x.shape[0]
     dt, alpha, E, mov = fs[0], fs[1], fs[2], fs[3]
     n_pos, it = int(ist[0]), int(ist[1])
@@ -174,7 +177,8 @@ def _forces_nb(x, a, b, off, rsum, F, W):
     return 0.5 * e, mov
 
 
-def _run_nb(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):
+# C901, PLR0913, PLR0915: numba kernel: one flat loop, arrays passed one by one
+def _run_nb(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):  # noqa: C901, PLR0913, PLR0915
     n, d = x.shape
     dt, alpha, E, mov = fs[0], fs[1], fs[2], fs[3]
     n_pos, it = ist[0], ist[1]
@@ -274,9 +278,13 @@ def _run_nb(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):
     return code
 
 
-def _cell_pairs_nb(y, wrap, r, box, nc, head, nxt, skin, A, B, S):
-    """Pairs ``i < j`` within ``r_i + r_j + skin`` by a periodic cell list (>= 3 cells a
-    side), sorted by ``(i, j)``; returns their count (> ``A.size``: capacity too small)."""
+# C901, PLR0913: numba kernel: one flat loop, arrays passed one by one (nopython takes no objects)
+def _cell_pairs_nb(y, wrap, r, box, nc, head, nxt, skin, A, B, S):  # noqa: C901, PLR0913
+    """Pairs ``i < j`` within ``r_i + r_j + skin`` by a periodic cell list.
+
+    At least 3 cells a side; pairs sorted by ``(i, j)``. Returns their count (more than
+    ``A.size``: the capacity was too small).
+    """
     n, d = y.shape
     cap = A.shape[0]
     m = 0
@@ -327,9 +335,11 @@ def _cell_pairs_nb(y, wrap, r, box, nc, head, nxt, skin, A, B, S):
 
 
 def cell_pairs(x, box, r, skin, capacity=0):
-    """Pairs ``(a, b, shift)`` of unwrapped ``x`` within ``r_a + r_b + skin`` (shift of
-    ``b`` in box lengths), sorted by ``(a, b)``; None when the box has fewer than 3 cells a
-    side or numba is missing."""
+    """Pairs ``(a, b, shift)`` of unwrapped ``x`` within ``r_a + r_b + skin``.
+
+    The shift of ``b`` is in box lengths; pairs are sorted by ``(a, b)``. None when the box
+    has fewer than 3 cells a side or numba is missing.
+    """
     if not HAVE_NUMBA:
         return None
     n, d = x.shape
@@ -369,6 +379,7 @@ if HAVE_NUMBA:
     _run_nb = numba.njit(cache=True, nogil=True)(_run_nb)
     _cell_pairs_nb = numba.njit(cache=True, nogil=True)(_cell_pairs_nb)
     _link_nb = numba.njit(cache=True, nogil=True)(_link_nb)
-    forces, fire_run = _forces_nb, _run_nb
+    forces: Callable[..., Any] = _forces_nb
+    fire_run: Callable[..., Any] = _run_nb
 else:  # pragma: no cover
     forces, fire_run = _forces_np, _run_np

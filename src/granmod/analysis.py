@@ -62,8 +62,11 @@ def _default_components(variable: str, dim: int) -> tuple[str, ...]:
 
 
 def component(values: NDArray[np.float64], name: str) -> NDArray[np.float64]:
-    """A component of (..., d, d) tensors: ``"xy"`` (= ``t[0, 1]``), ``"xy_sym"``
-    (``(t_xy + t_yx)/2``) or ``"gamma_xy"`` (``t_xy + t_yx``, engineering shear strain)."""
+    """A component of (..., d, d) tensors.
+
+    ``"xy"`` (= ``t[0, 1]``), ``"xy_sym"`` (``(t_xy + t_yx)/2``) or ``"gamma_xy"``
+    (``t_xy + t_yx``, engineering shear strain).
+    """
     base = name.removeprefix("gamma_").removesuffix("_sym")
     if len(base) != 2 or any(c not in AXES[: values.shape[-1]] for c in base):
         raise ParameterError(f"unknown tensor component {name!r}")

@@ -391,7 +391,8 @@ def _moment_columns(
     return [ks * l[:, i] for i in range(l.shape[1])] + [w * c for c in n3]
 
 
-def cell_tensors(
+# C901, PLR0915: waived: the batched eqn 28 pipeline in one function
+def cell_tensors(  # noqa: C901, PLR0915
     packing: Packing,
     law: LinearContactLaw,
     *,

@@ -71,8 +71,8 @@ def candidate_pairs(
     reach = reach_f.astype(int)
     tree = cKDTree(y)
     A, B, S = [], [], []
-    for s in itertools.product(*[range(-r, r + 1) for r in reach]):
-        s = np.array(s, dtype=np.int64)
+    for image_shift in itertools.product(*[range(-r, r + 1) for r in reach]):
+        s = np.array(image_shift, dtype=np.int64)
         t = cKDTree(y + H @ s)
         pairs = tree.sparse_distance_matrix(t, cutoff, output_type="ndarray")
         if pairs.size == 0:
@@ -88,9 +88,8 @@ def candidate_pairs(
         S.append(np.broadcast_to(s, (int(keep.sum()), d)))
     if not A:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, d), np.int64)
-    a, b, s = np.concatenate(A), np.concatenate(B), np.concatenate(S)
-    wrap = np.floor(np.linalg.solve(H, x.T).T).astype(np.int64)
-    return a, b, s - wrap[b] + wrap[a]
+    a, b, shift = np.concatenate(A), np.concatenate(B), np.concatenate(S)
+    return a, b, shift - image[b] + image[a]
 
 
 def find_contacts(

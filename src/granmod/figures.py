@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import matplotlib
 import numpy as np
@@ -171,7 +171,9 @@ def cell_field_figure(
     """
     if kind not in ("stress", "strain"):
         raise ValueError(f"kind must be 'stress' or 'strain', got {kind!r}")
-    var = f"cell_{kind}"
+    var: Literal["cell_stress", "cell_strain"] = (
+        "cell_stress" if kind == "stress" else "cell_strain"
+    )
     colors, labels = _style(style)
     methods = [m for m in ordered_methods(results) if any(var in r for r in results[m])]
     if not methods:
@@ -259,7 +261,7 @@ def relative_displacement_figure(
     curves: dict[str, list[Any]] = {c: [] for c in comps}
     for m in methods:
         dens: dict[str, list[NDArray[np.float64]]] = {c: [] for c in comps}
-        coefs: dict[str, list[NDArray[np.float64]]] = {c: [] for c in comps}
+        coefs: dict[str, list[list[float]]] = {c: [] for c in comps}
         for packing, result in data[m]:
             length = packing.length_unit
             for comp in comps:

@@ -89,7 +89,7 @@ def _positive(field: str, value: Any) -> float:
 def _count(field: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         if isinstance(value, numbers.Real) and float(value).is_integer():
-            value = int(value)
+            value = int(float(value))
         else:
             raise GenerationError(f"{field} must be an integer, got {value!r}")
     if value < minimum:
@@ -201,7 +201,8 @@ class SizeDistribution:
         return {"kind": "lognormal", "median": self.median, "sigma": self.sigma, "n": self.n}
 
 
-def parse_radii(spec: str) -> SizeDistribution:
+# C901: one parser of the whole size grammar, one error per malformed part
+def parse_radii(spec: str) -> SizeDistribution:  # noqa: C901
     """Parse a size specification of the command line.
 
     ``"0.105:60,0.21:84"`` (radius:count pairs), ``"uniform:LOW,HIGH,N"`` or
@@ -510,7 +511,8 @@ def _jam(sys: _System, phi: float, dim: int, progress: _Progress) -> tuple[float
     return hi, info
 
 
-def generate_packing(
+# PLR0915: the generator's stages in order, each a few lines
+def generate_packing(  # noqa: PLR0915
     sizes: SizeDistribution,
     *,
     void_ratio: float,

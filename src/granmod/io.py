@@ -51,7 +51,7 @@ import os
 import re
 import tempfile
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -189,26 +189,25 @@ def _netcdf_attrs(attrs: dict[str, Any], what: str) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- packing netCDF
+#: What the content hash covers, in order: variable name and storage dtype.
+_HASHED = (
+    ("position", "<f8"),
+    ("radius", "<f8"),
+    ("cell", "<f8"),
+    ("particle_a", "<i8"),
+    ("particle_b", "<i8"),
+    ("shift", "<i8"),
+)
+
+
 def _content_hash(
-    positions: NDArray[Any],
-    radii: NDArray[Any],
-    cell: NDArray[Any],
-    contacts_a: NDArray[Any],
-    contacts_b: NDArray[Any],
-    shifts: NDArray[Any],
-    gap_tolerance: float,
-    length_unit: str,
-    attrs_json: str,
+    arrays: Sequence[NDArray[Any]], gap_tolerance: float, length_unit: str, attrs_json: str
 ) -> str:
+    """SHA-256 of the packing arrays (in the order of ``_HASHED``) and its scalar fields."""
+    if len(arrays) != len(_HASHED):
+        raise ValueError(f"{len(_HASHED)} arrays expected, got {len(arrays)}")
     h = hashlib.sha256()
-    for name, arr, dtype in (
-        ("position", positions, "<f8"),
-        ("radius", radii, "<f8"),
-        ("cell", cell, "<f8"),
-        ("particle_a", contacts_a, "<i8"),
-        ("particle_b", contacts_b, "<i8"),
-        ("shift", shifts, "<i8"),
-    ):
+    for (name, dtype), arr in zip(_HASHED, arrays, strict=True):
         a = np.ascontiguousarray(arr, dtype=dtype)
         h.update(f"{name}{a.shape}".encode())
         h.update(a.tobytes())
@@ -255,7 +254,7 @@ def packing_to_dataset(packing: Packing) -> xr.Dataset:
         "length_unit": unit,
         "packing_attrs": attrs_json,
         "content_sha256": _content_hash(
-            *(data[name] for name in _PACKING_VARIABLES),
+            [np.asarray(data[name]) for name in _PACKING_VARIABLES],
             packing.gap_tolerance,
             unit,
             attrs_json,
@@ -304,7 +303,8 @@ def _open_netcdf(path: Path) -> xr.Dataset:
         raise ReadError(f"{path}: not a readable netCDF file ({msg[:200]})") from None
 
 
-def _attr(ds: xr.Dataset, path: Path, name: str, kind: type, default: Any = None) -> Any:
+# C901: one reader of an attribute with one error per malformed kind
+def _attr(ds: xr.Dataset, path: Path, name: str, kind: type, default: Any = None) -> Any:  # noqa: C901
     if name not in ds.attrs:
         if default is not None:
             return default
@@ -358,7 +358,8 @@ def _variable(ds: xr.Dataset, path: Path, name: str) -> NDArray[Any]:
     return arr
 
 
-def read_packing(path: str | os.PathLike[str]) -> Packing:
+# C901: one error per malformed field of the file
+def read_packing(path: str | os.PathLike[str]) -> Packing:  # noqa: C901
     """Read a packing written by :func:`write_packing` (or following its layout).
 
     Raises
@@ -405,7 +406,7 @@ def read_packing(path: str | os.PathLike[str]) -> Packing:
         raise ReadError(f"{path}: global attribute 'packing_attrs' must be a JSON object")
     if "content_sha256" in ds.attrs:
         expected = _attr(ds, path, "content_sha256", str)
-        found = _content_hash(*arrays.values(), tol, unit, attrs_json)
+        found = _content_hash(list(arrays.values()), tol, unit, attrs_json)
         if found != expected:
             raise ReadError(
                 f"{path}: content checksum mismatch (content_sha256 {expected[:16]}..., "
@@ -542,7 +543,9 @@ def _is_non_finite(text: str) -> bool:
 MAX_CELL_OFFSET = 1000
 
 
-def _check_centres(pos: NDArray[np.float64], H: NDArray[np.float64], where: str) -> None:
+def _check_centres(
+    pos: NDArray[np.float64], H: NDArray[np.float64], where: Callable[[int], str]
+) -> None:
     """ReadError if a centre lies more than MAX_CELL_OFFSET cell lengths outside the cell."""
     with np.errstate(all="ignore"):
         frac = np.linalg.solve(H, pos.T).T
@@ -710,7 +713,8 @@ def write_csv_packing(
             comments="",
         )
         if contacts_path:
-            ctable = np.column_stack([packing.contacts, packing.shifts]).astype(np.int64)
+            shifts = np.asarray(packing.shifts)
+            ctable = np.column_stack([packing.contacts, shifts]).astype(np.int64)
             np.savetxt(
                 temps[1],
                 ctable,
@@ -724,7 +728,7 @@ def write_csv_packing(
 
 # --------------------------------------------------------------------------- results
 def result_encoding(ds: xr.Dataset) -> dict[str, dict[str, Any]]:
-    """netCDF encoding of a result dataset: zlib for every numeric array (the one place)."""
+    """Encoding of a result dataset in netCDF: zlib for every numeric array (the one place)."""
     enc: dict[str, dict[str, Any]] = {}
     for name, var in ds.variables.items():
         if var.ndim > 0 and var.dtype.kind in "fiuc":

@@ -11,7 +11,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -105,7 +105,8 @@ class Packing:
     length_unit: str = "mm"
     attrs: dict[str, Any] = field(default_factory=dict)
 
-    def __post_init__(self) -> None:
+    # C901, PLR0915: validation of every field, each with its own error
+    def __post_init__(self) -> None:  # noqa: C901, PLR0915
         pos = _as_float_array("positions", self.positions, 2)
         n, d = pos.shape
         if d not in (2, 3):
@@ -369,7 +370,7 @@ class Packing:
         self, contacts: ArrayLike, shifts: ArrayLike | None = None, **changes: Any
     ) -> Packing:
         """A copy with another contact list (and any other field changed)."""
-        kw = self._fields() | {"contacts": contacts, "shifts": shifts} | changes
+        kw: dict[str, Any] = self._fields() | {"contacts": contacts, "shifts": shifts} | changes
         return Packing(**kw)
 
     def replace(self, **changes: Any) -> Packing:
@@ -409,7 +410,8 @@ class Packing:
         pos = (self.positions[None] + (offsets @ self.cell.T)[:, None]).reshape(-1, d)
         radii = np.tile(self.radii, T)
         a, b = self.contacts[:, 0], self.contacts[:, 1]
-        tgt = offsets[:, None, :] + self.shifts[None]  # (T, M, d) target tile
+        shifts = cast(NDArray[np.int64], self.shifts)  # never None after __post_init__
+        tgt = offsets[:, None, :] + shifts[None]  # (T, M, d) target tile
         tile_shift = np.floor_divide(tgt, reps)
         tgt_tile = tgt - tile_shift * reps
         tile_index = np.ravel_multi_index(tuple(np.moveaxis(tgt_tile, -1, 0)), tuple(reps))

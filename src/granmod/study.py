@@ -302,7 +302,8 @@ def resize_distribution(sizes: Any, n: int) -> Any:
     return SizeDistribution.discrete(dict(zip(spec["radii"], new.tolist(), strict=True)))
 
 
-def run_job(
+# PLR0913: waived: the job's inputs as keywords
+def run_job(  # noqa: PLR0913
     packing: Packing,
     *,
     scene: str,
@@ -387,7 +388,8 @@ def _scalar(value: Any) -> Any:
     return value
 
 
-def combine(
+# C901, PLR0915: waived: the dataset of a study assembled in one function
+def combine(  # noqa: C901, PLR0915
     results: Iterable[xr.Dataset],
     *,
     packings: Mapping[tuple[str, int], Packing] | None = None,

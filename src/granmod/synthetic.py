@@ -83,8 +83,8 @@ def lattice_network(
     a_list, b_list, s_list = [], [], []
     if dim == 2:
         nx, ny = round(box[0]), round(box[1] / (np.sqrt(3) / 2))
-        i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-        i, j = i.ravel(), j.ravel()
+        gi, gj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        i, j = gi.ravel(), gj.ravel()
         for di_even, di_odd, dj in ((1, 1, 0), (0, 1, 1), (-1, 0, 1)):
             di = np.where(j % 2 == 0, di_even, di_odd)
             ti, tj = i + di, j + dj
@@ -113,7 +113,7 @@ def lattice_network(
     con = np.stack([a_[keep], b_[keep]], 1)
     shifts = s_[keep]
     pos = pos + perturbation * a * rng.uniform(-1, 1, pos.shape)
-    radii = 0.5 * a * (1 + polydispersity * rng.uniform(-1, 1, N))
+    radii = 0.5 * a * (1 + polydispersity * rng.uniform(-1, 1, N)) * np.ones(N)
     return Packing(
         pos,
         radii,

@@ -256,8 +256,8 @@ def _images(
     d = frac.shape[1]
     reach = np.ceil(fmargin).astype(int)
     idx, shift = [np.arange(frac.shape[0])], [np.zeros((frac.shape[0], d), np.int64)]
-    for s in itertools.product(*[range(-k, k + 1) for k in reach]):
-        s = np.array(s, dtype=np.int64)
+    for image_shift in itertools.product(*[range(-k, k + 1) for k in reach]):
+        s = np.array(image_shift, dtype=np.int64)
         if not s.any():
             continue
         f = frac + s
@@ -447,11 +447,11 @@ def _volumes(
     if d == 2:
         p, q = vertices[faces] - ref, vertices[faces[nxt]] - ref
         cross = p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
-        return 0.5 * np.bincount(face_cell[fid], weights=cross, minlength=n)
+        return 0.5 * np.bincount(face_cell[fid], weights=cross, minlength=n).astype(float)
     # triangles (v0, v_k, v_k+1) for 1 <= k <= size - 2
     tri = (pos > first) & (pos < last)
     p0 = vertices[faces[first[tri]]] - ref[tri]
     p1 = vertices[faces[pos[tri]]] - ref[tri]
     p2 = vertices[faces[nxt[tri]]] - ref[tri]
     vol = np.einsum("ij,ij->i", p0, np.cross(p1, p2)) / 6.0
-    return np.bincount(face_cell[fid[tri]], weights=vol, minlength=n)
+    return np.bincount(face_cell[fid[tri]], weights=vol, minlength=n).astype(float)

@@ -164,7 +164,8 @@ def errors_against(ds: xr.Dataset, ref: xr.Dataset) -> dict[str, float]:
     return out
 
 
-def run_study(
+# C901, PLR0913, PLR0915: the grid loop with its timing and failures; keyword options
+def run_study(  # noqa: C901, PLR0913, PLR0915
     sizes: Mapping[int, Sequence[int]],
     ks_kn: Sequence[float] = (1e-3, 1e-2, 1e-1, 1.0),
     methods: Sequence[str] = DEFAULT_METHODS,
@@ -278,13 +279,15 @@ def run_study(
                     del ds
     coords = {"dim": dims, "n_target": ns, "ks_kn": ratios, "method_label": methods}
     out = xr.Dataset(coords=coords)
-    for k, v in data.items():
-        out[k] = (("dim", "n_target", "ks_kn", "method_label"), v)
-    for k, v in geo.items():
-        out[k] = (("dim", "n_target"), v)
-    for k in out.data_vars:
-        long_name, unit = _LONG[k]
-        out[k].attrs.update(long_name=long_name, units=unit if unit != "stiffness" else "Kn")
+    for name, values in data.items():
+        out[name] = (("dim", "n_target", "ks_kn", "method_label"), values)
+    for name, per_size in geo.items():
+        out[name] = (("dim", "n_target"), per_size)
+    for var_name in out.data_vars:
+        long_name, unit = _LONG[str(var_name)]
+        out[var_name].attrs.update(
+            long_name=long_name, units=unit if unit != "stiffness" else "Kn"
+        )
     out["method_label"].attrs["long_name"] = (
         "method label (cluster<k>: cluster estimate of order k)"
     )
@@ -309,7 +312,9 @@ def run_study(
 def _cpu_count() -> int:
     import os
 
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 # ------------------------------------------------------------------------------ analysis
@@ -417,8 +422,11 @@ def _log_axes(ax: Any, fine_y: bool = False) -> None:
 
 
 def _label_vlines(ax: Any, times: np.ndarray, ns: np.ndarray) -> None:
-    """N labels of the discrete method's vertical lines, at the bottom of the axes, stacked
-    upwards where two lines are closer than the label width (so that they never overlap)."""
+    """Label the discrete method's vertical lines with their N.
+
+    At the bottom of the axes, stacked upwards where two lines are closer than the label
+    width (so that they never overlap).
+    """
     lo, hi = (math.log10(v) for v in ax.get_xlim())
     order = np.argsort(times)
     last_x, level = -1.0, 0
@@ -527,8 +535,11 @@ def markdown_pivot(
     scale: float = 1.0,
     fmt: str = ".3g",
 ) -> str:
-    """Markdown table of ``var``: methods as rows, N (given ``ks_kn``) or Ks/Kn (given
-    ``n_target``) as columns; values multiplied by ``scale`` (100 for percent)."""
+    """Markdown table of ``var``, one row per method.
+
+    Columns are N (given ``ks_kn``) or Ks/Kn (given ``n_target``); values are multiplied by
+    ``scale`` (100 for percent).
+    """
     if (ks_kn is None) == (n_target is None):
         raise ParameterError("give exactly one of ks_kn and n_target")
     if ks_kn is not None:
@@ -559,7 +570,8 @@ def write_dataset(ds: xr.Dataset, path: str | Path) -> Path:
     return path
 
 
-def main(
+# PLR0913: the workflow script's keywords, one per output
+def main(  # noqa: PLR0913
     output: Mapping[str, str] | Any,
     *,
     sizes: Mapping[Any, Sequence[int]],
@@ -571,9 +583,12 @@ def main(
     memory: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
-    """Run the study and write ``output.dataset`` (.nc), ``output.pareto`` and
-    ``output.scaling`` (.png) and ``output.table`` (.md) (attributes or mapping keys);
-    ``progress`` as in :func:`run_study`."""
+    """Run the study and write its outputs.
+
+    The outputs are ``output.dataset`` (.nc), ``output.pareto`` and ``output.scaling``
+    (.png) and ``output.table`` (.md) (attributes or mapping keys); ``progress`` as in
+    :func:`run_study`.
+    """
 
     def get(key: str) -> str:
         return output[key] if isinstance(output, Mapping) else getattr(output, key)

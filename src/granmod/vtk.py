@@ -278,16 +278,18 @@ def cell_fields(
             err = np.sqrt(np.sum(diff**2, axis=(1, 2)))
             out[array_name("stress_error_norm", _units(result, "cell_stress"))] = err
             if "mean_stress" in reference:
-                scale = np.linalg.norm(_at_load(reference, "mean_stress", load))
+                scale = float(np.linalg.norm(_at_load(reference, "mean_stress", load)))
             else:
-                scale = np.sqrt(np.mean(np.sum(_at_load(reference, "cell_stress", load) ** 2)))
+                scale = float(
+                    np.sqrt(np.mean(np.sum(_at_load(reference, "cell_stress", load) ** 2)))
+                )
             out[array_name("stress_relative_error", "1")] = err / scale if scale > 0 else err
         if "cell_strain" in result and "cell_strain" in reference:
             diff = _at_load(result, "cell_strain", load) - _at_load(reference, "cell_strain", load)
             err = np.sqrt(np.sum(diff**2, axis=(1, 2)))
             src = reference if "applied_strain" in reference else result
             scale = (
-                np.linalg.norm(_at_load(src, "applied_strain", load))
+                float(np.linalg.norm(_at_load(src, "applied_strain", load)))
                 if "applied_strain" in src
                 else 1.0
             )
@@ -401,7 +403,7 @@ def particle_glyphs(
 # --------------------------------------------------------------------------- scenes
 def _field_data(
     block: pv.DataSet,
-    arrays: Mapping[str, Any],
+    arrays: Mapping[str, Any] | pv.DataSetAttributes,
     scene: str,
     method: str,
     load: str,
@@ -564,7 +566,8 @@ def _force_bands(
     return poly
 
 
-def snapshot_plotter(
+# C901, PLR0913, PLR0915: one scene with every drawing option as a keyword
+def snapshot_plotter(  # noqa: C901, PLR0913, PLR0915
     packing: Packing,
     result: xr.Dataset,
     field: str | None = None,
@@ -639,17 +642,17 @@ def snapshot_plotter(
         grid = cells_grid(tess)
         grid.cell_data[name] = values
         if in_p is not None:
-            grid = grid.extract_cells(in_p)
+            grid = grid.extract_cells(in_p)  # type: ignore[arg-type]
         few = (packing.n_particles if in_p is None else in_p.size) <= 3000
         pl.add_mesh(
             grid,
             scalars=name,
-            cmap=cmap or "viridis",
+            cmap=cmap or "viridis",  # type: ignore[arg-type]
             clim=clim,
             show_edges=few,
             edge_color="black",
             line_width=0.5,
-            scalar_bar_args=bar,
+            scalar_bar_args=bar,  # type: ignore[arg-type]
             lighting=packing.dim == 3,
             ambient=0.35,
             diffuse=0.65,
@@ -657,7 +660,7 @@ def snapshot_plotter(
     elif packing.dim == 2:
         disks = particle_glyphs(packing, None, load)
         if in_p is not None:
-            disks = disks.extract_cells(in_p)
+            disks = disks.extract_cells(in_p)  # type: ignore[arg-type]
         pl.add_mesh(disks, color="#d9d9d9", show_edges=False, lighting=False)
         mag = np.abs(values)
         top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
@@ -669,9 +672,9 @@ def snapshot_plotter(
         pl.add_mesh(
             bands,
             scalars=name,
-            cmap=cmap or "coolwarm",
+            cmap=cmap or "coolwarm",  # type: ignore[arg-type]
             clim=clim,
-            scalar_bar_args=bar,
+            scalar_bar_args=bar,  # type: ignore[arg-type]
             lighting=False,
         )
     else:
@@ -680,10 +683,10 @@ def snapshot_plotter(
         pl.add_mesh(
             lines,
             scalars=name,
-            cmap=cmap or "coolwarm",
+            cmap=cmap or "coolwarm",  # type: ignore[arg-type]
             clim=clim,
             line_width=3,
-            scalar_bar_args=bar,
+            scalar_bar_args=bar,  # type: ignore[arg-type]
         )
     if region is None:
         pl.add_mesh(box_outline(packing), color="black", line_width=1.5)
@@ -734,7 +737,8 @@ def _frame_camera(
         cam.position = tuple(np.asarray(cam.position) + shift)
 
 
-def snapshot_png(
+# PLR0913: the options of snapshot_plotter passed through
+def snapshot_png(  # noqa: PLR0913
     packing: Packing,
     result: xr.Dataset,
     path: str | os.PathLike[str],

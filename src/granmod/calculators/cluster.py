@@ -294,7 +294,8 @@ def _chunks(sizes_sorted: NDArray[np.int64], p: int, chunk_bytes: int) -> Iterat
         i = lo
 
 
-def cluster_cell_tensors(
+# PLR0913, PLR0915: waived: one batched pipeline over all clusters
+def cluster_cell_tensors(  # noqa: PLR0913, PLR0915
     packing: Packing,
     law: LinearContactLaw,
     k: int = 1,
@@ -607,7 +608,8 @@ class ClusterCalculator(Calculator):
         **SC_DEFAULTS,
     }
 
-    def calculate(
+    # D102: the docstring of Calculator.calculate applies
+    def calculate(  # noqa: D102
         self, packing: Packing, strains: NDArray[np.float64] | None
     ) -> CalculationOutput:
         prm = self.parameters

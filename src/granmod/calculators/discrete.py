@@ -224,7 +224,8 @@ def _periodic_components(N: int, a, b, shifts, keep_c, keep_p):
 
 
 # ----------------------------------------------------------------------------- assembly
-def _assemble(N, a, b, Kc, Sa, Sb, has_t, has_r, d, rdim):
+# PLR0913: waived: the arrays of the assembly passed one by one
+def _assemble(N, a, b, Kc, Sa, Sb, has_t, has_r, d, rdim):  # noqa: PLR0913
     """Upper triangle (CSR) of the stiffness on the listed DOFs, particle-major numbering."""
     p = d + rdim
     nt = np.where(has_t, d, 0)
@@ -394,7 +395,8 @@ class DiscreteCalculator(Calculator):
         "zero_modulus_rtol": 1e-18,
     }
 
-    def calculate(
+    # C901, PLR0915: waived: the stages of the solve in one method
+    def calculate(  # noqa: C901, PLR0915
         self, packing: Packing, strains: NDArray[np.float64] | None
     ) -> CalculationOutput:
         """Stiffness, and the fields of the (L, d, d) mean ``strains`` if given."""
@@ -649,7 +651,8 @@ class DiscreteCalculator(Calculator):
 
     # ----------------------------------------------------------------------- helpers
     @staticmethod
-    def _reconstruct(packing, Xp, stage_p, stage_c, n_stages, finite_p, w, l, nrm, ra, rb, rad,
+    # PLR0913: waived: the arrays of the reduction passed one by one
+    def _reconstruct(packing, Xp, stage_p, stage_c, n_stages, finite_p, w, l, nrm, ra, rb, rad,  # noqa: PLR0913
                      rdim, R0):  # fmt: skip
         """DOFs of finite clusters and pruned particles that make their contacts force-free."""
         d = packing.dim
@@ -690,7 +693,8 @@ class DiscreteCalculator(Calculator):
                 Xp[uo, :d] = np.linalg.pinv(A) @ rhs
         return Xp
 
-    def _fields(self, packing, strains, Xp, kn, ks, core_c, l, nrm, ra, rb, rad, rdim, R0):
+    # PLR0913: waived: the arrays of the solve passed one by one
+    def _fields(self, packing, strains, Xp, kn, ks, core_c, l, nrm, ra, rb, rad, rdim, R0):  # noqa: PLR0913
         d = packing.dim
         N, M = packing.n_particles, packing.n_contacts
         if strains.ndim != 3 or strains.shape[1:] != (d, d):
@@ -752,7 +756,8 @@ class DiscreteCalculator(Calculator):
         }
 
     @staticmethod
-    def _floppy_modes(N, a, b, nrm, kn_s, ks_s, ra, rb, radii, active, has_r, d, rdim, ndof_all,
+    # PLR0913: waived: the arrays of the reduction passed one by one
+    def _floppy_modes(N, a, b, nrm, kn_s, ks_s, ra, rb, radii, active, has_r, d, rdim, ndof_all,  # noqa: PLR0913
                       maxwell):  # fmt: skip
         """Zero-energy modes beyond the global translation: exact if small, else a bound."""
         if ndof_all > DENSE_FLOPPY_LIMIT or a.size == 0:

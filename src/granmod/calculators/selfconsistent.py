@@ -225,7 +225,8 @@ class _Map:
         return g, P, Hmean - np.eye(self.k)
 
 
-def self_consistent(
+# C901, PLR0913, PLR0915: the fixed point, Anderson mixing and safeguards kept together
+def self_consistent(  # noqa: C901, PLR0913, PLR0915
     cell_stiffness: ArrayLike,
     cell_volumes: ArrayLike,
     *,
@@ -442,9 +443,12 @@ def self_consistent_with(
     parameters: dict[str, Any],
     law: LinearContactLaw,
 ) -> SelfConsistentResult:
-    """:func:`self_consistent` with a calculator's parameters (``semi_axes``, ``tol``,
-    ``max_iter``, ``acceleration``, ``n_quad``); the symmetric strain space where ``law`` is
-    frictionless (Ks = 0). The one place the calculators map their options to the solver."""
+    """Run :func:`self_consistent` with a calculator's parameters.
+
+    The parameters are ``semi_axes``, ``tol``, ``max_iter``, ``acceleration`` and ``n_quad``;
+    the symmetric strain space is used where ``law`` is frictionless (Ks = 0). The one place
+    the calculators map their options to the solver.
+    """
     return self_consistent(
         cell_stiffness,
         cell_volumes,
@@ -496,6 +500,7 @@ class SelfConsistentCalculator(Calculator):
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
     ) -> CalculationOutput:
+        """Cell tensors, the self-consistent fixed point, then the fields of ``strains``."""
         prm = self.parameters
         cells = cell_tensors(
             packing,
