@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from estimates_helpers import random_packing_2d, random_packing_3d
+from conftest import disk_network, sphere_network
 from granmod.analysis import (
     cell_histograms,
     component,
     contact_angles,
     directional_distribution,
     fourier_coefficients,
+    fourier_series,
 )
 from granmod.calculators import compute_moduli
 from granmod.errors import ParameterError
@@ -73,6 +74,18 @@ def test_projection_recovers_known_coefficients():
         assert got2[k] == pytest.approx(got[k], abs=1e-13)
 
 
+def test_fourier_series_is_eqn75():
+    """The one evaluation of eqn 75: the written-out series, from a mapping or a sequence;
+    its mean over a period times 2 pi is C (the harmonics integrate to zero)."""
+    theta = np.linspace(0, 2 * np.pi, 97, endpoint=False)
+    np.testing.assert_allclose(fourier_series(COEF, theta), _eqn75(theta, COEF), rtol=1e-14)
+    seq = [COEF[k] for k in ("C", "a2", "b2", "a4", "b4")]
+    np.testing.assert_array_equal(fourier_series(seq, theta), fourier_series(COEF, theta))
+    assert fourier_series(COEF, theta).mean() * 2 * np.pi == pytest.approx(COEF["C"], rel=1e-14)
+    with pytest.raises(ParameterError, match="coefficients"):
+        fourier_series(seq[:4], theta)
+
+
 @pytest.mark.parametrize("weighting", ["density", "average"])
 def test_binned_fits_agree_with_projection(weighting):
     p = _star(720, offset=0.003)
@@ -106,7 +119,7 @@ def test_uniform_strain_isotropic_limits():
 @pytest.mark.parametrize("method", ["uniform", "local", "sc"])
 def test_on_results(method):
     """Real results: C is the contact mean, coefficients finite, distribution consistent."""
-    p = random_packing_2d(seed=1, jitter=0.1, gap=0.2)
+    p = disk_network(seed=1, jitter=0.1, gap=0.2)
     ds = compute_moduli(p, method, kn=1.0, ks_kn=0.1)
     c = fourier_coefficients(ds, p)
     assert c["C"] == pytest.approx(float(ds["normal_displacement"].sel(load="paper").mean()))
@@ -115,7 +128,7 @@ def test_on_results(method):
 
 
 def test_histograms():
-    p = random_packing_2d(seed=2, jitter=0.1, gap=0.2)
+    p = disk_network(seed=2, jitter=0.1, gap=0.2)
     ds = compute_moduli(p, "sc", kn=1.0, ks_kn=0.1)
     h = cell_histograms(ds, "cell_stress")
     assert list(h["component"].values) == ["xx", "yy", "xy_sym"]
@@ -136,7 +149,7 @@ def test_histograms():
 
 
 def test_3d_histograms_and_2d_only_fourier():
-    p = random_packing_3d(seed=3)
+    p = sphere_network(seed=3)
     ds = compute_moduli(p, "local", kn=1.0, ks_kn=0.2)
     h = cell_histograms(ds, "cell_stress")
     assert list(h["component"].values) == ["xx", "yy", "zz", "yz_sym", "xz_sym", "xy_sym"]
@@ -155,7 +168,7 @@ def test_components():
 
 def test_discrete_results_analysed_alike():
     """The discrete dataset has the same variables: histograms and eqn 75 work on it."""
-    p = random_packing_2d(seed=4, jitter=0.1, gap=0.2)
+    p = disk_network(seed=4, jitter=0.1, gap=0.2)
     ds = compute_moduli(p, "discrete", kn=1.0, ks_kn=0.1)
     c = fourier_coefficients(ds, p)
     assert c["C"] == pytest.approx(float(ds["normal_displacement"].sel(load="paper").mean()))

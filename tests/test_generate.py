@@ -42,7 +42,7 @@ def small(**kw):
 
 # ---------------------------------------------------------------------- presets
 def test_table1_sizes_are_radii():
-    # the pitfall of DESIGN.md: the listed "diameters" add up to Table 1 only as radii
+    # docs/theory.md §2.4: the listed "diameters" add up to Table 1 only as radii
     for counts, e, _, area, _ in TABLE1.values():
         solid = np.pi * sum(c * r**2 for r, c in counts.items())
         assert solid * (1 + e) == pytest.approx(area, rel=0.01)
@@ -305,8 +305,7 @@ def test_numba_and_numpy_kernels_give_the_same_packing_bit_for_bit(monkeypatch):
     # must not matter: a pair beyond contact adds exactly zero
     from granmod import _fire
 
-    if not _fire.HAVE_NUMBA:
-        pytest.skip("numba not installed: only the numpy kernel exists")
+    assert _fire.HAVE_NUMBA, "numba is a dependency of granmod (pyproject.toml)"
     for kw in (
         {},
         {

@@ -52,6 +52,7 @@ from . import _fire
 from .contacts import candidate_pairs
 from .errors import GenerationError, GranmodWarning
 from .packing import DEFAULT_GAP_TOLERANCE, Packing
+from .periodic import wrap_into_cell
 
 __all__ = [
     "DEFAULT_GAP_TOLERANCE",
@@ -88,7 +89,7 @@ def _positive(field: str, value: Any) -> float:
 def _count(field: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         if isinstance(value, numbers.Real) and float(value).is_integer():
-            value = int(value)
+            value = int(float(value))
         else:
             raise GenerationError(f"{field} must be an integer, got {value!r}")
     if value < minimum:
@@ -101,7 +102,7 @@ class SizeDistribution:
     """The radii of a packing: a discrete list or a continuous law with a particle count.
 
     Sizes are **radii**, in the length unit of the packing (Table 1 of the paper says
-    "diameter", but its areas and void ratios only add up for radii; DESIGN.md).
+    "diameter", but its areas and void ratios only add up for radii; docs/theory.md §2.4).
 
     Parameters
     ----------
@@ -200,7 +201,8 @@ class SizeDistribution:
         return {"kind": "lognormal", "median": self.median, "sigma": self.sigma, "n": self.n}
 
 
-def parse_radii(spec: str) -> SizeDistribution:
+# C901: one parser of the whole size grammar, one error per malformed part
+def parse_radii(spec: str) -> SizeDistribution:  # noqa: C901
     """Parse a size specification of the command line.
 
     ``"0.105:60,0.21:84"`` (radius:count pairs), ``"uniform:LOW,HIGH,N"`` or
@@ -509,7 +511,8 @@ def _jam(sys: _System, phi: float, dim: int, progress: _Progress) -> tuple[float
     return hi, info
 
 
-def generate_packing(
+# PLR0915: the generator's stages in order, each a few lines
+def generate_packing(  # noqa: PLR0915
     sizes: SizeDistribution,
     *,
     void_ratio: float,
@@ -616,11 +619,8 @@ def generate_packing(
     x_final[perm] = sys.x
 
     # true radii, positions wrapped into [0, L)
-    frac = x_final / box
-    frac -= np.floor(frac)
-    pos = frac * L
-    pos[(pos >= L) | (pos < 0)] = 0.0
     H = np.diag(np.full(dim, L))
+    pos, _ = wrap_into_cell(x_final / box * L, H)
     reach = 2.0 * float(radii.max()) * (1.0 + tol) * (1.0 + 1e-12)
     a, b, s = candidate_pairs(pos, H, reach)
     dist = np.linalg.norm(pos[b] + s * L - pos[a], axis=1)
@@ -691,7 +691,7 @@ def generate_packing(
 
 
 # ----------------------------------------------------------------------- presets
-#: Table 1 of Misra & Chang (sizes are radii in mm, see DESIGN.md): keyword arguments of
+#: Table 1 of Misra & Chang (sizes are radii in mm, docs/theory.md §2.4): keyword arguments of
 #: :func:`generate_packing`.
 PRESETS: dict[str, dict[str, Any]] = {
     "A": {

@@ -86,7 +86,9 @@ def smoothed_aggregation(K: sp.csr_matrix, near_null: NDArray[np.float64]) -> Op
     except ImportError as exc:  # pragma: no cover - pyamg is a dependency
         raise ParameterError(f"preconditioner='amg' needs pyamg: {exc}") from None
     A = (K + sp.diags(1e-10 * K.diagonal())).tocsr()
-    ml = pyamg.smoothed_aggregation_solver(A, B=near_null, symmetry="symmetric", max_coarse=500)
+    ml = pyamg.smoothed_aggregation_solver(
+        A, B=near_null, symmetry="symmetric", max_coarse=500, coarse_solver="splu"
+    )
     M = ml.aspreconditioner(cycle="V")
     return lambda r: np.column_stack([M @ r[:, j] for j in range(r.shape[1])])
 

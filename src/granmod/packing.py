@@ -11,12 +11,13 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import GranmodWarning, PackingError
+from .periodic import wrap_into_cell
 
 #: Default accepted |gap| of a bonded contact, relative to R_a + R_b.
 DEFAULT_GAP_TOLERANCE = 0.25
@@ -104,7 +105,8 @@ class Packing:
     length_unit: str = "mm"
     attrs: dict[str, Any] = field(default_factory=dict)
 
-    def __post_init__(self) -> None:
+    # C901, PLR0915: validation of every field, each with its own error
+    def __post_init__(self) -> None:  # noqa: C901, PLR0915
         pos = _as_float_array("positions", self.positions, 2)
         n, d = pos.shape
         if d not in (2, 3):
@@ -195,28 +197,16 @@ class Packing:
                 f"positions: particle {i} at {pos[i].tolist()} is too far from the cell "
                 f"{cell.tolist()} (or the cell is degenerate)"
             )
-        wrap = np.floor(frac).astype(np.int64)
-        if np.any(wrap != 0):
-            moved = np.flatnonzero(np.any(wrap != 0, axis=1))
+        moved = np.flatnonzero(np.any(np.floor(frac) != 0, axis=1))
+        if moved.size:
+            wrapped, wrap = wrap_into_cell(pos, cell)
             warnings.warn(
                 f"{moved.size} particle centre(s) outside the cell were wrapped into it "
                 f"(first: particle {moved[0]} at {pos[moved[0]].tolist()})",
                 GranmodWarning,
                 stacklevel=3,
             )
-            frac = frac - wrap
-            # round-off can leave a wrapped coordinate at 1 (or the centre at the far face):
-            # put it on the near face instead, so that the packing never wraps again
-            for _ in range(3):
-                edge = frac >= 1.0
-                frac[edge] = 0.0
-                wrap[edge] += 1
-                pos = frac @ cell.T
-                check = np.floor(np.linalg.solve(cell, pos.T).T)
-                if not np.any(check != 0):
-                    break
-                wrap[check > 0] += 1
-                frac[check != 0] = 0.0
+            pos = wrapped
             if m:
                 shifts = shifts + wrap[con[:, 1]] - wrap[con[:, 0]]
         object.__setattr__(self, "positions", pos)
@@ -295,7 +285,7 @@ class Packing:
 
         The contact point splits the branch vector in proportion to the radii:
         ``r_a = l R_a / (R_a + R_b)``, ``r_b = -l R_b / (R_a + R_b)``, so that
-        ``r_a - r_b = l`` also across a gap or an overlap (DESIGN.md).
+        ``r_a - r_b = l`` also across a gap or an overlap (docs/theory.md §2.2).
         """
         ra = self.radii[self.contacts[:, 0]]
         rb = self.radii[self.contacts[:, 1]]
@@ -380,7 +370,7 @@ class Packing:
         self, contacts: ArrayLike, shifts: ArrayLike | None = None, **changes: Any
     ) -> Packing:
         """A copy with another contact list (and any other field changed)."""
-        kw = self._fields() | {"contacts": contacts, "shifts": shifts} | changes
+        kw: dict[str, Any] = self._fields() | {"contacts": contacts, "shifts": shifts} | changes
         return Packing(**kw)
 
     def replace(self, **changes: Any) -> Packing:
@@ -420,7 +410,8 @@ class Packing:
         pos = (self.positions[None] + (offsets @ self.cell.T)[:, None]).reshape(-1, d)
         radii = np.tile(self.radii, T)
         a, b = self.contacts[:, 0], self.contacts[:, 1]
-        tgt = offsets[:, None, :] + self.shifts[None]  # (T, M, d) target tile
+        shifts = cast(NDArray[np.int64], self.shifts)  # never None after __post_init__
+        tgt = offsets[:, None, :] + shifts[None]  # (T, M, d) target tile
         tile_shift = np.floor_divide(tgt, reps)
         tgt_tile = tgt - tile_shift * reps
         tile_index = np.ravel_multi_index(tuple(np.moveaxis(tgt_tile, -1, 0)), tuple(reps))

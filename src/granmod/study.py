@@ -46,6 +46,7 @@ import xarray as xr
 from .errors import ParameterError
 from .io import atomic_write
 from .packing import Packing
+from .styles import METHOD_LABELS
 
 #: Dimensions of the study grid, in the order of the study dataset.
 GRID_DIMS = ("scene", "seed", "ks_kn", "method")
@@ -301,7 +302,8 @@ def resize_distribution(sizes: Any, n: int) -> Any:
     return SizeDistribution.discrete(dict(zip(spec["radii"], new.tolist(), strict=True)))
 
 
-def run_job(
+# PLR0913: waived: the job's inputs as keywords
+def run_job(  # noqa: PLR0913
     packing: Packing,
     *,
     scene: str,
@@ -386,7 +388,8 @@ def _scalar(value: Any) -> Any:
     return value
 
 
-def combine(
+# C901, PLR0915: waived: the dataset of a study assembled in one function
+def combine(  # noqa: C901, PLR0915
     results: Iterable[xr.Dataset],
     *,
     packings: Mapping[tuple[str, int], Packing] | None = None,
@@ -736,16 +739,6 @@ def fourier_table(ds: xr.Dataset) -> pd.DataFrame:
                 row["n_seeds"] = n
                 rows.append(row)
     return pd.DataFrame(rows)
-
-
-METHOD_LABELS = {
-    "discrete": "discrete (computer simulation)",
-    "uniform": "uniform strain",
-    "local": "local fluctuation",
-    "sc": "self-consistent (present)",
-    "cluster": "cluster estimate",
-    "krylov": "krylov (energy upper bound)",
-}
 
 
 def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:

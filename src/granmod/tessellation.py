@@ -40,6 +40,7 @@ from scipy.spatial import ConvexHull, cKDTree
 
 from .errors import PackingError
 from .packing import Packing
+from .periodic import wrap_into_cell
 
 __all__ = ["Tessellation", "laguerre_cells", "laguerre_tessellation", "laguerre_volumes"]
 
@@ -229,10 +230,8 @@ def laguerre_tessellation(positions: ArrayLike, radii: ArrayLike, cell: ArrayLik
             f"positions (N, 2|3), radii (N,) and cell (d, d) expected, got {x.shape}, "
             f"{r.shape}, {H.shape}"
         )
+    x, _ = wrap_into_cell(x, H)
     frac = np.linalg.solve(H, x.T).T
-    frac -= np.floor(frac)
-    frac[frac >= 1.0] = 0.0
-    x = frac @ H.T
     volume = float(np.linalg.det(H))
     spacing = (volume / n) ** (1.0 / d)
     widths = 1.0 / np.linalg.norm(np.linalg.inv(H), axis=1)  # lattice-plane distances
@@ -257,8 +256,8 @@ def _images(
     d = frac.shape[1]
     reach = np.ceil(fmargin).astype(int)
     idx, shift = [np.arange(frac.shape[0])], [np.zeros((frac.shape[0], d), np.int64)]
-    for s in itertools.product(*[range(-k, k + 1) for k in reach]):
-        s = np.array(s, dtype=np.int64)
+    for image_shift in itertools.product(*[range(-k, k + 1) for k in reach]):
+        s = np.array(image_shift, dtype=np.int64)
         if not s.any():
             continue
         f = frac + s
@@ -448,11 +447,11 @@ def _volumes(
     if d == 2:
         p, q = vertices[faces] - ref, vertices[faces[nxt]] - ref
         cross = p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
-        return 0.5 * np.bincount(face_cell[fid], weights=cross, minlength=n)
+        return 0.5 * np.bincount(face_cell[fid], weights=cross, minlength=n).astype(float)
     # triangles (v0, v_k, v_k+1) for 1 <= k <= size - 2
     tri = (pos > first) & (pos < last)
     p0 = vertices[faces[first[tri]]] - ref[tri]
     p1 = vertices[faces[pos[tri]]] - ref[tri]
     p2 = vertices[faces[nxt[tri]]] - ref[tri]
     vol = np.einsum("ij,ij->i", p0, np.cross(p1, p2)) / 6.0
-    return np.bincount(face_cell[fid[tri]], weights=vol, minlength=n)
+    return np.bincount(face_cell[fid[tri]], weights=vol, minlength=n).astype(float)

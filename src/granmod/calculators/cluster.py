@@ -10,7 +10,7 @@ Definition
 ----------
 Unknowns of the cluster: the translation fluctuation ``u`` and (``relax_rotation=True``) the
 radius-scaled rotation ``theta = R omega`` of every member. For a mean (cell) strain ``eps``
-the relative displacement at a contact ``c = (a, b)`` is (eqn 1, DESIGN.md conventions)
+the relative displacement at a contact ``c = (a, b)`` is (eqn 1, docs/theory.md §2)
 
     ``delta_c = eps^T l + S_b x_b - S_a x_a``,   ``S_p x = u + omega x r_p``,
 
@@ -76,6 +76,7 @@ from ..network import ContactNetwork, contact_fields
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
+from .selfconsistent import SC_DEFAULTS
 
 Form = Literal["stress", "energy"]
 #: Relative residual of every cluster solve after refinement.
@@ -242,7 +243,8 @@ def _chunks(sizes_sorted: NDArray[np.int64], p: int, chunk_bytes: int) -> Iterat
         i = lo
 
 
-def cluster_cell_tensors(
+# PLR0913, PLR0915: waived: one batched pipeline over all clusters
+def cluster_cell_tensors(  # noqa: PLR0913, PLR0915
     packing: Packing,
     law: LinearContactLaw,
     k: int = 1,
@@ -552,14 +554,11 @@ class ClusterCalculator(Calculator):
         "average": "volume",
         "cell_volume": "paper",
         "tether": 1e-10,
-        "semi_axes": None,
-        "tol": 1e-10,
-        "max_iter": 200,
-        "acceleration": "anderson",
-        "n_quad": None,
+        **SC_DEFAULTS,
     }
 
-    def calculate(
+    # D102: the docstring of Calculator.calculate applies
+    def calculate(  # noqa: D102
         self, packing: Packing, strains: NDArray[np.float64] | None
     ) -> CalculationOutput:
         prm = self.parameters

@@ -3,7 +3,7 @@
 A mean displacement gradient ``eps_kl = d phi_l / d x_k`` is imposed on the periodic cell;
 the unknowns are the periodic fluctuation of every particle translation ``u`` (``d`` per
 particle) and every rotation ``omega`` (1 in 2D, 3 in 3D); the spring energy
-``1/2 sum_c delta . K . delta`` with (eqn 1, DESIGN.md conventions)
+``1/2 sum_c delta . K . delta`` with (eqn 1, docs/theory.md §2)
 
     delta_j = eps_kj l_k + u^b_j - u^a_j + (omega^b x r^b - omega^a x r^a)_j,
 
@@ -37,7 +37,7 @@ Scaling (conditioning)
     (``precision``; ``tau >= 1e-6`` there), which halves the factorisation's time and memory;
     the refinement in double precision reaches the same residual in a few more iterations.
 
-Null spaces (DESIGN.md), each handled exactly
+Null spaces (docs/theory.md §4.3), each handled exactly
     * particles without contacts, with one contact, or (frictionless contacts only) with
       ``k <= d`` contacts of independent normals are pruned, iteratively (dangling chains):
       their own DOFs can bring the stiff part of every one of their contacts to zero, so their
@@ -74,7 +74,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -855,6 +855,42 @@ class DiscreteCalculator(Calculator):
         soft_ok = system.network.rotations and softest >= self.single_precision_min_ks_kn
         return "single" if large and soft_ok else "double"
 
+    def _factorize_on_ladder(
+        self,
+        tethered: Callable[[float], sp.csr_matrix],
+        precision: str,
+        ladder: tuple[float, float, float],
+        kept: solvers.Factorization | None,
+        last: bool,
+    ) -> tuple[solvers.Factorization | None, float, bool]:
+        """Factorise at ``precision``, raising the tether along ``ladder`` after failures.
+
+        ``ladder`` is (first tether, growth factor, last tether). A ``kept`` factor of the same
+        network is refactorised first (its analysis reused). Returns the factor (None if the
+        ladder ran out and this is not the ``last`` precision to try), its tether, and whether
+        the analysis was reused; the last precision re-raises the failure.
+        """
+        tau, grow, last_tau = ladder
+        if kept is not None:  # same network, new stiffnesses: keep the analysis
+            try:
+                kept.refactor(tethered(tau))
+                return kept, tau, kept.name == "pardiso"  # SuperLU: a fresh factor
+            except (ParameterError, SolverError):  # other pattern / not definite
+                kept.free()
+        while True:
+            try:
+                return (
+                    solvers.factorize(tethered(tau), self.parameters["solver"], precision),
+                    tau,
+                    False,
+                )
+            except SolverError:
+                if tau >= last_tau:
+                    if last:
+                        raise
+                    return None, tau, False
+                tau *= grow
+
     def _factorise_and_solve(self, system: FluctuationSystem, softest: float) -> _Solution:
         """Factorise ``K + tau diag(K)`` with the tether ladder; solve all unit load cases.
 
@@ -890,25 +926,11 @@ class DiscreteCalculator(Calculator):
         }
         t_start = time.perf_counter()
         for precision in attempts:
-            tau, grow, last_tau = ladder[precision]
-            factor, reused = None, False
-            if kept is not None:  # same network, new stiffnesses: keep the analysis
-                try:
-                    kept.refactor(tethered(tau))
-                    factor, reused = kept, kept.name == "pardiso"  # SuperLU: fresh
-                except (ParameterError, SolverError):  # other pattern / not definite
-                    kept.free()
-                kept = None
             last = precision == attempts[-1]
-            while factor is None:
-                try:
-                    factor = solvers.factorize(tethered(tau), prm["solver"], precision)
-                except SolverError:
-                    if tau >= last_tau:
-                        if last:
-                            raise
-                        break
-                    tau *= grow
+            factor, tau, reused = self._factorize_on_ladder(
+                tethered, precision, ladder[precision], kept, last
+            )
+            kept = None
             if factor is None:
                 continue  # single precision could not factorise: double
             t_factor = time.perf_counter() - t_start
