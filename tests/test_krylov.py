@@ -84,7 +84,7 @@ def test_converges_to_discrete(name, ks_kn):
 
 
 def test_mechanisms_are_zero_modes_as_in_discrete():
-    p = random_packing(seed=11, remove=0.2)  # frictionless and floppy
+    p = random_packing(seed=16, remove=0.25)  # frictionless and floppy
     with pytest.warns(MechanismWarning):
         ds = KrylovCalculator(law(0.0), rtol=1e-10).compute(p, fields=False).result
     ref = discrete(p, 0.0)
