@@ -17,7 +17,6 @@ if not config:
 include: "workflow/rules/common.smk"
 include: "workflow/rules/packings.smk"
 include: "workflow/rules/solve.smk"
-include: "workflow/rules/estimates.smk"
 include: "workflow/rules/aggregate.smk"
 include: "workflow/rules/figures.smk"
 include: "workflow/rules/vtk.smk"

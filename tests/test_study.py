@@ -327,49 +327,15 @@ def test_report_ties_outputs_together(combined):
     assert f"{1 / 0.7:.3f}" in text  # M of the uniform-strain estimate
 
 
-# ----------------------------------------------------------------- config messages
-@pytest.fixture(scope="module")
-def schema():
-    return yaml.safe_load((ROOT / "config" / "schema.yaml").read_text())
-
-
-def _error(schema, cfg):
-    with pytest.raises(jsonschema.ValidationError) as info:
-        jsonschema.validate(cfg, schema, cls=jsonschema.Draft202012Validator)
-    return gs.config_error_message(info.value)
-
-
 def _config():
     return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
 
 
-def test_default_config_is_valid(schema):
+def test_default_config_is_valid():
+    schema = yaml.safe_load((ROOT / "config" / "schema.yaml").read_text())
     jsonschema.validate(_config(), schema, cls=jsonschema.Draft202012Validator)
     for name, st in _config()["studies"].items():
         gs.check_study(name, st)
-
-
-@pytest.mark.parametrize(
-    ("edit", "key"),
-    [
-        (lambda c: c["figures"].update(colour="red"), "figures.colour"),
-        (lambda c: c["studies"]["paper"]["grid"].update(seeds="one"), "studies.paper.grid.seeds"),
-        (
-            lambda c: c["studies"]["paper"]["defaults"]["law"].update(kn=-1750),
-            "studies.paper.defaults.law.kn",
-        ),
-        (lambda c: c["studies"]["paper"]["grid"].update(ks_kn=[]), "studies.paper.grid.ks_kn"),
-        (
-            lambda c: c["studies"]["paper"]["scenes"]["A"].update(packing={}),
-            "studies.paper.scenes.A.packing",
-        ),
-    ],
-)
-def test_config_error_message_names_the_key(schema, edit, key):
-    cfg = _config()
-    edit(cfg)
-    msg = _error(schema, cfg)
-    assert msg.startswith(f"config error at {key}")
 
 
 def test_resize_distribution_keeps_the_mixture_proportions():
@@ -391,5 +357,3 @@ def test_source_fingerprint_names_the_package_source():
     fp = gs.source_fingerprint()
     assert re.fullmatch(r"[0-9a-f]{16}", fp)
     assert gs.provenance(study="s", config={}, seeds=[1])["granmod_source_sha256"] == fp
-    params = {"granmod_source": fp, "scene": "A"}
-    assert gs.script_params(params) == {"scene": "A"}

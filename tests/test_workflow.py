@@ -46,6 +46,11 @@ def _missing():
     return out
 
 
+#: The subprocess runs take minutes: ``pytest -m "not slow"`` is the quick local run.
+pytestmark = pytest.mark.slow
+#: The rule that computes a packing's solves.
+SOLVE = "solve"
+
 needs_methods = pytest.mark.skipif(
     bool(_missing()), reason=f"granmod modules not merged yet: {_missing()}"
 )
@@ -98,10 +103,9 @@ def write_config(path, cfg):
 def test_dry_run_of_the_default_study(tmp_path):
     proc = snakemake(tmp_path, "-n", "--quiet", "rules")
     counts = job_counts(proc.stdout + proc.stderr)
-    # packings A and B x 3 seeds; 7 Ks/Kn; discrete + 3 estimates
+    # packings A and B x 3 seeds: one batch of 7 Ks/Kn x 4 methods per packing
     assert counts["packing"] == 6
-    assert counts["solve_discrete"] == 2 * 3 * 7
-    assert counts["estimate"] == 2 * 3 * 7 * 3
+    assert counts[SOLVE] == 6
     assert counts["aggregate"] == counts["table2"] == counts["report"] == 1
     assert counts["figure_modulus_ratio"] == 2
     for rule in ("figure_cell_stress", "figure_cell_strain", "figure_relative_displacement"):
@@ -132,26 +136,29 @@ def test_dry_run_of_the_tradeoff_target(tmp_path):
 def test_dry_run_with_the_slurm_profile_declares_resources(tmp_path):
     proc = snakemake(tmp_path, "-n", "--profile", str(ROOT / "workflow" / "profiles" / "slurm"))
     out = proc.stdout + proc.stderr
-    assert job_counts(out)["solve_discrete"] == 42
+    assert job_counts(out)[SOLVE] == 6
     # resources scale with N: packing B (576 particles) asks more memory than A (144)
     mem = {}
-    for block in out.split("rule solve_discrete:")[1:]:
+    for block in out.split(f"rule {SOLVE}:")[1:]:
         scene = re.search(r"scene=(\w+)", block).group(1)
         mem[scene] = int(re.search(r"mem_mb=(\d+)", block).group(1))
     assert mem["B"] > mem["A"] > 0
     assert "runtime=" in out
 
 
-def test_uniform_only_scene_never_schedules_a_discrete_solve(tmp_path):
+def test_uniform_only_scene_asks_for_no_solver_resources(tmp_path):
+    """A batch without `discrete` gets one thread and the memory of the cell tensors."""
     cfg = yaml.safe_load(TEST_CONFIG.read_text())
     cfg["studies"]["ci"]["defaults"].update(
         methods=["uniform"], outputs={"figures": False, "vtk": False}
     )
     cfg["studies"]["ci"]["scenes"]["tiny"]["outputs"] = {"vtk": False}
+    cfg["resources"] = {"threads_per_particle": 1.0, "max_threads": 4}
     proc = snakemake(tmp_path, "-n", "--configfile", str(write_config(tmp_path / "u.yaml", cfg)))
     counts = job_counts(proc.stdout)
-    assert "solve_discrete" not in counts
-    assert counts["estimate"] == 2
+    assert counts[SOLVE] == 1
+    block = proc.stdout.split(f"rule {SOLVE}:")[1].split("\n\n")[0]
+    assert "threads: 1" in block or "threads" not in block, block
 
 
 def test_varying_a_packing_parameter_multiplies_the_scenes(tmp_path):
@@ -160,7 +167,7 @@ def test_varying_a_packing_parameter_multiplies_the_scenes(tmp_path):
     proc = snakemake(tmp_path, "-n", "--configfile", str(write_config(tmp_path / "v.yaml", cfg)))
     counts = job_counts(proc.stdout)
     assert counts["packing"] == 2
-    assert counts["solve_discrete"] == 2 * 2
+    assert counts[SOLVE] == 2
     assert "tiny_coordination4.3_n72" in proc.stdout
 
 
@@ -297,39 +304,56 @@ def test_figure_setting_reruns_figures_only(ci_run, tmp_path):
     proc = snakemake(work, "-n", "--configfile", str(write_config(tmp_path / "c.yaml", changed)))
     counts = job_counts(proc.stdout)
     assert counts, proc.stdout
-    assert not {"packing", "solve_discrete", "estimate", "aggregate"} & set(counts)
+    assert not {"packing", SOLVE, "aggregate"} & set(counts)
     assert {"figure_modulus_ratio", "figure_cell_stress"} <= set(counts)
 
 
 @needs_methods
-def test_edited_library_reruns_what_it_computed(ci_run, tmp_path):
-    """Every rule's params carry the granmod source fingerprint: an edit reruns all jobs."""
+def test_edited_library_reruns_what_its_rules_run(ci_run, tmp_path):
+    """Each rule's params carry the fingerprint of the code its script runs."""
     work, cfg, _ = ci_run
     copy = tmp_path / "src"
     shutil.copytree(
         ROOT / "src" / "granmod", copy / "granmod", ignore=shutil.ignore_patterns("__pycache__")
     )
     laws = copy / "granmod" / "laws.py"
-    laws.write_text(laws.read_text() + "\n# an edit\n")
+    original = laws.read_text()
+    laws.write_text(original + "\n# an edited comment\n")
+    proc = snakemake(work, "-n", "--configfile", str(cfg), source=copy)
+    assert "Nothing to be done" in proc.stdout + proc.stderr, proc.stdout
+    laws.write_text(original + "\n_EDITED = True\n")
     proc = snakemake(work, "-n", "--configfile", str(cfg), source=copy)
     counts = job_counts(proc.stdout)
-    expected = {"packing", "solve_discrete", "estimate", "aggregate", "table2", "report"}
-    assert expected | {"figure_modulus_ratio", "figure_cell_stress"} <= set(counts), proc.stdout
-    same = shutil.copytree(ROOT / "src" / "granmod", tmp_path / "same" / "granmod")
-    proc = snakemake(work, "-n", "--configfile", str(cfg), source=same.parent)
-    assert "Nothing to be done" in proc.stdout + proc.stderr
+    assert {SOLVE, "aggregate", "table2", "report", "figure_cell_stress"} <= set(counts), (
+        proc.stdout
+    )
+    assert "packing" not in counts
+    laws.write_text(original)
+    gen = copy / "granmod" / "generate.py"
+    gen.write_text(gen.read_text() + "\n_EDITED = True\n")
+    proc = snakemake(work, "-n", "--configfile", str(cfg), source=copy)
+    assert "packing" in job_counts(proc.stdout), proc.stdout
 
 
 @needs_methods
-def test_new_grid_value_reruns_only_its_jobs(ci_run, tmp_path):
+def test_new_grid_value_computes_only_that_value(ci_run, tmp_path):
     work, cfg, _ = ci_run
+    work = Path(shutil.copytree(work, tmp_path / "work", symlinks=True))
+    jobs = work / "results" / "ci" / "jobs" / "tiny" / "seed1"
+    before = {p: p.stat().st_mtime_ns for p in jobs.rglob("*.nc")}
     changed = yaml.safe_load(Path(cfg).read_text())
     changed["studies"]["ci"]["grid"]["ks_kn"] = [0.1, 0.5, 1.0]
-    proc = snakemake(work, "-n", "--configfile", str(write_config(tmp_path / "g.yaml", changed)))
-    counts = job_counts(proc.stdout)
-    assert counts["solve_discrete"] == 1
-    assert counts["estimate"] == 3
+    new = str(write_config(tmp_path / "g.yaml", changed))
+    counts = job_counts(snakemake(work, "-n", "--configfile", new).stdout)
+    assert counts[SOLVE] == 1
     assert "packing" not in counts
+    snakemake(work, "--cores", "2", "--configfile", new)
+    log = (work / "results" / "ci" / "logs" / "solve" / "scenetiny_seed1.log").read_text()
+    assert log.count("computed") == 4, log
+    assert log.count("Ks/Kn 0.5") == 4, log
+    assert log.count("reused") == 8, log
+    assert {p: p.stat().st_mtime_ns for p in before} == before  # old job files untouched
+    assert len(list(jobs.rglob("*.nc"))) == 12
 
 
 @needs_methods

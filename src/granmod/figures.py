@@ -35,7 +35,8 @@ from numpy.typing import NDArray
 from . import analysis
 from .io import atomic_write
 from .packing import Packing
-from .study import DISPLACEMENT_QUANTITIES, METHOD_LABELS, MODULI, REFERENCE, ordered_methods
+from .study.grid import DISPLACEMENT_QUANTITIES, MODULI, REFERENCE, ordered_methods
+from .study.report import METHOD_LABELS
 
 DEFAULT_COLORS = {
     "discrete": "black",

@@ -6,13 +6,14 @@
 rule aggregate:
     localrule: True
     input:
-        jobs=lambda wc: job_files(wc.study),
+        batches=lambda wc: batch_files(wc.study),
         packings=lambda wc: packing_files(wc.study),
     output:
         study=PATHS["study"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("aggregate.py"),
         study_name=lambda wc: wc.study,
+        jobs=lambda wc: job_files(wc.study),
         config=lambda wc: {"study": wc.study, "config": study_of(wc), "scenes": SCENES[wc.study]},
         packing_keys=lambda wc: packing_keys(wc.study),
         loads=lambda wc: {name: sc["load"] for name, sc in SCENES[wc.study].items()},
@@ -31,7 +32,7 @@ rule table2:
         csv=PATHS["table_csv"],
         markdown=PATHS["table_md"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("table2.py"),
     log:
         log_pattern("table2"),
     script:
@@ -48,7 +49,7 @@ rule report:
     output:
         report=PATHS["report"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("report.py"),
         figures=lambda wc: figure_files(wc.study),
         vtk=lambda wc: {s: vtk_file(wc.study, s) for s in vtk_scenes(wc.study)} if vtk_available() else {},
         vtk_dirs=lambda wc: dict(zip(vtk_scenes(wc.study), vtk_dirs(wc.study))),

@@ -1,6 +1,7 @@
 # Configuration (validated against config/schema.yaml), output paths, config slices for the
 # rules' params, resources scaled with N, and the final targets.
 import json
+import sys
 from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
@@ -9,6 +10,10 @@ from snakemake.utils import validate
 
 from granmod import study as gs
 from granmod.errors import ParameterError
+from granmod.study.sources import estimated_n as _source_n
+
+sys.path.insert(0, str(Path(workflow.basedir) / "workflow" / "scripts"))
+from workflow_support import config_error_message, rule_fingerprint
 
 SCHEMA = Path(workflow.basedir) / "config" / "schema.yaml"
 
@@ -18,7 +23,7 @@ def _validate(cfg):
     try:
         validate(cfg, str(SCHEMA))
     except WorkflowError as exc:
-        raise WorkflowError(gs.config_error_message(exc)) from None
+        raise WorkflowError(config_error_message(exc)) from None
     try:
         for name, st in cfg["studies"].items():
             gs.check_study(name, st)
@@ -49,16 +54,22 @@ _normalise(config)
 _validate(config)
 
 RESULTS = config["results"]
-# every rule's params carry it: an edited or upgraded granmod reruns what it computed
-GRANMOD_SOURCE = gs.source_fingerprint()
+# Every rule's params carry the fingerprint of the granmod code its script runs
+# (rule_fingerprint("<script>.py")): an edit reruns exactly the rules it can change.
 STUDIES = {name: config["studies"][name] for name in config.get("run", config["studies"])}
 SCENES = {name: gs.expand_scenes(st) for name, st in config["studies"].items()}
 JOBS = {name: gs.solve_jobs(st) for name, st in config["studies"].items()}
+JOBS_BY_PACKING = {}
+for _name, _jobs in JOBS.items():
+    JOBS_BY_PACKING[_name] = {}
+    for _j in _jobs:
+        JOBS_BY_PACKING[_name].setdefault((_j.scene, _j.seed), []).append(_j)
 
 # Output paths: the one place they are spelled. Rules use these patterns; targets use path().
 PATHS = {
     "packing": RESULTS + "/{study}/packings/{scene}/seed{seed}.nc",
     "job": RESULTS + "/{study}/jobs/{scene}/seed{seed}/ks_kn{ks_kn}/{method}.nc",
+    "batch": RESULTS + "/{study}/jobs/{scene}/seed{seed}/batch.json",
     "study": RESULTS + "/{study}/study.nc",
     "table_csv": RESULTS + "/{study}/table2_fourier.csv",
     "table_md": RESULTS + "/{study}/table2_fourier.md",
@@ -112,21 +123,50 @@ def packing_params(wildcards):
     return {"source": scene_of(wildcards)["packing"], "seed": int(wildcards.seed)}
 
 
-def solve_params(wildcards, method=None):
-    """A solve's slice: law, Ks/Kn, method options and whether fields are needed."""
-    method = method or wildcards.method
+def packing_identity(study, scene, seed):
+    """What a packing file depends on: its source, seed and the packing rule's code."""
+    return {"source": SCENES[study][scene]["packing"], "seed": int(seed),
+            "code": rule_fingerprint("packing.py")}
+
+
+_KEYS = {}
+
+
+def job_key(study, job):
+    """The key of a job file (granmod.study.jobs.solve_key): everything its result depends on."""
+    if (study, job) not in _KEYS:
+        sc = SCENES[study][job.scene]
+        _KEYS[study, job] = gs.jobs.solve_key(
+            packing=packing_identity(study, job.scene, job.seed),
+            kn=float(sc["law"]["kn"]), stiffness_unit=sc["law"]["stiffness_unit"],
+            ks_kn=job.ks_kn, method=job.method, fields=job.fields,
+            options=sc["options"].get(job.method, {}), code=rule_fingerprint("solve.py"),
+        )
+    return _KEYS[study, job]
+
+
+def job_path(study, job):
+    return path("job", study=study, scene=job.scene, seed=job.seed, ks_kn=job.ks_kn, method=job.method)
+
+
+def packing_jobs(study, scene, seed):
+    """The solves of one packing, in grid order."""
+    return JOBS_BY_PACKING[study].get((scene, int(seed)), [])
+
+
+def batch_params(wildcards):
+    """A batch's slice: the law, the method options and the packing's solves with their keys."""
     sc = scene_of(wildcards)
-    ks = float(wildcards.ks_kn)
-    fks = gs.field_ks_kn(study_of(wildcards))
+    jobs = packing_jobs(wildcards.study, wildcards.scene, wildcards.seed)
     return {
         "scene": wildcards.scene,
         "seed": int(wildcards.seed),
-        "ks_kn": ks,
-        "method": method,
         "kn": float(sc["law"]["kn"]),
         "stiffness_unit": sc["law"]["stiffness_unit"],
-        "fields": bool(gs.needs_fields(sc) and fks is not None and ks == fks),
-        "options": sc["options"].get(method, {}),
+        "options": {m: sc["options"].get(m, {}) for m in sc["methods"]},
+        "items": [{"ks_kn": j.ks_kn, "method": j.method, "fields": j.fields,
+                   "path": job_path(wildcards.study, j), "key": job_key(wildcards.study, j)}
+                  for j in jobs],
     }
 
 
@@ -153,17 +193,30 @@ def packing_files(study):
     return [path("packing", study=study, scene=sc, seed=seed) for sc, seed in packing_keys(study)]
 
 
+def batch_files(study):
+    return [path("batch", study=study, scene=sc, seed=seed) for sc, seed in packing_keys(study)]
+
+
 def job_files(study):
-    return [path("job", study=study, scene=j.scene, seed=j.seed, ks_kn=j.ks_kn, method=j.method)
-            for j in JOBS[study]]
+    return [job_path(study, j) for j in JOBS[study]]
+
+
+def field_jobs(study, scene, methods=None, seed=None):
+    """Solves with fields of ``scene`` (optionally only ``methods``, one ``seed``)."""
+    return [j for j in JOBS[study]
+            if j.fields and j.scene == scene and (methods is None or j.method in methods)
+            and (seed is None or j.seed == seed)]
 
 
 def field_job_files(study, scene, methods=None, seed=None):
-    """Job files with fields of ``scene`` (optionally only ``methods``, one ``seed``)."""
-    return [path("job", study=study, scene=j.scene, seed=j.seed, ks_kn=j.ks_kn, method=j.method)
-            for j in JOBS[study]
-            if j.fields and j.scene == scene and (methods is None or j.method in methods)
-            and (seed is None or j.seed == seed)]
+    return [job_path(study, j) for j in field_jobs(study, scene, methods, seed)]
+
+
+def field_inputs(study, scene, methods=None, seed=None):
+    """The batch manifests behind the field jobs (a figure is redrawn when a batch of its
+    packings reruns: the job files themselves are written by the batch, not declared)."""
+    seeds = sorted({j.seed for j in field_jobs(study, scene, methods, seed)})
+    return [path("batch", study=study, scene=scene, seed=s) for s in seeds]
 
 
 def scene_packing_files(study, scene):
@@ -176,27 +229,28 @@ def first_seed(study):
 
 
 # ---------------------------------------------------------------- resources scaled with N
-PRESET_SIZES = {"A": 144, "B": 576}  # Table 1: 60 + 84, 301 + 150 + 125 particles
-
-
 def estimated_n(wildcards):
     """Number of particles of a scene, without building its packing (for resources)."""
-    src = scene_of(wildcards)["packing"]
-    if "overrides" in src and "n" in src["overrides"]:
-        return int(src["overrides"]["n"])
-    if "preset" in src:
-        return PRESET_SIZES.get(src["preset"], 1000)
-    if "generator" in src:
-        gen = src["generator"]
-        if "n" in gen:
-            return int(gen["n"])
-        counts = [int(p.split(":")[1]) for p in str(gen["sizes"]).split(",") if ":" in p]
-        return sum(counts) or 1000
-    try:
-        with open(src["csv"]["particles"]) as f:
-            return max(sum(1 for _ in f) - 1, 1)
-    except OSError:
-        return 1000
+    return _source_n(scene_of(wildcards)["packing"])
+
+
+def batch_threads(wildcards):
+    """The discrete solve is threaded; a batch without it gets one thread."""
+    return solver_threads(wildcards) if "discrete" in scene_of(wildcards)["methods"] else 1
+
+
+def _n_solves(wildcards):
+    return max(1, len(packing_jobs(wildcards.study, wildcards.scene, wildcards.seed)))
+
+
+def batch_mem_mb(wildcards, attempt=1):
+    """One solve in memory at a time: a discrete factor (4x) or the cell tensors."""
+    return mem_mb(wildcards, attempt, factor=4.0 if "discrete" in scene_of(wildcards)["methods"] else 1.0)
+
+
+def batch_runtime_min(wildcards, attempt=1):
+    """Runtime of the batch: half a solve's per-particle estimate per solve."""
+    return runtime_min(wildcards, attempt, factor=0.5 * _n_solves(wildcards))
 
 
 def _res():

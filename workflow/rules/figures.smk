@@ -1,5 +1,6 @@
 # The paper's figures as PNG. Each rule gets the figure style slice only: changing a colour
-# reruns figures, never a solve.
+# reruns figures, never a solve. The field figures read the job files of the field Ks/Kn
+# (a param) behind their packings' batch manifests (the inputs).
 
 
 rule figure_modulus_ratio:
@@ -9,7 +10,7 @@ rule figure_modulus_ratio:
     output:
         png=PATHS["fig_modulus_ratio"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("figure_modulus_ratio.py"),
         scene=lambda wc: wc.scene,
         style=lambda wc: figure_style(),
     log:
@@ -21,15 +22,16 @@ rule figure_modulus_ratio:
 rule figure_cell_stress:
     localrule: True
     input:
-        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_stress")),
+        batches=lambda wc: field_inputs(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_stress")),
     output:
         png=PATHS["fig_cell_stress"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("figure_cell_fields.py"),
         kind="stress",
         scene=lambda wc: wc.scene,
         load=lambda wc: scene_of(wc)["load"],
         style=lambda wc: figure_style(),
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_stress")),
     log:
         log_pattern("figure_cell_stress", "scene"),
     script:
@@ -39,15 +41,16 @@ rule figure_cell_stress:
 rule figure_cell_strain:
     localrule: True
     input:
-        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_strain")),
+        batches=lambda wc: field_inputs(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_strain")),
     output:
         png=PATHS["fig_cell_strain"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("figure_cell_fields.py"),
         kind="strain",
         scene=lambda wc: wc.scene,
         load=lambda wc: scene_of(wc)["load"],
         style=lambda wc: figure_style(),
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_strain")),
     log:
         log_pattern("figure_cell_strain", "scene"),
     script:
@@ -57,16 +60,17 @@ rule figure_cell_strain:
 rule figure_relative_displacement:
     localrule: True
     input:
-        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_displacement")),
+        batches=lambda wc: field_inputs(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_displacement")),
         packings=lambda wc: scene_packing_files(wc.study, wc.scene),
     output:
         png=PATHS["fig_displacement"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("figure_relative_displacement.py"),
         scene=lambda wc: wc.scene,
         seeds=lambda wc: study_of(wc)["grid"]["seeds"],
         load=lambda wc: scene_of(wc)["load"],
         style=lambda wc: figure_style(),
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_displacement")),
     log:
         log_pattern("figure_relative_displacement", "scene"),
     script:

@@ -5,7 +5,7 @@ rule packing:
     output:
         PATHS["packing"],
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("packing.py"),
         packing=packing_params,
     resources:
         mem_mb=mem_mb,

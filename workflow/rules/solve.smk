@@ -1,22 +1,25 @@
-# The discrete network solve (the reference): one job per (scene, seed, Ks/Kn). The only
-# rule that factorises a stiffness matrix; threads and memory scale with N.
+# The solves: one job per (scene, seed) packing computes every method and Ks/Kn its scene
+# asks for (granmod.study.jobs.run_batch): one symbolic analysis of the discrete factor
+# across Ks/Kn, the self-consistent iteration warm-started from the neighbouring Ks/Kn.
+# Each solve lands in its own job file tagged with the key of what it depends on; the
+# job's output is the batch manifest. A rerun batch reuses every job file whose key still
+# matches: a new Ks/Kn value computes only that value, a restarted study only what is
+# missing. A scene without `discrete` never factorises, and asks for one thread.
 
 
-rule solve_discrete:
+rule solve:
     input:
         packing=PATHS["packing"],
     output:
-        job=PATHS["job"].format(
-            study="{study}", scene="{scene}", seed="{seed}", ks_kn="{ks_kn}", method="discrete"
-        ),
+        batch=PATHS["batch"],
     params:
-        granmod_source=GRANMOD_SOURCE,
-        solve=lambda wc: solve_params(wc, "discrete"),
-    threads: solver_threads
+        granmod_source=rule_fingerprint("solve.py"),
+        batch=batch_params,
+    threads: batch_threads
     resources:
-        mem_mb=lambda wc, attempt: mem_mb(wc, attempt, factor=4.0),
-        runtime=lambda wc, attempt: runtime_min(wc, attempt, factor=2.0),
+        mem_mb=batch_mem_mb,
+        runtime=batch_runtime_min,
     log:
-        log_pattern("solve_discrete", "scene", "seed", "ks_kn"),
+        log_pattern("solve", "scene", "seed"),
     script:
         "../scripts/solve.py"

@@ -12,7 +12,7 @@ rule tradeoff:
         scaling=path("tradeoff_scaling"),
         table=path("tradeoff_table"),
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("tradeoff.py"),
         **tradeoff_params(),
     threads: tradeoff_threads()
     resources:

@@ -5,13 +5,14 @@
 rule vtk:
     input:
         packing=lambda wc: path("packing", study=wc.study, scene=wc.scene, seed=first_seed(wc.study)),
-        jobs=lambda wc: field_job_files(wc.study, wc.scene, seed=first_seed(wc.study)),
+        batches=lambda wc: field_inputs(wc.study, wc.scene, seed=first_seed(wc.study)),
     output:
         directory(PATHS["vtk"]),
     params:
-        granmod_source=GRANMOD_SOURCE,
+        granmod_source=rule_fingerprint("vtk.py"),
         scene=lambda wc: wc.scene,
         load=lambda wc: scene_of(wc)["load"],
+        jobs=lambda wc: field_job_files(wc.study, wc.scene, seed=first_seed(wc.study)),
     resources:
         mem_mb=mem_mb,
         runtime=runtime_min,

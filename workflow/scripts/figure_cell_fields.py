@@ -1,11 +1,11 @@
 """Figs 4-5: frequency distributions of cell stresses or strains for one scene."""
 
-from granmod import figures, io, study
+from granmod import figures, io
 
 
-def main(input, output, *, kind, scene, load, style):
+def main(input, output, *, kind, scene, load, style, jobs):
     results = {}
-    for path in input.jobs:
+    for path in jobs:
         ds = io.read_result(path)
         results.setdefault(ds.attrs["method"], []).append(ds)
     ks = next(iter(results.values()))[0].attrs["ks_kn"]
@@ -21,6 +21,6 @@ def main(input, output, *, kind, scene, load, style):
 
 
 if "snakemake" in globals():
-    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
-    with study.logging_to(smk.log[0] if smk.log else None):
-        main(smk.input, smk.output, **study.script_params(smk.params))
+    from workflow_support import run_script
+
+    run_script(snakemake, main)  # noqa: F821 - injected by Snakemake's script directive

@@ -2,7 +2,7 @@
 
 import xarray as xr
 
-from granmod import figures, study
+from granmod import figures
 
 
 def main(input, output, *, scene, style):
@@ -12,6 +12,6 @@ def main(input, output, *, scene, style):
 
 
 if "snakemake" in globals():
-    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
-    with study.logging_to(smk.log[0] if smk.log else None):
-        main(smk.input, smk.output, **study.script_params(smk.params))
+    from workflow_support import run_script
+
+    run_script(snakemake, main)  # noqa: F821 - injected by Snakemake's script directive

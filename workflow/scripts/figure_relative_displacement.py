@@ -1,12 +1,12 @@
 """Fig. 6: polar directional distributions of normal and tangential relative displacements."""
 
-from granmod import figures, io, study
+from granmod import figures, io
 
 
-def main(input, output, *, scene, seeds, load, style):
+def main(input, output, *, scene, seeds, load, style, jobs):
     packings = {int(s): io.read_packing(p) for s, p in zip(seeds, input.packings, strict=True)}
     data = {}
-    for path in input.jobs:
+    for path in jobs:
         ds = io.read_result(path)
         data.setdefault(ds.attrs["method"], []).append((packings[int(ds.attrs["seed"])], ds))
     ks = next(iter(data.values()))[0][1].attrs["ks_kn"]
@@ -21,6 +21,6 @@ def main(input, output, *, scene, seeds, load, style):
 
 
 if "snakemake" in globals():
-    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
-    with study.logging_to(smk.log[0] if smk.log else None):
-        main(smk.input, smk.output, **study.script_params(smk.params))
+    from workflow_support import run_script
+
+    run_script(snakemake, main)  # noqa: F821 - injected by Snakemake's script directive

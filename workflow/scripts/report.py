@@ -6,7 +6,7 @@ from pathlib import Path
 import pandas as pd
 import xarray as xr
 
-from granmod import study
+from granmod.study import report as study_report
 
 CAPTIONS = {
     "fig_modulus_ratio": "Figs 2–3: modulus ratio M against Ks/Kn",
@@ -21,7 +21,7 @@ def main(input, output, *, figures, vtk, vtk_dirs):
     rel = lambda p: os.path.relpath(p, here)  # noqa: E731
     table = pd.read_csv(input.table[0]) if input.table else None
     with xr.open_dataset(input.study) as ds:
-        text = study.report_markdown(
+        text = study_report.report_markdown(
             ds,
             table=table,
             figures={CAPTIONS[k]: [rel(p) for p in v] for k, v in figures.items() if v},
@@ -32,10 +32,10 @@ def main(input, output, *, figures, vtk, vtk_dirs):
             },
             study_file=rel(input.study),
         )
-    study.write_report(text, output.report)
+    study_report.write_report(text, output.report)
 
 
 if "snakemake" in globals():
-    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
-    with study.logging_to(smk.log[0] if smk.log else None):
-        main(smk.input, smk.output, **study.script_params(smk.params))
+    from workflow_support import run_script
+
+    run_script(snakemake, main)  # noqa: F821 - injected by Snakemake's script directive

@@ -3,7 +3,7 @@
 import sys
 import time
 
-from granmod import study, tradeoff
+from granmod import tradeoff
 
 
 def progress(msg):
@@ -17,6 +17,6 @@ def main(input, output, **params):
 
 
 if "snakemake" in globals():
-    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
-    with study.logging_to(smk.log[0] if smk.log else None):
-        main(smk.input, smk.output, **study.script_params(smk.params))
+    from workflow_support import run_script
+
+    run_script(snakemake, main)  # noqa: F821 - injected by Snakemake's script directive

@@ -2,15 +2,15 @@
 
 from pathlib import Path
 
-from granmod import io, study
+from granmod import io
 
 
-def main(input, output, *, scene, load):
+def main(input, output, *, scene, load, jobs):
     from granmod import vtk
 
     packing = io.read_packing(input.packing)
     results = {}
-    for path in input.jobs:
+    for path in jobs:
         ds = io.read_result(path)
         results[ds.attrs["method"]] = ds
     out = Path(output[0])
@@ -28,6 +28,6 @@ def main(input, output, *, scene, load):
 
 
 if "snakemake" in globals():
-    smk = snakemake  # noqa: F821 - injected by Snakemake's script directive
-    with study.logging_to(smk.log[0] if smk.log else None):
-        main(smk.input, smk.output, **study.script_params(smk.params))
+    from workflow_support import run_script
+
+    run_script(snakemake, main)  # noqa: F821 - injected by Snakemake's script directive

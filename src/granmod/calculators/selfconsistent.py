@@ -426,10 +426,12 @@ def self_consistent_with(
     cell_volumes: NDArray[np.float64],
     parameters: dict[str, Any],
     law: LinearContactLaw,
+    initial: NDArray[np.float64] | None = None,
 ) -> SelfConsistentResult:
     """:func:`self_consistent` with a calculator's parameters (``semi_axes``, ``tol``,
     ``max_iter``, ``acceleration``, ``n_quad``); the symmetric strain space where ``law`` is
-    frictionless (Ks = 0). The one place the calculators map their options to the solver."""
+    frictionless (Ks = 0). The one place the calculators map their options to the solver.
+    ``initial``: the starting tensor (default the uniform-strain average)."""
     return self_consistent(
         cell_stiffness,
         cell_volumes,
@@ -439,6 +441,7 @@ def self_consistent_with(
         acceleration=parameters["acceleration"],
         symmetric_space=True if law.frictionless else None,
         n_quad=parameters["n_quad"],
+        initial=initial,
     )
 
 
@@ -467,8 +470,18 @@ class SelfConsistentCalculator(Calculator):
     case ``cell_strain`` (eqn 38), ``cell_stress`` (eqn 26), contact relative displacements
     (eqn 23 from both cells, their mean oriented ``a -> b``), forces and their parts.
     Diagnostics: ``iterations``, ``residual``, ``mean_concentration_error``
-    (``|<H> - I|_F``), ``tolerance``, ``acceleration``, ``symmetric_space``.
+    (``|<H> - I|_F``), ``tolerance``, ``acceleration``, ``symmetric_space``, ``warm_start``
+    (1 when the iteration started from :attr:`initial`).
+
+    Attributes
+    ----------
+    initial : (d², d²) ndarray or None
+        Starting tensor of the next iteration (e.g. the solution at a neighbouring Ks/Kn,
+        :func:`granmod.study.jobs.run_batch`); the fixed point, to ``tol``, does not depend
+        on it, only the number of iterations does. Default: the uniform-strain average.
     """
+
+    initial: NDArray[np.float64] | None = None
 
     name: ClassVar[str] = "sc"
     default_parameters: ClassVar[dict[str, Any]] = {
@@ -493,7 +506,7 @@ class SelfConsistentCalculator(Calculator):
             cell_volume=prm["cell_volume"],
             pinv_rtol=prm["pinv_rtol"],
         )
-        sc = self_consistent_with(cells.stiffness, cells.volumes, prm, self.law)
+        sc = self_consistent_with(cells.stiffness, cells.volumes, prm, self.law, self.initial)
         diag = {
             **cell_diagnostics(cells),
             "iterations": sc.iterations,
@@ -502,6 +515,7 @@ class SelfConsistentCalculator(Calculator):
             "tolerance": float(prm["tol"]),
             "acceleration": prm["acceleration"],
             "symmetric_space": sc.symmetric_space,
+            "warm_start": int(self.initial is not None),
         }
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:

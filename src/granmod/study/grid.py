@@ -1,0 +1,207 @@
+"""The study grid: scenes (``defaults`` and ``vary`` expanded), solves, and their checks.
+
+The vocabulary of a study (grid dimensions, method order, the reference method, the moduli
+compared by ``M``) lives here too, so that every other part of :mod:`granmod.study` and the
+figures read it from one place.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from ..errors import ParameterError
+
+GRID_DIMS = ("scene", "seed", "ks_kn", "method")
+#: Method names, in the order of the paper's figures (the reference first).
+METHOD_ORDER = ("discrete", "uniform", "local", "sc")
+#: Reference method of the modulus ratio M.
+REFERENCE = "discrete"
+#: Moduli compared by M; the first is the paper's (Figs 2-3: the modulus under eps_yy).
+MODULI = ("c2222", "bulk_modulus", "shear_modulus", "youngs_modulus")
+PRIMARY_MODULUS = "c2222"
+#: Coefficients of eqn 75 and the two relative-displacement components of Table 2.
+FOURIER_COEFFICIENTS = ("C", "a2", "b2", "a4", "b4")
+#: Packing parameters a study may vary (each combination is a scene).
+VARY_KEYS = ("coordination", "void_ratio", "sizes", "n")
+#: Scene keys that may be set per study in ``defaults``.
+SCENE_KEYS = ("packing", "law", "load", "methods", "options", "outputs")
+#: Outputs that need the cell and contact fields.
+FIELD_OUTPUTS = ("fields", "figures", "vtk")
+
+#: Packing measures per (scene, seed): name -> (job attribute, long name, units).
+PACKING_MEASURES: dict[str, tuple[str, str, str]] = {
+    "n_particles": ("n_particles", "number of particles", "1"),
+    "n_contacts": ("n_contacts", "number of bonded contacts", "1"),
+    "void_ratio": ("packing_void_ratio", "void ratio e of the packing", "1"),
+    "coordination": ("packing_coordination", "coordination number z = 2 M / N", "1"),
+    "n_rattlers": ("packing_n_rattlers", "number of rattlers", "1"),
+}
+
+DEFAULT_SCENE: dict[str, Any] = {
+    "law": {"kn": 1750.0, "stiffness_unit": "kN/m"},
+    "load": "paper",
+    "methods": list(METHOD_ORDER),
+    "options": {},
+    "outputs": {"moduli": True, "fields": False, "figures": True, "vtk": False},
+}
+
+
+#: Contact quantity of each relative-displacement component (granmod.analysis takes the
+#: magnitude of the tangential one, as the paper does).
+DISPLACEMENT_QUANTITIES = {
+    "normal": "normal_displacement",
+    "tangential": "tangential_displacement",
+}
+
+
+# --------------------------------------------------------------------------- the grid
+@dataclass(frozen=True)
+class SolveJob:
+    """One solve of the study grid: a method on one packing at one Ks/Kn."""
+
+    scene: str
+    seed: int
+    ks_kn: float
+    method: str
+    fields: bool
+
+
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge (``over`` wins); lists are replaced, not merged."""
+    out = copy.deepcopy(dict(base))
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def format_value(value: Any) -> str:
+    """A value as it appears in paths and scene names: floats round-trip (``repr``)."""
+    if isinstance(value, float):
+        return repr(value)
+    return re.sub(r"[^A-Za-z0-9.+-]+", "-", str(value)).strip("-")
+
+
+def expand_scenes(study: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """The scenes of a study, with the study ``defaults`` applied and ``vary`` expanded.
+
+    Each base scene is crossed with every combination of the ``grid.vary`` packing
+    parameters; a varied scene is named ``<scene>_<key><value>...`` and records the values
+    in ``scene["vary"]``.
+
+    Parameters
+    ----------
+    study : mapping
+        One study of the configuration (``studies.<name>``).
+
+    Returns
+    -------
+    dict
+        Scene name -> scene (``packing``, ``law``, ``load``, ``methods``, ``options``,
+        ``outputs``, ``vary``), in configuration order.
+    """
+    defaults = _merge(DEFAULT_SCENE, study.get("defaults", {}))
+    vary = dict(study.get("grid", {}).get("vary", {}) or {})
+    keys = [k for k in VARY_KEYS if k in vary] + sorted(set(vary) - set(VARY_KEYS))
+    combos = list(itertools.product(*(vary[k] for k in keys))) if keys else [()]
+    scenes: dict[str, dict[str, Any]] = {}
+    for base_name, base in study["scenes"].items():
+        scene = _merge(defaults, base)
+        for combo in combos:
+            values = dict(zip(keys, combo, strict=True))
+            name = base_name + "".join(f"_{k}{format_value(v)}" for k, v in values.items())
+            s = copy.deepcopy(scene)
+            s["vary"] = values
+            src = s["packing"]
+            if values:
+                if "preset" in src:
+                    src["overrides"] = {**src.get("overrides", {}), **values}
+                elif "generator" in src:
+                    src["generator"] = {**src["generator"], **values}
+                else:
+                    raise ParameterError(
+                        f"scenes.{base_name}.packing: grid.vary {sorted(values)} needs a "
+                        "preset or generator packing, not CSV files"
+                    )
+            scenes[name] = s
+    return scenes
+
+
+def needs_fields(scene: Mapping[str, Any]) -> bool:
+    """Whether any requested output of ``scene`` needs the cell and contact fields."""
+    outputs = scene.get("outputs", {})
+    return any(bool(outputs.get(k, False)) for k in FIELD_OUTPUTS)
+
+
+def ordered_methods(methods: Iterable[str]) -> list[str]:
+    """Methods in the order of :data:`METHOD_ORDER` (unknown names last, as given)."""
+    methods = list(dict.fromkeys(methods))
+    known = [m for m in METHOD_ORDER if m in methods]
+    return known + [m for m in methods if m not in METHOD_ORDER]
+
+
+def field_ks_kn(study: Mapping[str, Any]) -> float | None:
+    """The Ks/Kn at which fields are computed (the figures' and VTK files' value)."""
+    value = study.get("field_ks_kn")
+    return None if value is None else float(value)
+
+
+def solve_jobs(study: Mapping[str, Any]) -> list[SolveJob]:
+    """Every solve of a study: scenes x seeds x Ks/Kn x the scene's methods.
+
+    ``fields`` is set only where the scene asks for fields (figures, VTK or field output)
+    and Ks/Kn is the study's ``field_ks_kn``: every other job computes moduli only.
+    """
+    grid = study["grid"]
+    fks = field_ks_kn(study)
+    jobs = []
+    for name, scene in expand_scenes(study).items():
+        for seed in grid["seeds"]:
+            for ks in grid["ks_kn"]:
+                ks = float(ks)
+                f = needs_fields(scene) and fks is not None and ks == fks
+                for m in ordered_methods(scene["methods"]):
+                    jobs.append(SolveJob(name, int(seed), ks, m, bool(f)))
+    return jobs
+
+
+def check_study(name: str, study: Mapping[str, Any]) -> None:
+    """Checks the schema cannot express; raises :class:`ParameterError` naming the key."""
+    from ..calculators import METHODS
+
+    where = f"studies.{name}"
+    grid = study["grid"]
+    for key in ("seeds", "ks_kn"):
+        values = list(grid[key])
+        if len(set(values)) != len(values):
+            raise ParameterError(f"{where}.grid.{key}: repeated values in {values}")
+    fks = field_ks_kn(study)
+    if fks is not None and fks not in [float(v) for v in grid["ks_kn"]]:
+        raise ParameterError(
+            f"{where}.field_ks_kn: {fks!r} is not one of grid.ks_kn {list(grid['ks_kn'])}"
+        )
+    for scene_name, scene in expand_scenes(study).items():
+        unknown = [m for m in scene["methods"] if m not in METHODS]
+        if unknown:
+            raise ParameterError(
+                f"{where}.scenes.{scene_name}.methods: unknown method(s) {unknown}; "
+                f"known: {sorted(METHODS)}"
+            )
+        extra = set(scene.get("options", {})) - set(scene["methods"])
+        if extra:
+            raise ParameterError(
+                f"{where}.scenes.{scene_name}.options: options for method(s) {sorted(extra)} "
+                f"that the scene does not run ({scene['methods']})"
+            )
+        if scene["outputs"].get("figures") and REFERENCE not in scene["methods"]:
+            raise ParameterError(
+                f"{where}.scenes.{scene_name}.outputs.figures: the figures compare every "
+                f"method with {REFERENCE!r}, which is not in methods {scene['methods']}"
+            )

@@ -1,0 +1,314 @@
+"""The solves of a study: one method on one packing, and a packing's whole batch.
+
+:func:`run_job` is one solve. :func:`run_batch` is every solve one packing's scene asks for,
+in one process: the discrete solves share one symbolic analysis of the factorisation across
+Ks/Kn (:func:`granmod.calculators.discrete.sweep_stiffness`), the self-consistent iteration
+starts from the solution at the neighbouring Ks/Kn, and a method that does not factorise
+(uniform strain, local fluctuation) never imports the sparse solver. Each solve is written
+to its own job file tagged with the key of what it depends on (:func:`solve_key`); a batch
+reuses every job file whose key matches, so a new Ks/Kn value computes only that value and
+a batch restarted after an interruption computes only what is missing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import xarray as xr
+
+from ..errors import GranmodError, ParameterError
+from ..packing import Packing
+
+#: Attribute of a job file holding its :func:`solve_key`.
+KEY_ATTR = "granmod_key"
+
+
+def job_attrs(
+    packing: Packing, *, scene: str, seed: int, ks_kn: float, kn: float, fields: bool
+) -> dict[str, Any]:
+    """The grid keys and packing measures a job dataset carries for the study dataset."""
+    return {
+        "scene": scene,
+        "seed": int(seed),
+        "ks_kn": float(ks_kn),
+        "kn": float(kn),
+        "packing_void_ratio": float(packing.void_ratio),
+        "packing_coordination": float(packing.coordination),
+        "packing_n_rattlers": int(packing.n_rattlers),
+        "has_fields": int(bool(fields)),
+    }
+
+
+def run_job(
+    packing: Packing,
+    *,
+    scene: str,
+    seed: int,
+    ks_kn: float,
+    method: str,
+    kn: float,
+    stiffness_unit: str,
+    fields: bool,
+    options: Mapping[str, Any] | None = None,
+) -> xr.Dataset:
+    """One solve of the grid: :func:`granmod.calculators.compute_moduli` plus its grid keys.
+
+    The dataset is the method's result with attributes ``scene``, ``seed``, ``ks_kn`` and
+    the packing measures (``void_ratio``, ``coordination``, ``n_rattlers``) that the study
+    dataset collects.
+    """
+    from ..calculators import compute_moduli
+
+    ds = compute_moduli(
+        packing,
+        method,
+        kn=kn,
+        ks_kn=ks_kn,
+        stiffness_unit=stiffness_unit,
+        fields=fields,
+        **dict(options or {}),
+    )
+    ds.attrs.update(job_attrs(packing, scene=scene, seed=seed, ks_kn=ks_kn, kn=kn, fields=fields))
+    return ds
+
+
+# ------------------------------------------------------------------------- batches
+@dataclass(frozen=True)
+class BatchItem:
+    """One solve of a packing's batch and the job file it is written to.
+
+    ``key`` is the :func:`solve_key` of everything the result depends on; a job file at
+    ``path`` whose :data:`KEY_ATTR` equals it is the result and is not recomputed.
+    """
+
+    ks_kn: float
+    method: str
+    fields: bool
+    path: str
+    key: str
+
+
+def solve_key(**parts: Any) -> str:
+    """SHA-256 (16 hex digits) of the JSON of ``parts`` (sorted keys): a job file's key.
+
+    The workflow passes the packing's source, seed and code fingerprint, the solve's law,
+    Ks/Kn, method, options and ``fields``, and the fingerprint of the solve code.
+
+    Examples
+    --------
+    >>> solve_key(method="sc", ks_kn=0.1) == solve_key(ks_kn=0.1, method="sc")
+    True
+    """
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class BatchError(GranmodError, RuntimeError):
+    """Solves of a batch failed; ``failures`` names each (scene, seed, Ks/Kn, method)."""
+
+    def __init__(self, message: str, failures: list[tuple[BatchItem, BaseException]]):
+        super().__init__(message)
+        self.failures = failures
+
+
+@dataclass
+class BatchReport:
+    """What :func:`run_batch` did: items reused from their job files, computed, failed."""
+
+    reused: list[BatchItem]
+    computed: list[BatchItem]
+    failed: list[tuple[BatchItem, BaseException]]
+
+
+def _is_current(item: BatchItem) -> bool:
+    """Whether the job file of ``item`` exists, opens, and carries ``item.key``."""
+    path = Path(item.path)
+    if not path.is_file():
+        return False
+    try:
+        with xr.open_dataset(path) as ds:
+            return str(ds.attrs.get(KEY_ATTR, "")) == item.key
+    except (OSError, ValueError, RuntimeError):  # unreadable: recompute it
+        return False
+
+
+def _discrete_sweep(packing, law_of, items, options):
+    """Discrete results of ``items`` (sorted by Ks/Kn): one analysis per fields flag."""
+    from ..calculators.discrete import sweep_stiffness
+
+    out = {}
+    for fields in (False, True):
+        group = [it for it in items if it.fields == fields]
+        if group:
+            results = sweep_stiffness(
+                packing, [law_of(it.ks_kn) for it in group], fields=fields, **options
+            )
+            out.update(zip(group, results, strict=True))
+    return out
+
+
+def warm_start(history: Sequence[tuple[float, Any]], ks_kn: float) -> Any:
+    """Starting tensor of the self-consistent iteration at ``ks_kn`` from solved neighbours.
+
+    ``history``: ``(Ks/Kn, stiffness)`` of the solutions so far, in increasing Ks/Kn. The
+    last one, extrapolated along the secant of the last two (linear in Ks/Kn) when there
+    are two; None (the uniform-strain start) when there are none.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> warm_start([(0.1, np.eye(2)), (0.2, 2 * np.eye(2))], 0.4)
+    array([[4., 0.],
+           [0., 4.]])
+    """
+    if not history:
+        return None
+    k1, c1 = history[-1]
+    if len(history) == 1:
+        return c1
+    k0, c0 = history[-2]
+    return c1 + (c1 - c0) * ((ks_kn - k1) / (k1 - k0))
+
+
+def _self_consistent_chain(packing, law_of, item, options, history):
+    """One self-consistent result, started from the solutions at smaller Ks/Kn."""
+    from ..calculators.selfconsistent import SelfConsistentCalculator
+
+    calc = SelfConsistentCalculator(law_of(item.ks_kn), **options)
+    calc.initial = warm_start(history, item.ks_kn)
+    return calc.compute(packing, fields=item.fields).result
+
+
+def run_batch(
+    packing: Packing,
+    *,
+    scene: str,
+    seed: int,
+    kn: float,
+    stiffness_unit: str,
+    items: Sequence[BatchItem | Mapping[str, Any]],
+    options: Mapping[str, Mapping[str, Any]] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> BatchReport:
+    """Every solve one packing's scene asks for, each written to its job file.
+
+    Parameters
+    ----------
+    packing : Packing
+        The packing of ``(scene, seed)``.
+    scene, seed : str, int
+        Grid keys (job attributes, error messages).
+    kn : float
+        Normal contact stiffness, in ``stiffness_unit``; ``Ks = ks_kn * kn`` per item.
+    stiffness_unit : str
+        Unit of ``kn`` (e.g. ``"kN/m"``).
+    items : sequence of BatchItem or mapping
+        The solves (``ks_kn``, ``method``, ``fields``, ``path``, ``key``).
+    options : mapping, optional
+        Method name -> calculator options.
+    progress : callable, optional
+        Called with one line per solve (reused, computed or failed).
+
+    Returns
+    -------
+    BatchReport
+
+    Raises
+    ------
+    BatchError
+        After every other solve was written, when some failed; the message names the
+        scene, seed, Ks/Kn and method of each, with its error.
+    """
+    from ..io import write_result
+    from ..laws import LinearContactLaw
+
+    items = [it if isinstance(it, BatchItem) else BatchItem(**it) for it in items]
+    keys = [(it.ks_kn, it.method) for it in items]
+    if len(set(keys)) != len(keys):
+        raise ParameterError(f"run_batch: repeated (ks_kn, method) in {keys}")
+    options = {m: dict(o) for m, o in (options or {}).items()}
+    say = progress or (lambda _msg: None)
+
+    def law_of(ks: float) -> LinearContactLaw:
+        return LinearContactLaw.from_ratio(kn, ks, unit=stiffness_unit)
+
+    def where(it: BatchItem) -> str:
+        return f"scene {scene}, seed {seed}, Ks/Kn {it.ks_kn:g}, method {it.method}"
+
+    report = BatchReport([], [], [])
+
+    def save(it: BatchItem, ds: xr.Dataset, seconds: float) -> None:
+        ds.attrs.update(
+            job_attrs(packing, scene=scene, seed=seed, ks_kn=it.ks_kn, kn=kn, fields=it.fields)
+        )
+        ds.attrs[KEY_ATTR] = it.key
+        Path(it.path).parent.mkdir(parents=True, exist_ok=True)
+        write_result(ds, it.path)
+        report.computed.append(it)
+        say(f"computed {where(it)} in {seconds:.3f} s -> {it.path}")
+
+    def fail(it: BatchItem, exc: BaseException) -> None:
+        report.failed.append((it, exc))
+        say(f"FAILED {where(it)}: {type(exc).__name__}: {exc}")
+
+    todo: dict[str, list[BatchItem]] = {}
+    for it in items:
+        target = Path(it.path)
+        for stale in target.parent.glob(f".{target.name}.*.tmp"):  # a killed write's leftover
+            stale.unlink(missing_ok=True)
+        if _is_current(it):
+            report.reused.append(it)
+            say(f"reused {where(it)} <- {it.path}")
+        else:
+            todo.setdefault(it.method, []).append(it)
+    for method, group in todo.items():
+        group.sort(key=lambda it: it.ks_kn)
+        opts = options.get(method, {})
+        if method == "discrete" and len(group) > 1:
+            t0 = time.perf_counter()
+            try:
+                results = _discrete_sweep(packing, law_of, group, opts)
+            except Exception:  # each solve on its own names its failure below
+                results = {}
+            per = (time.perf_counter() - t0) / len(group)
+            for it in group:
+                if it in results:
+                    save(it, results[it], per)
+            group = [it for it in group if it not in results]
+        history: list[tuple[float, Any]] = []  # solved (Ks/Kn, stiffness) of the sc chain
+        for it in group:
+            t0 = time.perf_counter()
+            try:
+                if method == "sc":
+                    ds = _self_consistent_chain(packing, law_of, it, opts, history)
+                    history.append((it.ks_kn, ds["stiffness"].values.reshape(packing.dim**2, -1)))
+                else:
+                    ds = run_job(
+                        packing,
+                        scene=scene,
+                        seed=seed,
+                        ks_kn=it.ks_kn,
+                        method=method,
+                        kn=kn,
+                        stiffness_unit=stiffness_unit,
+                        fields=it.fields,
+                        options=opts,
+                    )
+            except Exception as exc:  # reported with its grid point below
+                fail(it, exc)
+                history.clear()  # a failed neighbour is no start
+                continue
+            save(it, ds, time.perf_counter() - t0)
+    if report.failed:
+        lines = [f"{where(it)}: {type(e).__name__}: {e}" for it, e in report.failed]
+        raise BatchError(
+            f"{len(report.failed)} of {len(items)} solve(s) failed:\n  " + "\n  ".join(lines),
+            report.failed,
+        )
+    return report

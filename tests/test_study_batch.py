@@ -1,0 +1,142 @@
+"""A packing's batch of solves (granmod.study.jobs.run_batch): same results as one solve at a
+time, job files reused by key, failures named, no factorisation without `discrete`."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granmod import io
+from granmod.errors import ConvergenceError
+from granmod.study import jobs, sources
+
+KS = [0.05, 0.2, 1.0]
+METHODS = ["discrete", "uniform", "local", "sc"]
+LAW = {"kn": 1750.0, "stiffness_unit": "kN/m"}
+
+
+@pytest.fixture(scope="module")
+def packing():
+    return sources.make_packing({"preset": "A", "overrides": {"n": 72}}, 3)
+
+
+def items(tmp_path, methods=METHODS, ks=KS, tag="k", field_ks=0.2):
+    return [
+        jobs.BatchItem(
+            ks_kn=k,
+            method=m,
+            fields=k == field_ks,
+            path=str(tmp_path / f"ks{k}" / f"{m}.nc"),
+            key=f"{tag}-{k}-{m}",
+        )
+        for k in ks
+        for m in methods
+    ]
+
+
+def batch(packing, its, **kw):
+    return jobs.run_batch(packing, scene="s", seed=3, items=its, **LAW, **kw)
+
+
+def test_batch_equals_one_solve_at_a_time(packing, tmp_path):
+    its = items(tmp_path)
+    report = batch(packing, its)
+    assert len(report.computed) == len(its)
+    assert not report.reused
+    for it in its:
+        got = io.read_result(it.path)
+        ref = jobs.run_job(
+            packing, scene="s", seed=3, ks_kn=it.ks_kn, method=it.method, fields=it.fields, **LAW
+        )
+        scale = np.abs(ref["stiffness"].values).max()
+        # sc: a warm start changes the iterate, not the fixed point (tol 1e-10)
+        atol = 1e-8 * scale if it.method == "sc" else 1e-12 * scale
+        np.testing.assert_allclose(got["stiffness"].values, ref["stiffness"].values, atol=atol)
+        assert got.attrs["scene"] == "s"
+        assert got.attrs["ks_kn"] == it.ks_kn
+        assert got.attrs[jobs.KEY_ATTR] == it.key
+        assert ("cell_stress" in got) == it.fields
+        if it.method == "sc":
+            assert int(got["warm_start"]) == int(it.ks_kn != KS[0])
+        if it.method == "discrete" and not it.fields:
+            # one symbolic analysis across the Ks/Kn of the sweep
+            assert int(got["analysis_reused"]) == int(it.ks_kn != KS[0])
+
+
+def test_rerun_reuses_matching_job_files_only(packing, tmp_path):
+    its = items(tmp_path, methods=["uniform", "sc"])
+    batch(packing, its)
+    stamps = {it.path: Path(it.path).stat().st_mtime_ns for it in its}
+    again = batch(packing, its)
+    assert len(again.reused) == len(its)
+    assert not again.computed
+    # a new Ks/Kn value and a changed key: only those are computed
+    new = items(tmp_path, methods=["uniform", "sc"], ks=[0.5])
+    changed = [its[0].__class__(**{**its[0].__dict__, "key": "other"})]
+    report = batch(packing, its[1:] + changed + new)
+    assert sorted((it.ks_kn, it.method) for it in report.computed) == sorted(
+        [(its[0].ks_kn, its[0].method)] + [(it.ks_kn, it.method) for it in new]
+    )
+    for it in its[1:]:
+        assert Path(it.path).stat().st_mtime_ns == stamps[it.path]
+
+
+def test_truncated_job_file_and_stale_temporary_are_replaced(packing, tmp_path):
+    its = items(tmp_path, methods=["uniform"], ks=[0.1])
+    target = Path(its[0].path)
+    target.parent.mkdir(parents=True)
+    target.write_bytes(b"CDF\x01 truncated")
+    stale = target.parent / f".{target.name}.abc123.tmp"
+    stale.write_bytes(b"partial")
+    report = batch(packing, its)
+    assert report.computed == its
+    assert io.read_result(target).attrs[jobs.KEY_ATTR] == its[0].key
+    assert not stale.exists()
+
+
+def test_failures_name_the_grid_point_and_the_rest_is_written(packing, tmp_path):
+    its = items(tmp_path, methods=["uniform", "sc"], ks=[0.1, 1.0])
+    lines = []
+    with pytest.raises(jobs.BatchError) as info:
+        batch(packing, its, options={"sc": {"max_iter": 1}}, progress=lines.append)
+    msg = str(info.value)
+    for k in (0.1, 1.0):
+        assert f"scene s, seed 3, Ks/Kn {k:g}, method sc: ConvergenceError" in msg
+    assert all(isinstance(e, ConvergenceError) for _, e in info.value.failures)
+    for it in its:
+        assert Path(it.path).is_file() == (it.method == "uniform")
+    assert sum(line.startswith("FAILED") for line in lines) == 2
+
+
+def test_repeated_grid_points_are_refused(packing, tmp_path):
+    its = items(tmp_path, methods=["uniform"], ks=[0.1])
+    with pytest.raises(ValueError, match=r"repeated \(ks_kn, method\)"):
+        batch(packing, its + its)
+
+
+def test_estimates_only_batch_never_imports_the_solver(tmp_path):
+    """uniform and local: no factorisation, not even the sparse solver's import."""
+    code = f"""
+import sys
+from pathlib import Path
+from granmod.study import jobs, sources
+p = sources.make_packing({{"preset": "A", "overrides": {{"n": 72}}}}, 1)
+its = [jobs.BatchItem(k, m, False, {str(tmp_path)!r} + f"/{{k}}{{m}}.nc", "k")
+       for k in (0.1, 1.0) for m in ("uniform", "local")]
+r = jobs.run_batch(p, scene="s", seed=1, kn=1.0, stiffness_unit="N/m", items=its)
+assert len(r.computed) == 4
+print(sorted(m for m in sys.modules if m in ("granmod.solvers", "granmod.calculators.discrete")))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_warm_start_extrapolates_the_last_two():
+    a, b = np.eye(2), 3 * np.eye(2)
+    assert jobs.warm_start([], 0.1) is None
+    np.testing.assert_array_equal(jobs.warm_start([(0.1, a)], 0.2), a)
+    np.testing.assert_allclose(jobs.warm_start([(0.1, a), (0.2, b)], 0.3), 5 * np.eye(2))
