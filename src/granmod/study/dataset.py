@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -105,36 +106,78 @@ def combine(
     results = list(results)
     if not results:
         raise ParameterError("combine: no job datasets to combine")
-    keys = [
-        (
-            str(r.attrs["scene"]),
-            int(r.attrs["seed"]),
-            float(r.attrs["ks_kn"]),
-            str(r.attrs["method"]),
-        )
-        for r in results
-    ]
-    if len(set(keys)) != len(keys):
-        dup = sorted({k for k in keys if keys.count(k) > 1})
-        raise ParameterError(f"combine: repeated grid points {dup[:3]}")
-    scenes_list = list(dict.fromkeys(k[0] for k in keys))
-    seeds = sorted({k[1] for k in keys})
-    ks = sorted({k[2] for k in keys})
-    methods = ordered_methods(k[3] for k in keys)
-    shape = (len(scenes_list), len(seeds), len(ks), len(methods))
-    index = {
-        k: (scenes_list.index(k[0]), seeds.index(k[1]), ks.index(k[2]), methods.index(k[3]))
-        for k in keys
+    g = _Grid.of(results)
+    out = _skeleton(g, results[0])
+    _add_tensors(out, g, results)
+    _add_diagnostics(out, g, results)
+    if REFERENCE in g.methods:
+        _add_modulus_ratio(out)
+    _add_packing_measures(out, g, results)
+    if packings is not None:
+        _add_fourier(out, g, results, packings, loads)
+    _label_coordinates(out)
+    _add_vary_coordinates(out, g, scenes or {})
+    out.attrs.update(provenance(study=study, config=config, seeds=g.seeds, first=results[0]))
+    return out
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The grid points of the job datasets: ``keys[i]`` = (scene, seed, ks_kn, method)."""
+
+    keys: list[tuple[str, int, float, str]]
+    scenes: list[str]
+    seeds: list[int]
+    ks: list[float]
+    methods: list[str]
+    index: dict[tuple[str, int, float, str], tuple[int, int, int, int]]
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        return (len(self.scenes), len(self.seeds), len(self.ks), len(self.methods))
+
+    @classmethod
+    def of(cls, results: list[xr.Dataset]) -> _Grid:
+        keys = [
+            (
+                str(r.attrs["scene"]),
+                int(r.attrs["seed"]),
+                float(r.attrs["ks_kn"]),
+                str(r.attrs["method"]),
+            )
+            for r in results
+        ]
+        if len(set(keys)) != len(keys):
+            dup = sorted({k for k in keys if keys.count(k) > 1})
+            raise ParameterError(f"combine: repeated grid points {dup[:3]}")
+        scenes = list(dict.fromkeys(k[0] for k in keys))
+        seeds = sorted({k[1] for k in keys})
+        ks = sorted({k[2] for k in keys})
+        methods = ordered_methods(k[3] for k in keys)
+        pos = [{v: i for i, v in enumerate(axis)} for axis in (scenes, seeds, ks, methods)]
+        index = {k: tuple(p[v] for p, v in zip(pos, k, strict=True)) for k in keys}
+        return cls(keys, scenes, seeds, ks, methods, index)  # type: ignore[arg-type]
+
+
+def _skeleton(g: _Grid, first: xr.Dataset) -> xr.Dataset:
+    """The empty study dataset: grid coordinates and the tensor index coordinates."""
+    coords: dict[str, Any] = {
+        "scene": g.scenes,
+        "seed": g.seeds,
+        "ks_kn": g.ks,
+        "method": g.methods,
     }
-    first = results[0]
-    coords: dict[str, Any] = {"scene": scenes_list, "seed": seeds, "ks_kn": ks, "method": methods}
     for c in ("voigt_i", "voigt_j", "strain_ij", "strain_kl"):
         coords[c] = first[c].values
     out = xr.Dataset(coords=coords)
     out["ks_kn"].attrs.update(long_name="contact stiffness ratio Ks/Kn", units="1")
     out["seed"].attrs.update(long_name="random seed of the packing generator", units="1")
+    return out
 
-    # tensors and moduli
+
+def _add_tensors(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+    """Stiffness tensors and moduli on the grid (NaN at missing grid points)."""
+    first, shape, index, keys = results[0], g.shape, g.index, g.keys
     tensor_vars = ["stiffness", "stiffness_voigt", *MODULI, "poisson_ratio"]
     for name in tensor_vars:
         var = first[name]
@@ -143,7 +186,10 @@ def combine(
             arr[index[k]] = r[name].values
         out[name] = xr.DataArray(arr, dims=GRID_DIMS + var.dims, attrs=dict(var.attrs))
 
-    # diagnostics: the union over methods; numbers as float (NaN where absent)
+
+def _add_diagnostics(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+    """Diagnostics: the union over methods; numbers as float (NaN where absent)."""
+    shape, index, keys = g.shape, g.index, g.keys
     diag_names: dict[str, str] = {}
     for r in results:
         for name, var in r.data_vars.items():
@@ -169,28 +215,32 @@ def combine(
             attrs["units"] = "" if is_text else "1"
         out[name] = xr.DataArray(arr.astype(str) if is_text else arr, dims=GRID_DIMS, attrs=attrs)
 
-    # modulus ratio M = estimate / reference
-    if REFERENCE in methods:
-        mods = out[list(MODULI)].to_array("modulus")
-        ref = mods.sel({"method": REFERENCE})
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = mods / ref
-        out["modulus_ratio"] = ratio.transpose(*GRID_DIMS, "modulus").assign_attrs(
-            long_name=f"modulus ratio M = estimate / {REFERENCE}", units="1"
-        )
-        out["M"] = (
-            out["modulus_ratio"]
-            .sel(modulus=PRIMARY_MODULUS, drop=True)
-            .assign_attrs(
-                long_name=(
-                    f"modulus ratio M of C_2222 (the modulus under the paper's loading eps_yy), "
-                    f"estimate / {REFERENCE} (paper Figs 2-3)"
-                ),
-                units="1",
-            )
-        )
 
-    # packing measures per (scene, seed)
+def _add_modulus_ratio(out: xr.Dataset) -> None:
+    """``modulus_ratio`` = estimate / reference for every modulus, and ``M`` (C_2222)."""
+    mods = out[list(MODULI)].to_array("modulus")
+    ref = mods.sel({"method": REFERENCE})
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = mods / ref
+    out["modulus_ratio"] = ratio.transpose(*GRID_DIMS, "modulus").assign_attrs(
+        long_name=f"modulus ratio M = estimate / {REFERENCE}", units="1"
+    )
+    out["M"] = (
+        out["modulus_ratio"]
+        .sel(modulus=PRIMARY_MODULUS, drop=True)
+        .assign_attrs(
+            long_name=(
+                f"modulus ratio M of C_2222 (the modulus under the paper's loading eps_yy), "
+                f"estimate / {REFERENCE} (paper Figs 2-3)"
+            ),
+            units="1",
+        )
+    )
+
+
+def _add_packing_measures(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+    """Packing measures per (scene, seed), from the job attributes."""
+    shape, index, keys = g.shape, g.index, g.keys
     measures = PACKING_MEASURES
     for name, (attr, long_name, units) in measures.items():
         arr = np.full(shape[:2], np.nan)
@@ -201,11 +251,21 @@ def combine(
             arr, dims=("scene", "seed"), attrs={"long_name": long_name, "units": units}
         )
 
-    # eqn 75 coefficients where fields were computed (2D)
+
+def _add_fourier(
+    out: xr.Dataset,
+    g: _Grid,
+    results: list[xr.Dataset],
+    packings: Mapping[tuple[str, int], Packing],
+    loads: str | Mapping[str, str],
+) -> None:
+    """Eqn 75 coefficients where fields were computed, at one Ks/Kn (2D packings)."""
+    first, index, keys = results[0], g.index, g.keys
+    scenes_list, seeds, methods = g.scenes, g.seeds, g.methods
     field_jobs = [
         (r, k)
         for r, k in zip(results, keys, strict=True)
-        if "normal_displacement" in r and packings is not None and (k[0], k[1]) in packings
+        if "normal_displacement" in r and (k[0], k[1]) in packings
     ]
     field_ks = sorted({k[2] for _, k in field_jobs})
     if (
@@ -247,6 +307,9 @@ def combine(
             },
         )
 
+
+def _label_coordinates(out: xr.Dataset) -> None:
+    """Long names and units of the coordinates."""
     for c, long_name in (
         ("voigt_i", "Voigt component (stress)"),
         ("voigt_j", "Voigt component (strain, engineering shear)"),
@@ -263,9 +326,16 @@ def combine(
     ):
         if c in out.coords:
             out[c].attrs.update(long_name=long_name, units="1")
-    vary_keys = sorted({k for sc in (scenes or {}).values() for k in sc.get("vary", {})})
+
+
+def _add_vary_coordinates(
+    out: xr.Dataset, g: _Grid, scenes: Mapping[str, Mapping[str, Any]]
+) -> None:
+    """``vary_<key>`` coordinates along ``scene``: the packing parameters a study varies."""
+    scenes_list = g.scenes
+    vary_keys = sorted({k for sc in scenes.values() for k in sc.get("vary", {})})
     for key in vary_keys:
-        values = [(scenes or {}).get(name, {}).get("vary", {}).get(key) for name in scenes_list]
+        values = [scenes.get(name, {}).get("vary", {}).get(key) for name in scenes_list]
         numeric = all(isinstance(v, (int, float)) for v in values)
         out.coords[f"vary_{key}"] = xr.DataArray(
             np.array([np.nan if v is None else v for v in values], float)
@@ -274,8 +344,6 @@ def combine(
             dims="scene",
             attrs={"long_name": f"packing parameter {key} varied by the study", "units": "1"},
         )
-    out.attrs.update(provenance(study=study, config=config, seeds=seeds, first=first))
-    return out
 
 
 def is_timing(name: str) -> bool:
