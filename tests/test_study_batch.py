@@ -58,7 +58,7 @@ def test_batch_equals_one_solve_at_a_time(packing, tmp_path):
         np.testing.assert_allclose(got["stiffness"].values, ref["stiffness"].values, atol=atol)
         assert got.attrs["scene"] == "s"
         assert got.attrs["ks_kn"] == it.ks_kn
-        assert got.attrs[jobs.KEY_ATTR] == it.key
+        assert got.attrs[jobs.KEY_ATTR] == f"{it.key}:{jobs.packing_digest(packing)}"
         assert ("cell_stress" in got) == it.fields
         if it.method == "sc":
             assert int(got["warm_start"]) == int(it.ks_kn != KS[0])
@@ -85,6 +85,16 @@ def test_rerun_reuses_matching_job_files_only(packing, tmp_path):
         assert Path(it.path).stat().st_mtime_ns == stamps[it.path]
 
 
+def test_another_packing_under_the_same_key_is_recomputed(packing, tmp_path):
+    its = items(tmp_path, methods=["uniform"], ks=[0.1])
+    batch(packing, its)
+    other = sources.make_packing({"preset": "A", "overrides": {"n": 72}}, 4)
+    report = jobs.run_batch(other, scene="s", seed=3, items=its, **LAW)
+    assert report.computed == its
+    got = io.read_result(its[0].path)
+    assert got.attrs[jobs.KEY_ATTR] == f"{its[0].key}:{jobs.packing_digest(other)}"
+
+
 def test_truncated_job_file_and_stale_temporary_are_replaced(packing, tmp_path):
     its = items(tmp_path, methods=["uniform"], ks=[0.1])
     target = Path(its[0].path)
@@ -94,7 +104,7 @@ def test_truncated_job_file_and_stale_temporary_are_replaced(packing, tmp_path):
     stale.write_bytes(b"partial")
     report = batch(packing, its)
     assert report.computed == its
-    assert io.read_result(target).attrs[jobs.KEY_ATTR] == its[0].key
+    assert io.read_result(target).attrs[jobs.KEY_ATTR].startswith(its[0].key + ":")
     assert not stale.exists()
 
 

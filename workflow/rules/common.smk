@@ -123,10 +123,18 @@ def packing_params(wildcards):
     return {"source": scene_of(wildcards)["packing"], "seed": int(wildcards.seed)}
 
 
-def packing_identity(study, scene, seed):
-    """What a packing file depends on: its source, seed and the packing rule's code."""
-    return {"source": SCENES[study][scene]["packing"], "seed": int(seed),
-            "code": rule_fingerprint("packing.py")}
+_PACKING_KEYS = {}
+
+
+def packing_key(study, scene, seed):
+    """Key of what a packing file depends on: its source, seed and the packing rule's code."""
+    k = (study, scene, int(seed))
+    if k not in _PACKING_KEYS:
+        _PACKING_KEYS[k] = gs.jobs.solve_key(
+            source=SCENES[study][scene]["packing"], seed=int(seed),
+            code=rule_fingerprint("packing.py"),
+        )
+    return _PACKING_KEYS[k]
 
 
 _KEYS = {}
@@ -137,7 +145,7 @@ def job_key(study, job):
     if (study, job) not in _KEYS:
         sc = SCENES[study][job.scene]
         _KEYS[study, job] = gs.jobs.solve_key(
-            packing=packing_identity(study, job.scene, job.seed),
+            packing=packing_key(study, job.scene, job.seed),
             kn=float(sc["law"]["kn"]), stiffness_unit=sc["law"]["stiffness_unit"],
             ks_kn=job.ks_kn, method=job.method, fields=job.fields,
             options=sc["options"].get(job.method, {}), code=rule_fingerprint("solve.py"),

@@ -21,6 +21,9 @@ SOURCE_PARAM = "granmod_source"
 SCRIPTS = Path(__file__).resolve().parent
 
 
+_FINGERPRINTS: dict[str, str] = {}
+
+
 def rule_fingerprint(script: str) -> str:
     """Fingerprint of the granmod code that workflow script ``script`` runs.
 
@@ -31,9 +34,11 @@ def rule_fingerprint(script: str) -> str:
     edited comment reruns nothing, an edited contact law reruns the solves but not the
     packings. (Snakemake's own ``code`` trigger covers the script file itself.)
     """
-    from granmod.study.provenance import code_fingerprint
+    if script not in _FINGERPRINTS:
+        from granmod.study.provenance import code_fingerprint
 
-    return code_fingerprint(SCRIPTS / script)
+        _FINGERPRINTS[script] = code_fingerprint(SCRIPTS / script)
+    return _FINGERPRINTS[script]
 
 
 def script_params(params: Mapping[str, Any]) -> dict[str, Any]:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import xarray as xr
 
 from ..errors import GranmodError, ParameterError
@@ -84,7 +85,8 @@ class BatchItem:
     """One solve of a packing's batch and the job file it is written to.
 
     ``key`` is the :func:`solve_key` of everything the result depends on; a job file at
-    ``path`` whose :data:`KEY_ATTR` equals it is the result and is not recomputed.
+    ``path`` whose :data:`KEY_ATTR` equals it, with the :func:`packing_digest` of the
+    packing, is the result and is not recomputed.
     """
 
     ks_kn: float
@@ -109,6 +111,25 @@ def solve_key(**parts: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def packing_digest(packing: Packing) -> str:
+    """SHA-256 (16 hex digits) of a packing's geometry and network (positions, radii, cell,
+    contacts, periodic shifts): what a solve reads from it.
+
+    Examples
+    --------
+    >>> from granmod.lattices import hexagonal
+    >>> packing_digest(hexagonal(2, 2)) == packing_digest(hexagonal(2, 2))
+    True
+    """
+    h = hashlib.sha256()
+    for name in ("positions", "radii", "cell", "contacts", "shifts"):
+        value = getattr(packing, name)
+        if value is not None:
+            a = np.ascontiguousarray(value)
+            h.update(f"{name}{a.dtype.str}{a.shape}".encode() + a.tobytes())
+    return h.hexdigest()[:16]
+
+
 class BatchError(GranmodError, RuntimeError):
     """Solves of a batch failed; ``failures`` names each (scene, seed, Ks/Kn, method)."""
 
@@ -126,14 +147,14 @@ class BatchReport:
     failed: list[tuple[BatchItem, BaseException]]
 
 
-def _is_current(item: BatchItem) -> bool:
-    """Whether the job file of ``item`` exists, opens, and carries ``item.key``."""
+def _is_current(item: BatchItem, digest: str) -> bool:
+    """Whether the job file of ``item`` exists, opens, and carries its key and ``digest``."""
     path = Path(item.path)
     if not path.is_file():
         return False
     try:
         with xr.open_dataset(path) as ds:
-            return str(ds.attrs.get(KEY_ATTR, "")) == item.key
+            return str(ds.attrs.get(KEY_ATTR, "")) == f"{item.key}:{digest}"
     except (OSError, ValueError, RuntimeError):  # unreadable: recompute it
         return False
 
@@ -229,6 +250,8 @@ def run_batch(
     from ..laws import LinearContactLaw
 
     items = [it if isinstance(it, BatchItem) else BatchItem(**it) for it in items]
+    # the packing file's content too: a regenerated or edited packing is never reused
+    digest = packing_digest(packing)
     keys = [(it.ks_kn, it.method) for it in items]
     if len(set(keys)) != len(keys):
         raise ParameterError(f"run_batch: repeated (ks_kn, method) in {keys}")
@@ -247,7 +270,7 @@ def run_batch(
         ds.attrs.update(
             job_attrs(packing, scene=scene, seed=seed, ks_kn=it.ks_kn, kn=kn, fields=it.fields)
         )
-        ds.attrs[KEY_ATTR] = it.key
+        ds.attrs[KEY_ATTR] = f"{it.key}:{digest}"
         Path(it.path).parent.mkdir(parents=True, exist_ok=True)
         write_result(ds, it.path)
         report.computed.append(it)
@@ -262,7 +285,7 @@ def run_batch(
         target = Path(it.path)
         for stale in target.parent.glob(f".{target.name}.*.tmp"):  # a killed write's leftover
             stale.unlink(missing_ok=True)
-        if _is_current(it):
+        if _is_current(it, digest):
             report.reused.append(it)
             say(f"reused {where(it)} <- {it.path}")
         else:
