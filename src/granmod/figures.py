@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from . import analysis
 from .io import atomic_write
 from .packing import Packing
-from .study import DISPLACEMENT_QUANTITIES, MODULI, REFERENCE, ordered_methods
+from .study.grid import DISPLACEMENT_QUANTITIES, MODULI, REFERENCE, ordered_methods
 from .styles import METHOD_COLORS, METHOD_LABELS, method_marker
 
 MODULUS_LABELS = {
