@@ -263,9 +263,9 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      mem_mb_base: {type: integer, minimum: 1, default: 1000}
-      mem_mb_per_particle: {type: number, minimum: 0, default: 0.02}
-      runtime_base: {type: integer, minimum: 1, default: 10, description: minutes}
-      runtime_per_particle: {type: number, minimum: 0, default: 0.0002, description: minutes}
-      threads_per_particle: {type: number, minimum: 0, default: 0.00001}
+      mem_safety: {type: number, minimum: 1, default: 1.5, description: factor on the fitted peak memory}
+      mem_mb_margin: {type: number, minimum: 0, default: 200, description: MB added to every job}
+      runtime_safety: {type: number, minimum: 1, default: 3, description: factor on the fitted CPU time}
+      runtime_margin: {type: number, minimum: 0, default: 10, description: minutes added to every job}
+      cpu_s_per_thread: {type: number, exclusiveMinimum: 0, default: 60, description: "seconds of fitted CPU time per thread of a discrete solve"}
       max_threads: {type: integer, minimum: 1, default: 8}

@@ -18,6 +18,7 @@ set -euo pipefail
 
 CLUSTER=${GRANMOD_SLURM_CLUSTER:-granmod}
 PARTITION=${GRANMOD_SLURM_PARTITION:-debug}
+ACCOUNT=${GRANMOD_SLURM_ACCOUNT:-granmod}
 DB_PASS=${GRANMOD_SLURM_DB_PASS:-granmod-slurmdbd}
 LOG_DIR=/var/log/slurm
 TIMEOUT=${GRANMOD_SLURM_TIMEOUT:-120}  # seconds to wait for each daemon
@@ -26,6 +27,10 @@ say() { echo "start.sh: $*" >&2; }
 die() { say "$1"; exit "${2:-1}"; }
 
 # ---------------------------------------------------------------- packages
+if [[ $(id -u) != 0 ]] && sinfo -h -o '%T' 2>/dev/null | grep -qE '^(idle|mixed|allocated)'; then
+    say "not root, but a cluster answers: $(sinfo -h -o '%P %D %T' | head -n 1)"
+    exit 0
+fi
 need=()
 for cmd in slurmctld:slurmctld slurmd:slurmd sinfo:slurm-client sacct:slurm-client \
            slurmdbd:slurmdbd munged:munge mariadbd:mariadb-server; do
@@ -164,6 +169,12 @@ if ! sacctmgr -n list cluster >/dev/null 2>&1; then
 fi
 if ! sacctmgr -n -P list cluster format=cluster | grep -qx "$CLUSTER"; then
     sacctmgr -i add cluster "$CLUSTER" >/dev/null
+fi
+# an account with this user in it, as on a real cluster (sbatch --account, sacct by account)
+if ! sacctmgr -n -P show user "$(id -un)" format=defaultaccount | grep -qx "$ACCOUNT"; then
+    sacctmgr -i add account "$ACCOUNT" cluster="$CLUSTER" >/dev/null 2>&1 || true
+    sacctmgr -i add user "$(id -un)" account="$ACCOUNT" defaultaccount="$ACCOUNT" \
+        cluster="$CLUSTER" >/dev/null
 fi
 
 if scontrol ping 2>/dev/null | grep -q UP; then

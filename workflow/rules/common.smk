@@ -1,6 +1,7 @@
 # Configuration (validated against config/schema.yaml), output paths, config slices for the
 # rules' params, resources scaled with N, and the final targets.
 import json
+import math
 from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
@@ -178,6 +179,25 @@ def first_seed(study):
 # ---------------------------------------------------------------- resources scaled with N
 PRESET_SIZES = {"A": 144, "B": 576}  # Table 1: 60 + 84, 301 + 150 + 125 particles
 
+# Peak memory (MiB) and CPU time (s) of one job, fitted as a + b N^p to measurements of the
+# jobs' own code in fresh processes (benchmarks/bench_job_resources.py; docs/benchmarks.md,
+# *Per-job resources of the workflow*). "packing": the generator (packing rule);
+# "discrete": a discrete solve with fields (solve_discrete); "sc": the self-consistent
+# estimate with fields, the heaviest of the estimates (estimate rule).
+JOB_SCALING = {
+    # (kind, dim): ((peak MiB: a, b, p), (CPU s: a, b, p)); fitted on N = 1e3-1e6 (2D
+    # discrete), 1e3-1e5 (3D discrete), 1e3-1e4 (packing, sc: linear through two sizes)
+    ("packing", 2): ((225.6, 1.044e-3, 1.0), (3.66, 6.233e-4, 1.0)),
+    ("packing", 3): ((224.8, 2.133e-3, 1.0), (1.61, 5.6e-3, 1.0)),
+    ("discrete", 2): ((150.6, 4.703e-3, 1.02), (3.86, 1.477e-4, 0.97)),
+    ("discrete", 3): ((158.9, 2.324e-3, 1.35), (4.68, 1.543e-7, 1.94)),
+    ("sc", 2): ((129.3, 3.056e-3, 1.0), (2.47, 3.667e-5, 1.0)),
+    ("sc", 3): ((130.3, 1.137e-2, 1.0), (2.19, 4.267e-4, 1.0)),
+}
+# the job kind whose fit gives each rule's resources (vtk: tessellation, fields and pyvista
+# were not measured; the discrete solve's fit, the larger, stands for it)
+RULE_KIND = {"packing": "packing", "solve_discrete": "discrete", "estimate": "sc", "vtk": "discrete"}
+
 
 def estimated_n(wildcards):
     """Number of particles of a scene, without building its packing (for resources)."""
@@ -199,23 +219,68 @@ def estimated_n(wildcards):
         return 1000
 
 
+def estimated_dim(wildcards):
+    """Dimension of a scene's packing (2 or 3), without building it."""
+    src = scene_of(wildcards)["packing"]
+    if "generator" in src:
+        return int(src["generator"].get("dim", 2))
+    if "preset" in src:
+        return int(src.get("overrides", {}).get("dim", 2))
+    return len(src["csv"].get("cell", [0, 0]))
+
+
 def _res():
     return config["resources"]
 
 
-def mem_mb(wildcards, attempt=1, factor=1.0):
-    r = _res()
-    return int((r["mem_mb_base"] + factor * r["mem_mb_per_particle"] * estimated_n(wildcards)) * attempt)
+def job_peak_mib(kind, dim, n):
+    """Fitted peak resident memory (MiB) of one ``kind`` job on ``n`` particles."""
+    a, b, p = JOB_SCALING[(kind, 3 if int(dim) == 3 else 2)][0]
+    return a + b * float(n) ** p
 
 
-def runtime_min(wildcards, attempt=1, factor=1.0):
+def job_cpu_s(kind, dim, n):
+    """Fitted CPU time (s) of one ``kind`` job on ``n`` particles."""
+    a, b, p = JOB_SCALING[(kind, 3 if int(dim) == 3 else 2)][1]
+    return a + b * float(n) ** p
+
+
+def _kind(rule):
+    return RULE_KIND[rule]
+
+
+def mem_mb(wildcards, attempt=1, rule="packing"):
+    """``(mem_mb_margin + mem_safety · fitted peak) · attempt``, MB (fit in MiB: 1 MiB < 1.05 MB)."""
     r = _res()
-    return int((r["runtime_base"] + factor * r["runtime_per_particle"] * estimated_n(wildcards)) * attempt)
+    peak = job_peak_mib(_kind(rule), estimated_dim(wildcards), estimated_n(wildcards))
+    return int(math.ceil((r["mem_mb_margin"] + r["mem_safety"] * peak * 1.048576) * attempt))
 
 
 def solver_threads(wildcards):
+    """Threads of a discrete solve (PARDISO, the only threaded job): one per
+    ``cpu_s_per_thread`` of its fitted CPU time, 1 … ``max_threads``."""
     r = _res()
-    return max(1, min(r["max_threads"], int(r["threads_per_particle"] * estimated_n(wildcards))))
+    cpu = job_cpu_s("discrete", estimated_dim(wildcards), estimated_n(wildcards))
+    return max(1, min(r["max_threads"], int(cpu // r["cpu_s_per_thread"]) + 1))
+
+
+def runtime_min(wildcards, attempt=1, rule="packing", threads=1):
+    """``(runtime_margin + runtime_safety · fitted CPU time / threads) · attempt``, minutes."""
+    r = _res()
+    cpu = job_cpu_s(_kind(rule), estimated_dim(wildcards), estimated_n(wildcards))
+    return int(math.ceil((r["runtime_margin"] + r["runtime_safety"] * cpu / 60 / threads) * attempt))
+
+
+def rule_resources(rule):
+    """``resources:`` keywords (mem_mb, runtime) of ``rule``, scaled with its scene's N."""
+    def mem(wildcards, attempt):
+        return mem_mb(wildcards, attempt, rule)
+
+    def runtime(wildcards, attempt):
+        threads = solver_threads(wildcards) if rule == "solve_discrete" else 1
+        return runtime_min(wildcards, attempt, rule, threads)
+
+    return {"mem_mb": mem, "runtime": runtime}
 
 
 # ---------------------------------------------------------------- the trade study
@@ -224,10 +289,9 @@ def tradeoff_params():
     return dict(config["tradeoff"])
 
 
-def tradeoff_largest_n():
-    """Largest N of the trade study, a 3D particle counted as 8 2D ones (denser factor)."""
-    sizes = config["tradeoff"]["sizes"]
-    return max((8 if str(d) == "3" else 1) * int(n) for d, ns in sizes.items() for n in ns)
+def tradeoff_sizes():
+    """(dim, N) of every packing of the trade study."""
+    return [(int(d), int(n)) for d, ns in config["tradeoff"]["sizes"].items() for n in ns]
 
 
 def tradeoff_threads():
@@ -236,16 +300,23 @@ def tradeoff_threads():
 
 
 def tradeoff_mem_mb(wildcards, attempt=1):
-    """One packing and one method run in memory at a time, as a discrete solve of N_max
-    (measured: 0.86 GB peak RSS of the default section, N_max = 1e5 in 2D; asks 5 GB)."""
+    """One packing and one method run in memory at a time: as the largest discrete solve
+    (measured: 0.86 GB peak RSS of the default section, N_max = 1e5 in 2D)."""
     r = _res()
-    return int((r["mem_mb_base"] + 2 * r["mem_mb_per_particle"] * tradeoff_largest_n()) * attempt)
+    peak = max(job_peak_mib("discrete", d, n) for d, n in tradeoff_sizes())
+    return int(math.ceil((r["mem_mb_margin"] + r["mem_safety"] * peak * 1.048576) * attempt))
 
 
 def tradeoff_runtime_min(wildcards, attempt=1):
-    """As a discrete solve of N_max (measured: 4.8 min for the default section; asks 50 min)."""
+    """Every method on every packing, every Ks/Kn, twice with ``memory`` (the traced run):
+    ``2 · len(ks_kn) · len(methods)`` discrete solves of each size, an upper bound
+    (measured: 4.8 min for the default section)."""
     r = _res()
-    return int((r["runtime_base"] + 2 * r["runtime_per_particle"] * tradeoff_largest_n()) * attempt)
+    t = config["tradeoff"]
+    runs = 2 * len(t["ks_kn"]) * len(t["methods"])
+    start = JOB_SCALING[("discrete", 2)][1][0]  # the imports, paid once by the one process
+    cpu = start + runs * sum(job_cpu_s("discrete", d, n) - start for d, n in tradeoff_sizes())
+    return int(math.ceil((r["runtime_margin"] + r["runtime_safety"] * cpu / 60) * attempt))
 
 
 # ---------------------------------------------------------------- targets

@@ -15,8 +15,7 @@ rule estimate:
         solve=solve_params,
     threads: 1
     resources:
-        mem_mb=mem_mb,
-        runtime=runtime_min,
+        **rule_resources("estimate"),
     log:
         log_pattern("estimate", "scene", "seed", "ks_kn", "method"),
     script:

@@ -8,8 +8,7 @@ rule packing:
         granmod_source=GRANMOD_SOURCE,
         packing=packing_params,
     resources:
-        mem_mb=mem_mb,
-        runtime=runtime_min,
+        **rule_resources("packing"),
     log:
         log_pattern("packing", "scene", "seed"),
     script:

@@ -14,8 +14,7 @@ rule solve_discrete:
         solve=lambda wc: solve_params(wc, "discrete"),
     threads: solver_threads
     resources:
-        mem_mb=lambda wc, attempt: mem_mb(wc, attempt, factor=4.0),
-        runtime=lambda wc, attempt: runtime_min(wc, attempt, factor=2.0),
+        **rule_resources("solve_discrete"),
     log:
         log_pattern("solve_discrete", "scene", "seed", "ks_kn"),
     script:

@@ -13,8 +13,7 @@ rule vtk:
         scene=lambda wc: wc.scene,
         load=lambda wc: scene_of(wc)["load"],
     resources:
-        mem_mb=mem_mb,
-        runtime=runtime_min,
+        **rule_resources("vtk"),
     log:
         log_pattern("vtk", "scene"),
     script:

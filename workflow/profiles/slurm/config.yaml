@@ -1,10 +1,12 @@
-# Snakemake profile for SLURM clusters (snakemake-executor-plugin-slurm):
-#   snakemake --profile workflow/profiles/slurm
-# Every solve and packing job is submitted with sbatch; the light aggregation, table, report
-# and figure rules are `localrule`s and run where snakemake runs. Memory (mem_mb), runtime
-# (minutes) and threads of each job come from the rules' resources, scaled with the number of
-# particles N in workflow/rules/common.smk (coefficients under `resources:` in
-# config/config.yaml); override them here per rule. See config/README.md.
+# Snakemake profile for SLURM clusters (snakemake-executor-plugin-slurm, `pip install -e
+# '.[slurm]'`):   snakemake --profile workflow/profiles/slurm
+# Every packing, solve and VTK job is submitted with sbatch; the light aggregation, table,
+# report and figure rules are `localrule`s and run where snakemake runs. Memory (mem_mb ->
+# --mem), runtime (minutes -> --time) and threads (-> --cpus-per-task) of each job come from
+# fits of measured peak memory and CPU time against the scene's N and dimension
+# (workflow/rules/common.smk, margins under `resources:` in the config); override them here
+# per rule. Set your account and partition below: config/README.md, *Clusters*. Tested on a
+# single-node cluster by tests/test_slurm.py (tests/slurm/start.sh).
 executor: slurm
 jobs: 200
 latency-wait: 60
@@ -12,13 +14,13 @@ retries: 1                 # a retry doubles mem_mb and runtime (resources scale
 rerun-incomplete: true
 printshellcmds: false
 default-resources:
-  # slurm_account: "<your account>"     # usually required by the cluster
-  # slurm_partition: "<partition>"
+  # slurm_account: "<your account>"     # default: your default account (sacctmgr)
+  # slurm_partition: "<partition>"      # default: the cluster's default partition
+  # slurm_extra: "'--qos=<qos>'"        # any other sbatch options
   mem_mb: 2000
   runtime: 30
 set-resources:
-  # Per-rule overrides. solve_discrete (the sparse Cholesky factorisation) takes its threads
-  # (-> --cpus-per-task), mem_mb and runtime from functions of N; pin a partition here, e.g.
+  # Per-rule overrides of the fitted resources, or a partition per rule, e.g.
   # solve_discrete:
   #   slurm_partition: "<bigmem partition>"
   vtk:
