@@ -133,7 +133,7 @@ def test_uniform_only_scene_asks_for_no_solver_resources(tmp_path):
         methods=["uniform"], outputs={"figures": False, "vtk": False}
     )
     cfg["studies"]["ci"]["scenes"]["tiny"]["outputs"] = {"vtk": False}
-    cfg["resources"] = {"threads_per_particle": 1.0, "max_threads": 4}
+    cfg["resources"] = {"cpu_s_per_thread": 60.0, "max_threads": 4}
     proc = snakemake(tmp_path, "-n", "--configfile", str(write_config(tmp_path / "u.yaml", cfg)))
     counts = job_counts(proc.stdout)
     assert counts[SOLVE] == 1

@@ -8,8 +8,7 @@ rule packing:
         granmod_source=rule_fingerprint("packing.py"),
         packing=packing_params,
     resources:
-        mem_mb=mem_mb,
-        runtime=runtime_min,
+        **rule_resources("packing"),
     log:
         log_pattern("packing", "scene", "seed"),
     script:

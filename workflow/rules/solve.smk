@@ -17,8 +17,7 @@ rule solve:
         batch=batch_params,
     threads: batch_threads
     resources:
-        mem_mb=batch_mem_mb,
-        runtime=batch_runtime_min,
+        **rule_resources("solve"),
     log:
         log_pattern("solve", "scene", "seed"),
     script:

@@ -14,8 +14,7 @@ rule vtk:
         load=lambda wc: scene_of(wc)["load"],
         jobs=lambda wc: field_job_files(wc.study, wc.scene, seed=first_seed(wc.study)),
     resources:
-        mem_mb=mem_mb,
-        runtime=runtime_min,
+        **rule_resources("vtk"),
     log:
         log_pattern("vtk", "scene"),
     script:
