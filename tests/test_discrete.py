@@ -346,8 +346,21 @@ def test_backends_agree_and_fallback_warns(monkeypatch):
     np.testing.assert_allclose(
         Cl.stiffness.values, Cp.stiffness.values, atol=1e-12 * np.abs(Cp.stiffness.values).max()
     )
+    Cd = run(p, ks=0.2, fields=False, solver="dense")
+    np.testing.assert_allclose(
+        Cd.stiffness.values, Cp.stiffness.values, atol=1e-12 * np.abs(Cp.stiffness.values).max()
+    )
     assert Cp.solver == "pardiso"
     assert Cl.solver == "superlu"
+    assert Cd.solver == "dense"
+    # "auto": a small network goes to SuperLU, without PARDISO's start-up and silently
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GranmodWarning)
+        assert run(p, ks=0.2, fields=False).solver == "superlu"
+    # a large one to PARDISO, or to SuperLU with a warning when PARDISO is missing
+    monkeypatch.setattr(solvers, "PARDISO_MIN_NNZ", 0)
+    if solvers.pardiso_available():
+        assert run(p, ks=0.2, fields=False).solver == "pardiso"
     monkeypatch.setattr(solvers, "pardiso_available", lambda: False)
     with pytest.warns(GranmodWarning, match="SuperLU"):
         ds = run(p, ks=0.2, fields=False)
@@ -367,10 +380,11 @@ def test_summary_is_json_with_diagnostics():
     np.testing.assert_allclose(P @ C @ P, C, atol=1e-15 * np.abs(C).max())
 
 
-def test_stiffness_sweep_reuses_analysis_and_matches_fresh_solves():
+def test_stiffness_sweep_reuses_analysis_and_matches_fresh_solves(monkeypatch):
     """A Ks/Kn sweep on one network refactors only; results equal fresh solves."""
     from granmod.calculators.discrete import sweep_stiffness
 
+    monkeypatch.setattr(solvers, "PARDISO_MIN_NNZ", 0)  # PARDISO keeps the analysis
     p = random_packing(seed=5)
     ratios = (1e-12, 0.1, 1.0, 1e3)
     laws = [LinearContactLaw.from_ratio(1.0, r) for r in ratios]
@@ -419,7 +433,7 @@ def test_cell_strain_is_the_best_fit_of_the_relative_displacements():
 
 
 # ------------------------------------------------------------- factor precision
-@pytest.mark.parametrize("solver", ["pardiso", "superlu"])
+@pytest.mark.parametrize("solver", ["pardiso", "superlu", "dense"])
 @pytest.mark.parametrize(("dim", "ratio"), [(2, 1e-12), (2, 0.1), (3, 0.1), (3, 1e3)])
 def test_single_precision_factor_reaches_double_precision_results(solver, dim, ratio):
     """A float32 factor is only the preconditioner: the refined results are the same."""

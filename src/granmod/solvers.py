@@ -10,6 +10,10 @@ preconditioner of conjugate gradients (the residual of every column is checked a
 Backends, chosen by measurement on this machine (DESIGN.md "Sparse solver notes",
 docs/benchmarks.md "Discrete solver"):
 
+``"dense"``
+    LAPACK dense Cholesky (``potrf``/``potrs``) of the full matrix. Measured against the
+    others on small networks (docs/benchmarks.md "Small systems"), it is not faster than
+    SuperLU even at a few hundred unknowns, so ``"auto"`` never picks it.
 ``"pardiso"``
     Intel MKL PARDISO through pypardiso: real symmetric positive definite (``mtype = 2``),
     upper triangle only, METIS nested-dissection ordering, **iterative refinement off**
@@ -18,12 +22,16 @@ docs/benchmarks.md "Discrete solver"):
     redoes only the numerical factorisation for new values on the same pattern.
 ``"superlu"``
     scipy SuperLU with ``permc_spec="MMD_AT_PLUS_A"``, ``diag_pivot_thresh=0`` and
-    ``SymmetricMode``: the fallback when pypardiso is missing (a :class:`GranmodWarning` is
-    emitted). About 3-20x slower than PARDISO here.
+    ``SymmetricMode``: small systems (see ``"auto"``), and the fallback when pypardiso is
+    missing (a :class:`GranmodWarning` is emitted). About 3-20x slower than PARDISO on large
+    networks.
 ``"splu_default"``
     scipy ``splu`` with its default (COLAMD) ordering: the benchmark reference only.
 ``"auto"``
-    ``"pardiso"`` if importable, else ``"superlu"`` with a warning.
+    ``"superlu"`` for a matrix with fewer than :data:`PARDISO_MIN_NNZ` stored non-zeros in
+    its upper triangle (no library start-up, and no threads to oversubscribe when several
+    small jobs run side by side); above, ``"pardiso"`` if importable, else ``"superlu"``
+    with a warning.
 
 Precision: every backend factorises in ``"double"`` or ``"single"`` precision (PARDISO
 ``iparm(28) = 1``; SuperLU ``sgstrf``). A single-precision factor takes about half the memory
@@ -38,6 +46,10 @@ from __future__ import annotations
 
 import copy
 import functools
+import glob
+import os
+import site
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -47,28 +59,79 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from .errors import GranmodWarning, ParameterError, SolverError
 
-SOLVERS = ("auto", "pardiso", "superlu", "splu_default")
+SOLVERS = ("auto", "dense", "pardiso", "superlu", "splu_default")
+#: ``solver="auto"`` uses PARDISO from this many stored non-zeros of the upper triangle on,
+#: SuperLU below. Measured (benchmarks/bench_small_solvers.py, docs/benchmarks.md "Small
+#: systems"): SuperLU is faster than PARDISO plus PARDISO's one-off start-up in a process
+#: (:func:`startup_time`) below about this size, in 2D and 3D.
+PARDISO_MIN_NNZ = 25_000
 #: Precision of a factorisation (:func:`factorize`).
 PRECISIONS = ("double", "single")
 #: Smallest relative tether ``tau`` of a single-precision factorisation of a singular matrix.
 SINGLE_TETHER = 1e-6
 _DTYPES = {"double": np.float64, "single": np.float32}
+_POTRF = {"double": lapack.dpotrf, "single": lapack.spotrf}
+_POTRS = {"double": lapack.dpotrs, "single": lapack.spotrs}
 #: Largest conjugate-gradient step of :func:`solve_consistent` (null-space breakdown guard).
 MAX_STEP = 1e8
 
 
+def _mkl_rt_path() -> str | None:
+    """``libmkl_rt`` where the ``mkl`` wheel puts it (``<prefix>/lib``), or None.
+
+    pypardiso looks for it with ``ctypes.util.find_library`` and then a recursive glob over
+    every file under ``sys.prefix``, once on import and once per solver created: about 1 s
+    each in a virtual environment with granmod's dependencies. It takes the path from
+    ``PYPARDISO_MKL_RT`` instead, which :func:`_pardiso_prototype` sets to this when unset.
+    """
+    for base in dict.fromkeys((sys.prefix, sys.base_prefix, site.USER_BASE or "")):
+        if base:
+            found = sorted(glob.glob(os.path.join(base, "lib", "libmkl_rt.so*")), key=len)
+            found += sorted(glob.glob(os.path.join(base, "Library", "bin", "mkl_rt*.dll")))
+            if found:
+                return found[0]
+    return None
+
+
 @functools.lru_cache(maxsize=1)
 def _pardiso_prototype() -> Any:
-    """A PyPardisoSolver, created once: its constructor searches the file system for mkl_rt."""
+    """A PyPardisoSolver, created once, with MKL's start-up paid (see :func:`startup_time`)."""
+    global _STARTUP_TIME
+    t0 = time.perf_counter()
     try:
+        if "PYPARDISO_MKL_RT" not in os.environ:
+            path = _mkl_rt_path()
+            if path is not None:
+                os.environ["PYPARDISO_MKL_RT"] = path
         import pypardiso
 
-        return pypardiso.PyPardisoSolver(mtype=2)
-    except Exception:  # ImportError, OSError, missing mkl_rt
-        return None
+        ps = pypardiso.PyPardisoSolver(mtype=2)
+        # the first call loads MKL's kernels and threads: pay it here, on a 2x2 matrix
+        probe = _fresh_handle(ps, "double")
+        two = sp.csr_matrix(np.array([[2.0, -1.0], [0.0, 2.0]]))
+        _pardiso_call(probe, two, 12, np.zeros((2, 1)))
+        _pardiso_call(probe, two, -1, np.zeros((2, 1)))
+    except Exception:  # ImportError, OSError, missing mkl_rt, a failing first call
+        ps = None
+    _STARTUP_TIME = time.perf_counter() - t0
+    return ps
+
+
+_STARTUP_TIME = 0.0
+
+
+def startup_time() -> float:
+    """Wall time (s) this process spent loading PARDISO (import, ``mkl_rt``, first call).
+
+    Paid once per process by the first :func:`factorize` that uses PARDISO (or by
+    :func:`pardiso_available`); it is not part of any factorisation's
+    ``info["time_factorisation"]``.
+    """
+    return _STARTUP_TIME
 
 
 def pardiso_available() -> bool:
@@ -76,13 +139,16 @@ def pardiso_available() -> bool:
     return _pardiso_prototype() is not None
 
 
-def _new_pardiso() -> Any:
-    """A fresh PARDISO handle sharing the loaded library of the prototype."""
-    ps = copy.copy(_pardiso_prototype())
+def _fresh_handle(prototype: Any, precision: str) -> Any:
+    """A fresh PARDISO handle sharing the loaded library of ``prototype``, with our iparm."""
+    ps = copy.copy(prototype)
     ps.pt = np.zeros(64, dtype=ps._pt_type[1])
     ps.iparm = np.zeros(64, dtype=np.int32)
     ps.perm = np.zeros(0, dtype=np.int32)
     ps.set_matrix_type(2)
+    for i, v in PARDISO_IPARM.items():
+        ps.iparm[i - 1] = v
+    ps.iparm[27] = int(precision == "single")  # iparm(28): a, b, x are float32
     return ps
 
 
@@ -103,11 +169,13 @@ class Factorization:
     Attributes
     ----------
     name : str
-        Backend name (``"pardiso"``, ``"superlu"``, ``"splu_default"``).
+        Backend name (``"dense"``, ``"pardiso"``, ``"superlu"``, ``"splu_default"``).
     n : int
         Matrix size.
     info : dict
-        Backend statistics (e.g. ``factor_nnz``, ``factor_memory_mib``).
+        Backend statistics (e.g. ``factor_nnz``, ``factor_memory_mib``) and
+        ``time_factorisation``, the wall time (s) of the factorisation itself (PARDISO's
+        library start-up excluded: :func:`startup_time`).
     precision : {"double", "single"}
         Arithmetic of the factor; solves take and return float64 arrays either way.
     """
@@ -127,6 +195,10 @@ class Factorization:
         dtype = _DTYPES[self.precision]
         if self.name == "pardiso":
             x = _pardiso_call(self._impl, self._upper, 33, b.astype(dtype, copy=False))
+        elif self.name == "dense":
+            x, status = _POTRS[self.precision](self._impl, b.astype(dtype, copy=False), lower=0)
+            if status != 0:  # pragma: no cover - only for invalid arguments
+                raise SolverError(f"dense Cholesky solve failed (LAPACK potrs info = {status})")
         else:
             x = self._impl.solve(np.asfortranarray(b, dtype=dtype))
         return np.ascontiguousarray(x, dtype=np.float64)
@@ -233,7 +305,9 @@ def factorize(
     upper = _check_upper(upper, precision)
     n = upper.shape[0]
     if solver == "auto":
-        if pardiso_available():
+        if upper.nnz < PARDISO_MIN_NNZ:
+            solver = "superlu"
+        elif pardiso_available():
             solver = "pardiso"
         else:
             warnings.warn(
@@ -244,10 +318,11 @@ def factorize(
             )
             solver = "superlu"
     if solver == "pardiso":
-        ps = _new_pardiso()
-        for i, v in PARDISO_IPARM.items():
-            ps.iparm[i - 1] = v
-        ps.iparm[27] = int(precision == "single")  # iparm(28): a, b, x are float32
+        prototype = _pardiso_prototype()
+        if prototype is None:
+            raise SolverError("PARDISO is not available (pypardiso or its mkl_rt is missing)")
+        t0 = time.perf_counter()
+        ps = _fresh_handle(prototype, precision)
         if np.any(np.diff(upper.indptr) == 0):
             raise SolverError("PARDISO: the matrix has an empty row (a DOF without stiffness)")
         # ia/ja are converted by pypardiso on every call; analysis + factorisation here
@@ -256,8 +331,25 @@ def factorize(
         info = {
             "factor_nnz": int(it[17]),
             "factor_memory_mib": max(int(it[14]), int(it[15]) + int(it[16])) / 1024.0,
+            "time_factorisation": time.perf_counter() - t0,
         }
         return Factorization("pardiso", n, info, precision, ps, upper)
+    t0 = time.perf_counter()
+    if solver == "dense":
+        full = full_from_upper(upper).toarray()
+        # potrf reads the upper triangle only; info > 0: leading minor not positive definite
+        c, status = _POTRF[precision](full, lower=0, overwrite_a=1, clean=1)
+        if status != 0:
+            raise SolverError(
+                f"dense Cholesky failed (LAPACK potrf info = {status}): the matrix is not "
+                "positive definite"
+            )
+        info = {
+            "factor_nnz": n * (n + 1) // 2,
+            "factor_memory_mib": c.nbytes / 2**20,
+            "time_factorisation": time.perf_counter() - t0,
+        }
+        return Factorization("dense", n, info, precision, c, None)
     full = full_from_upper(upper).tocsc()
     try:
         with warnings.catch_warnings():
@@ -273,7 +365,10 @@ def factorize(
                 lu = spla.splu(full)
     except RuntimeError as exc:
         raise SolverError(f"SuperLU factorisation failed: {exc}") from None
-    info = {"factor_nnz": int(lu.L.nnz + lu.U.nnz)}
+    info = {
+        "factor_nnz": int(lu.L.nnz + lu.U.nnz),
+        "time_factorisation": time.perf_counter() - t0,
+    }
     return Factorization(solver, n, info, precision, lu, None)
 
 

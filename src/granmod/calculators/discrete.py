@@ -456,6 +456,7 @@ class DiscreteCalculator(Calculator):
         )  # fmt: skip
         fscale = np.sqrt(np.einsum("ciq,ciq->q", faff, faff))
         t1 = time.perf_counter()
+        startup0 = solvers.startup_time()  # a first PARDISO call loads its library
 
         # ---- factorise once (tether), solve all d*d unit load cases
         X = np.zeros((ndof, d * d))
@@ -641,7 +642,7 @@ class DiscreteCalculator(Calculator):
             "factor_nnz": int(info.get("factor_nnz", 0)),
             "analysis_reused": reused,
             "time_assembly": t1 - t0,
-            "time_factorisation": t2 - t1,
+            "time_factorisation": t2 - t1 - (solvers.startup_time() - startup0),
             "time_solve": t3 - t2,
             "time_fields": t4 - t3,
         }
