@@ -212,23 +212,25 @@ def build_result(
     if load_names is not None:
         coords["load"] = list(load_names)
     data: dict[str, Any] = {"stiffness": C, "stiffness_voigt": Cv, **mod.as_dict(), **out.fields}
-    ds = xr.Dataset(coords=coords)
+    # every variable as a (dims, values, attrs) tuple, and the dataset in one constructor:
+    # assigning them one by one aligns the whole dataset at each step (10x slower)
+    variables: dict[str, Any] = {}
     for name, value in data.items():
         dims, long_name, kind = VARIABLES[name]
-        ds[name] = xr.DataArray(
-            np.asarray(value),
-            dims=dims,
-            attrs={
-                "long_name": long_name,
-                "units": unit_of(kind, law.unit, packing.length_unit, d),
-            },
-        )
+        value = np.asarray(value)
+        if value.ndim != len(dims):
+            raise ValueError(f"result variable {name!r}: {value.ndim} dims, expected {dims}")
+        attrs = {"long_name": long_name, "units": unit_of(kind, law.unit, packing.length_unit, d)}
+        variables[name] = (dims, value, attrs)
     for name, value in out.diagnostics.items():
         if isinstance(value, bool):
             value = int(value)
-        ds[name] = xr.DataArray(
-            value, attrs={"long_name": name.replace("_", " "), "role": "diagnostic"}
+        variables[name] = (
+            (),
+            np.asarray(value),
+            {"long_name": name.replace("_", " "), "role": "diagnostic"},
         )
+    ds = xr.Dataset(variables, coords=coords)
     params = {
         "kn": _scalar_or_summary(law.kn),
         "ks": _scalar_or_summary(law.ks),
@@ -259,8 +261,8 @@ def _scalar_or_summary(v: NDArray[np.float64]) -> float | str:
 def diagnostics(ds: xr.Dataset) -> dict[str, Any]:
     """The diagnostic scalars of a result dataset, as a plain dict."""
     out = {}
-    for name, var in ds.data_vars.items():
-        if var.attrs.get("role") == "diagnostic":
+    for name, var in ds.variables.items():  # Variables: no DataArray built for each
+        if var.attrs.get("role") == "diagnostic" and name not in ds.coords:
             v = var.values.item()
             out[str(name)] = v.decode() if isinstance(v, bytes) else v
     return out
@@ -274,8 +276,8 @@ def summary(ds: xr.Dataset) -> dict[str, Any]:
         "dim": int(ds.attrs["dim"]),
         "stiffness_unit": ds["stiffness_voigt"].attrs["units"],
         "voigt_order": [str(v) for v in ds["voigt_i"].values],
-        "stiffness_voigt": ds["stiffness_voigt"].values.tolist(),
-        "stiffness": ds["stiffness"].values.tolist(),
-        "moduli": {m: float(ds[m]) for m in moduli},
+        "stiffness_voigt": ds.variables["stiffness_voigt"].values.tolist(),
+        "stiffness": ds.variables["stiffness"].values.tolist(),
+        "moduli": {m: float(ds.variables[m].values) for m in moduli},
         "diagnostics": diagnostics(ds),
     }
