@@ -11,7 +11,6 @@ import itertools
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from .errors import PackingError
 
@@ -40,6 +39,10 @@ def candidate_pairs(
     shifts : (P, d) int array
         Image shift of ``b``; for ``a == b`` only one of ``s`` and ``-s`` is kept.
     """
+    # imported here: scipy.spatial (KD-trees, Qhull, distances) is a large import that a
+    # packing read with its stored contacts (every `granmod moduli` run) never needs
+    from scipy.spatial import cKDTree
+
     x = np.asarray(positions, dtype=float)
     H = np.asarray(cell, dtype=float)
     n, d = x.shape

@@ -288,6 +288,13 @@ def write_packing(packing: Packing, path: str | os.PathLike[str]) -> Path:
     return path
 
 
+def _netcdf4_backend() -> type:
+    """xarray's netCDF4 backend entry point class."""
+    from xarray.backends import NetCDF4BackendEntrypoint
+
+    return NetCDF4BackendEntrypoint
+
+
 def _open_netcdf(path: Path) -> xr.Dataset:
     """Open, load fully and close a netCDF file; any failure is a ReadError."""
     if not path.exists():
@@ -297,7 +304,9 @@ def _open_netcdf(path: Path) -> xr.Dataset:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            with xr.open_dataset(path, engine="netcdf4", decode_times=False) as ds:
+            # the backend class, not its name: a name makes xarray scan every installed
+            # package's entry points for backends first (about as long as the read here)
+            with xr.open_dataset(path, engine=_netcdf4_backend(), decode_times=False) as ds:
                 return ds.load()
     except Exception as exc:  # the netCDF/HDF5 stack raises many types on a corrupt file
         msg = " ".join(str(exc).split()) or type(exc).__name__
