@@ -339,8 +339,9 @@ class DiscreteCalculator(Calculator):
     ----------
     law : LinearContactLaw
         Contact stiffnesses (scalars or one value per contact).
-    solver : {"auto", "pardiso", "superlu", "splu_default"}
-        Sparse factorisation (:mod:`granmod.solvers`); ``"auto"``: PARDISO if available.
+    solver : {"auto", "dense", "pardiso", "superlu", "splu_default"}
+        Factorisation (:mod:`granmod.solvers`); ``"auto"``: SuperLU for small matrices
+        (:data:`granmod.solvers.PARDISO_MIN_NNZ`), else PARDISO if available.
     tether : float
         Relative regularisation ``tau`` of the factorised ``K + tau diag(K)`` (at least
         :data:`granmod.solvers.SINGLE_TETHER` for a single-precision factor).
@@ -808,8 +809,9 @@ def sweep_stiffness(
     Examples
     --------
     >>> from granmod.lattices import hexagonal
-    >>> out = sweep_stiffness(
-    ...     hexagonal(3, 3), [LinearContactLaw.from_ratio(1.0, r) for r in (0.1, 0.5)]
+    >>> out = sweep_stiffness(  # PARDISO keeps its analysis (SuperLU, "auto" here, does not)
+    ...     hexagonal(3, 3), [LinearContactLaw.from_ratio(1.0, r) for r in (0.1, 0.5)],
+    ...     solver="pardiso",
     ... )
     >>> [int(ds["analysis_reused"]) for ds in out]
     [0, 1]
