@@ -677,8 +677,9 @@ class DiscreteCalculator(Calculator):
     ----------
     law : LinearContactLaw
         Contact stiffnesses (scalars or one value per contact).
-    solver : {"auto", "pardiso", "superlu", "splu_default", "iterative"}
-        Sparse factorisation (:mod:`granmod.solvers`); ``"auto"``: PARDISO if available.
+    solver : {"auto", "dense", "pardiso", "superlu", "splu_default", "iterative"}
+        Factorisation (:mod:`granmod.solvers`); ``"auto"``: SuperLU for small matrices
+        (:data:`granmod.solvers.PARDISO_MIN_NNZ`), else PARDISO if available.
         ``"iterative"``: no factor; block conjugate gradients preconditioned by smoothed-
         aggregation multigrid (:mod:`granmod.iterative`) to the same residual check, at most
         ``max_iterations`` iterations (memory linear in the network's size).
@@ -925,6 +926,7 @@ class DiscreteCalculator(Calculator):
             "single": (max(prm["tether"], solvers.SINGLE_TETHER), 10.0, 1e-4),
         }
         t_start = time.perf_counter()
+        startup0 = solvers.startup_time()  # a first PARDISO call loads its library
         for precision in attempts:
             last = precision == attempts[-1]
             factor, tau, reused = self._factorize_on_ladder(
@@ -933,7 +935,8 @@ class DiscreteCalculator(Calculator):
             kept = None
             if factor is None:
                 continue  # single precision could not factorise: double
-            t_factor = time.perf_counter() - t_start
+            # the factorisation only, not the solver library's start-up
+            t_factor = time.perf_counter() - t_start - (solvers.startup_time() - startup0)
             maxiter = int(prm["max_iterations"])
             if not last:
                 maxiter = min(maxiter, self.single_precision_max_iterations)
@@ -1004,8 +1007,9 @@ def sweep_stiffness(
     Examples
     --------
     >>> from granmod.lattices import hexagonal
-    >>> out = sweep_stiffness(
-    ...     hexagonal(3, 3), [LinearContactLaw.from_ratio(1.0, r) for r in (0.1, 0.5)]
+    >>> out = sweep_stiffness(  # PARDISO keeps its analysis (SuperLU, "auto" here, does not)
+    ...     hexagonal(3, 3), [LinearContactLaw.from_ratio(1.0, r) for r in (0.1, 0.5)],
+    ...     solver="pardiso",
     ... )
     >>> [int(ds["analysis_reused"]) for ds in out]
     [0, 1]
