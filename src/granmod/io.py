@@ -288,7 +288,7 @@ def write_packing(packing: Packing, path: str | os.PathLike[str]) -> Path:
 
 
 def _netcdf4_backend() -> type:
-    """xarray's netCDF4 backend entry point class."""
+    """Xarray's netCDF4 backend entry point class."""
     from xarray.backends import NetCDF4BackendEntrypoint
 
     return NetCDF4BackendEntrypoint
