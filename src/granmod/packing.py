@@ -8,6 +8,8 @@ vectorised. Physics lives in the calculators, which take a packing as input.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -241,6 +243,42 @@ class Packing:
                 c = int(np.flatnonzero(self.distances <= 0)[0])
                 raise PackingError(f"contact {c} has a zero-length branch vector")
 
+    # ----------------------------------------------------------------- content key
+    def fingerprint(self) -> str:
+        """A hash of everything a result computed on this packing depends on.
+
+        Covers the positions, radii, cell, contacts, shifts, gap tolerance, length unit and
+        ``attrs`` (by value, not by identity: two equal packings have one fingerprint, and a
+        packing whose arrays were changed in place gets a new one). When the content changed
+        since the last call, the cached contact geometry (branch vectors, distances, contact
+        counts) is dropped, so that it is derived again from the new arrays.
+
+        Returns
+        -------
+        str
+            Hexadecimal BLAKE2b digest (32 characters).
+
+        Examples
+        --------
+        >>> a = Packing([[0.5, 0.5]], [0.5], [1.0, 1.0])
+        >>> b = Packing([[0.5, 0.5]], [0.5], [1.0, 1.0])
+        >>> a.fingerprint() == b.fingerprint()
+        True
+        """
+        h = hashlib.blake2b(digest_size=16)
+        for arr in (self.positions, self.radii, self.cell, self.contacts, self.shifts):
+            a = np.ascontiguousarray(arr)
+            h.update(f"{a.dtype.str}{a.shape};".encode())
+            h.update(a.tobytes())
+        meta = [repr(float(self.gap_tolerance)), self.length_unit, _attrs_key(self.attrs)]
+        h.update(json.dumps(meta).encode())
+        key = h.hexdigest()
+        if self.__dict__.get("_fingerprint") != key:
+            for name in _DERIVED:
+                self.__dict__.pop(name, None)
+            self.__dict__["_fingerprint"] = key
+        return key
+
     # ----------------------------------------------------------------- basic sizes
     @property
     def dim(self) -> int:
@@ -453,6 +491,16 @@ class Packing:
             "fabric": self.fabric.tolist(),
             "length_unit": self.length_unit,
         }
+
+
+#: Cached properties derived from the arrays (dropped by :meth:`Packing.fingerprint` when the
+#: arrays were changed in place).
+_DERIVED = ("branch_vectors", "distances", "contacts_per_particle")
+
+
+def _attrs_key(attrs: dict[str, Any]) -> str:
+    """A stable text form of free metadata (sorted keys; repr of what JSON cannot hold)."""
+    return json.dumps(attrs, sort_keys=True, default=repr)
 
 
 def _z_without_rattlers(p: Packing) -> float:

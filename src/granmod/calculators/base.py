@@ -2,11 +2,15 @@
 
 A calculator holds its parameters (the contact law and method options); ``compute(packing)``
 does the work and returns ``self``; the result dataset is ``calc.result``. A calculator
-recomputes only when the packing or the request changed.
+recomputes only when something its result depends on changed: the cache is keyed on the
+content of the packing, the law, the parameters and the request (:func:`state_key`), never on
+object identities, which Python recycles.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
@@ -21,6 +25,52 @@ from ..packing import Packing
 from ..results import CalculationOutput, build_result, load_cases
 
 
+def _update_array(h: Any, arr: Any) -> None:
+    a = np.ascontiguousarray(np.asarray(arr))
+    h.update(f"{a.dtype.str}{a.shape};".encode())
+    h.update(a.tobytes())
+
+
+def state_key(
+    packing: Packing,
+    law: LinearContactLaw,
+    parameters: dict[str, Any],
+    properties: tuple[str, ...],
+    loads: tuple[list[str], NDArray[np.float64]] | None,
+) -> str:
+    """A hash of everything a result depends on, by content.
+
+    Parameters
+    ----------
+    packing : Packing
+        Its :meth:`~granmod.Packing.fingerprint` (positions, radii, cell, contacts, shifts,
+        gap tolerance, length unit, attrs).
+    law : LinearContactLaw
+        ``kn``, ``ks`` (scalar or per contact) and ``unit``.
+    parameters : dict
+        The method options.
+    properties : tuple of str
+        The properties asked for (``"stiffness"``, ``"fields"``).
+    loads : (names, (L, d, d) strains), optional
+        The load cases of the fields; ignored when the fields are not asked for.
+
+    Returns
+    -------
+    str
+        Hexadecimal BLAKE2b digest.
+    """
+    h = hashlib.blake2b(digest_size=16)
+    h.update(packing.fingerprint().encode())
+    _update_array(h, law.kn)
+    _update_array(h, law.ks)
+    meta: list[Any] = [law.unit, sorted(properties), parameters]
+    if "fields" in properties and loads is not None:
+        meta.append(list(loads[0]))
+        _update_array(h, np.asarray(loads[1], dtype=float))
+    h.update(json.dumps(meta, sort_keys=True, default=repr).encode())
+    return h.hexdigest()
+
+
 class Calculator(ABC):
     """Base class of the methods.
 
@@ -31,10 +81,14 @@ class Calculator(ABC):
     **parameters
         Method options; the accepted names and defaults are ``default_parameters``.
 
-    Subclasses set ``name``, ``default_parameters`` and implement :meth:`calculate`.
+    Subclasses set ``name``, ``default_parameters``, ``implemented_properties`` and
+    implement :meth:`calculate`.
     """
 
     name: ClassVar[str] = ""
+    #: What :meth:`calculate` computes: ``"stiffness"`` always, ``"fields"`` (per-particle
+    #: and per-contact fields of the load cases) where the method has them. :meth:`compute`
+    #: refuses a request for anything else.
     implemented_properties: ClassVar[tuple[str, ...]] = ("stiffness", "fields")
     default_parameters: ClassVar[dict[str, Any]] = {}
 
@@ -48,7 +102,7 @@ class Calculator(ABC):
         self.law = law
         self.parameters: dict[str, Any] = {**self.default_parameters, **parameters}
         self._result: xr.Dataset | None = None
-        self._state: tuple[Any, ...] | None = None
+        self._state: str | None = None
 
     @abstractmethod
     def calculate(
@@ -65,9 +119,18 @@ class Calculator(ABC):
     ) -> Calculator:
         """Run the method on ``packing``; fields for ``loads`` (default: standard cases).
 
-        Returns ``self``; the dataset is :attr:`result`.
+        Returns ``self``; the dataset is :attr:`result`. The last result is reused when the
+        packing, the law, the parameters and the request are equal in content to those it
+        was computed from (:func:`state_key`); a change made in place is seen.
         """
-        state = (id(packing), fields, None if loads is None else id(loads))
+        properties = ("stiffness", "fields") if fields else ("stiffness",)
+        missing = [p for p in properties if p not in self.implemented_properties]
+        if missing:
+            raise ParameterError(
+                f"method {self.name!r} does not compute {missing} "
+                f"(implemented: {list(self.implemented_properties)})"
+            )
+        state = state_key(packing, self.law, self.parameters, properties, loads)
         if self._result is not None and state == self._state:
             return self
         if packing.n_contacts == 0:
