@@ -74,9 +74,8 @@ def test_law_and_parameters_changed_in_place_are_recomputed():
     first = _computed(calc.compute(p).result)
     calc.parameters["relax_rotation"] = True
     _assert_same_as_fresh(calc, p)
-    assert calc.result.attrs["parameters"] != "" and '"relax_rotation": true' in (
-        calc.result.attrs["parameters"]
-    )
+    assert calc.result.attrs["parameters"] != ""
+    assert '"relax_rotation": true' in (calc.result.attrs["parameters"])
     assert first.keys() <= _computed(calc.result).keys()
 
 
@@ -87,7 +86,8 @@ def test_equal_content_is_reused_and_request_is_part_of_the_key():
     assert calc.compute(p.replace()).result is ds  # equal content: the cached result
     no_fields = calc.compute(p, fields=False).result
     assert no_fields is not ds
-    assert "mean_stress" not in no_fields and "mean_stress" in ds
+    assert "mean_stress" not in no_fields
+    assert "mean_stress" in ds
 
 
 def test_fingerprint_by_content():

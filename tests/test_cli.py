@@ -19,6 +19,7 @@ import granmod
 import granmod.calculators as calculators
 from granmod import io as gio
 from granmod.calculators.base import Calculator
+from granmod.calculators.options import Option
 from granmod.cli import ProgressBar, main
 from granmod.errors import ConvergenceError, MechanismWarning
 from granmod.lattices import hexagonal, square
@@ -201,6 +202,11 @@ class AffineCalculator(Calculator):
 
     name = "affine-test"
     default_parameters = {"tol": 1e-10, "fail": False, "warn": False}  # noqa: RUF012
+    option_specs = {  # noqa: RUF012
+        "tol": Option.number(low=0.0, high=1.0, low_open=True, high_open=True),
+        "fail": Option.boolean(),
+        "warn": Option.boolean(),
+    }
 
     def calculate(self, packing, strains):
         if self.parameters["fail"]:

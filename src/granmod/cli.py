@@ -238,16 +238,17 @@ def _finite(text: str) -> float:
     return value
 
 
-def _option(text: str) -> tuple[str, Any]:
-    """``"tol=1e-10"`` -> ("tol", 1e-10): the value as JSON, else as a string."""
+def _option(text: str) -> tuple[str, str]:
+    """``"tol=1e-10"`` -> ("tol", "1e-10"): the value stays text, parsed by the method.
+
+    Every method declares the type and range of its options
+    (:mod:`granmod.calculators.options`); the calculator parses the text against them, so
+    that ``relax_rotation=off`` is false and ``tol=small`` is one clear error.
+    """
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except ValueError:
-        value = raw
-    return key.strip().replace("-", "_"), value
+    return key.strip().replace("-", "_"), raw.strip()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -357,7 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="method option (value parsed as JSON), repeatable, e.g. --option tol=1e-10",
+        help="method option, repeatable, e.g. --option tol=1e-10 --option relax_rotation=off; "
+        "checked against the method's declared type and range (see docs/cli.md)",
     )
     p.add_argument(
         "--no-fields", action="store_true", help="stiffness only (no per-contact fields)"

@@ -23,6 +23,7 @@ from ..errors import GranmodError, PackingError, ParameterError
 from ..laws import LinearContactLaw
 from ..packing import Packing
 from ..results import CalculationOutput, build_result, load_cases
+from .options import Option, parse_options
 
 
 def _update_array(h: Any, arr: Any) -> None:
@@ -81,8 +82,9 @@ class Calculator(ABC):
     **parameters
         Method options; the accepted names and defaults are ``default_parameters``.
 
-    Subclasses set ``name``, ``default_parameters``, ``implemented_properties`` and
-    implement :meth:`calculate`.
+    Subclasses set ``name``, ``default_parameters`` with the declared type and range of
+    every option in ``option_specs`` (:mod:`granmod.calculators.options`),
+    ``implemented_properties``, and implement :meth:`calculate`.
     """
 
     name: ClassVar[str] = ""
@@ -91,6 +93,9 @@ class Calculator(ABC):
     #: refuses a request for anything else.
     implemented_properties: ClassVar[tuple[str, ...]] = ("stiffness", "fields")
     default_parameters: ClassVar[dict[str, Any]] = {}
+    #: Option name -> its declared type and range; every option given is parsed against it
+    #: (a command-line text such as ``"off"`` or ``"1e-8"`` as well as a Python value).
+    option_specs: ClassVar[dict[str, Option]] = {}
 
     def __init__(self, law: LinearContactLaw, **parameters: Any) -> None:
         unknown = set(parameters) - set(self.default_parameters)
@@ -99,8 +104,17 @@ class Calculator(ABC):
                 f"unknown parameter(s) {sorted(unknown)} for method {self.name!r}; "
                 f"accepted: {sorted(self.default_parameters)}"
             )
+        undeclared = sorted(set(parameters) - set(self.option_specs))
+        if undeclared:
+            raise ParameterError(
+                f"option(s) {undeclared} of method {self.name!r} have no declared type in "
+                f"{type(self).__name__}.option_specs, so their values cannot be checked"
+            )
         self.law = law
-        self.parameters: dict[str, Any] = {**self.default_parameters, **parameters}
+        self.parameters: dict[str, Any] = {
+            **self.default_parameters,
+            **parse_options(self.name, self.option_specs, parameters),
+        }
         self._result: xr.Dataset | None = None
         self._state: str | None = None
 

@@ -75,6 +75,7 @@ from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
+from .options import CELL_OPTIONS, SELF_CONSISTENT_OPTIONS, Option
 
 Form = Literal["stress", "energy"]
 #: Relative residual of every cluster solve after refinement.
@@ -608,6 +609,15 @@ class ClusterCalculator(Calculator):
         "max_iter": 200,
         "acceleration": "anderson",
         "n_quad": None,
+    }
+    option_specs: ClassVar[dict[str, Option]] = {
+        "k": Option.integer(low=0),
+        "form": Option.choice("stress", "energy", nullable=True),
+        "average": Option.choice("volume", "self_consistent"),
+        "tether": Option.number(low=0.0, high=1e-4, low_open=True),
+        "relax_rotation": CELL_OPTIONS["relax_rotation"],
+        "cell_volume": CELL_OPTIONS["cell_volume"],
+        **SELF_CONSISTENT_OPTIONS,
     }
 
     def calculate(

@@ -92,6 +92,7 @@ from ..packing import Packing
 from ..results import CalculationOutput
 from ..tensors import VOIGT_NAMES, voigt_to_full
 from .base import Calculator
+from .options import FRACTION, Option
 
 #: Largest number of DOFs for which the floppy modes are counted exactly (dense eigenvalues).
 DENSE_FLOPPY_LIMIT = 1500
@@ -392,6 +393,14 @@ class DiscreteCalculator(Calculator):
         "residual_tol": 1e-10,
         "max_iterations": 200,
         "zero_modulus_rtol": 1e-18,
+    }
+    option_specs: ClassVar[dict[str, Option]] = {
+        "solver": Option.choice(*solvers.SOLVERS),
+        "precision": Option.choice("auto", *solvers.PRECISIONS),
+        "tether": FRACTION,
+        "residual_tol": FRACTION,
+        "max_iterations": Option.integer(low=0),
+        "zero_modulus_rtol": FRACTION,
     }
 
     def calculate(

@@ -39,6 +39,7 @@ from ..errors import ParameterError
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
+from .options import CELL_OPTIONS, Option
 
 
 def estimate_fields(
@@ -125,6 +126,7 @@ class UniformStrainCalculator(_CellAverageCalculator):
 
     name: ClassVar[str] = "uniform"
     default_parameters: ClassVar[dict[str, Any]] = {"cell_volume": "paper"}
+    option_specs: ClassVar[dict[str, Option]] = {"cell_volume": CELL_OPTIONS["cell_volume"]}
 
     def _relax(self) -> str:
         return "none"
@@ -150,6 +152,7 @@ class LocalFluctuationCalculator(_CellAverageCalculator):
         "cell_volume": "paper",
         "pinv_rtol": PINV_RTOL,
     }
+    option_specs: ClassVar[dict[str, Option]] = dict(CELL_OPTIONS)
 
     def _relax(self) -> str:
         return "rotation" if self.parameters["relax_rotation"] else "translation"

@@ -70,6 +70,7 @@ from ..results import CalculationOutput
 from ..tensors import symmetric_projector
 from .base import Calculator
 from .estimates import cell_diagnostics, estimate_fields
+from .options import CELL_OPTIONS, SELF_CONSISTENT_OPTIONS, Option
 
 #: Relative size of the antisymmetric response below which cell tensors count as frictionless.
 SYMMETRIC_RTOL = 1e-12
@@ -481,6 +482,7 @@ class SelfConsistentCalculator(Calculator):
         "pinv_rtol": PINV_RTOL,
         "n_quad": None,
     }
+    option_specs: ClassVar[dict[str, Option]] = CELL_OPTIONS | SELF_CONSISTENT_OPTIONS
 
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
