@@ -125,8 +125,10 @@ def test_import_export_round_trip(capsys, tmp_path):
         capsys,
         "import", tmp_path / "particles.csv", "--contacts", tmp_path / "contacts.csv",
         "--cell", "3,3", "--gap-tolerance", "0.25", "-o", tmp_path / "p.nc", "--json",
+        "--allow-unbonded-overlaps",  # the random fixture overlaps without bonds
     )  # fmt: skip
     assert code == 0, err
+    assert "overlap without a bond" in err
     assert json.loads(out)["n_contacts"] == p.n_contacts
     q = gio.read_packing(tmp_path / "p.nc")
     for name in ("positions", "radii", "cell", "contacts", "shifts"):

@@ -282,9 +282,14 @@ def test_csv_round_trip_is_exact(tmp_path, dim):
     gio.write_csv_packing(p, tmp_path / "p.csv", tmp_path / "c.csv")
     header = (tmp_path / "p.csv").read_text().splitlines()[0]
     assert header == ("x,y,radius" if dim == 2 else "x,y,z,radius")
-    q = gio.read_csv_packing(
-        tmp_path / "p.csv", tmp_path / "c.csv", cell=np.diag(p.cell), gap_tolerance=0.25
-    )
+    with pytest.warns(GranmodWarning, match="overlap without a bond"):  # a random fixture
+        q = gio.read_csv_packing(
+            tmp_path / "p.csv",
+            tmp_path / "c.csv",
+            cell=np.diag(p.cell),
+            gap_tolerance=0.25,
+            unbonded_overlaps="warn",
+        )
     assert_same_packing(p, q, attrs=False)
     assert q.attrs["source_contacts"] == str(tmp_path / "c.csv")
 

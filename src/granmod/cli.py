@@ -312,6 +312,12 @@ def build_parser() -> argparse.ArgumentParser:
         "accepting given contacts (default 0.25)",
     )
     p.add_argument("--length-unit", default="mm", help="unit of the lengths (default mm)")
+    p.add_argument(
+        "--allow-unbonded-overlaps",
+        action="store_true",
+        help="accept particles that overlap without a bond in the contacts file (a warning "
+        "with their count instead of an error)",
+    )
     p.add_argument("-o", "--output", required=True, help="packing file to write (netCDF)")
     p.set_defaults(func=cmd_import)
 
@@ -431,6 +437,7 @@ def cmd_import(args: argparse.Namespace) -> None:
         cell=args.cell,
         gap_tolerance=args.gap_tolerance,
         length_unit=args.length_unit,
+        unbonded_overlaps="warn" if args.allow_unbonded_overlaps else "error",
     )
     path = write_packing(packing, args.output)
     summary = packing.summary()
@@ -450,7 +457,13 @@ def cmd_export(args: argparse.Namespace) -> None:
     cell = ",".join(repr(float(v)) for v in np.diag(packing.cell))
     again = f"granmod import {paths[0]}"
     if args.contacts:
+        from .contacts import unbonded_overlaps
+
         again += f" --contacts {paths[1]} --gap-tolerance {packing.gap_tolerance!r}"
+        p = packing
+        pairs, _, _ = unbonded_overlaps(p.positions, p.radii, p.cell, p.contacts, p.shifts)
+        if pairs.shape[0]:
+            again += " --allow-unbonded-overlaps"
     again += f" --cell {cell} --length-unit {packing.length_unit}"
     if args.json:
         _print_json(

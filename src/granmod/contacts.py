@@ -140,3 +140,82 @@ def find_contacts(
     s = s[keep]
     order = np.lexsort((*s.T[::-1], con[:, 1], con[:, 0]))
     return con[order], s[order]
+
+
+#: Overlap (relative to ``R_a + R_b``) from which two particles without a bond count as
+#: overlapping: round-off of touching pairs stays far below it.
+OVERLAP_TOLERANCE = 1e-6
+
+
+def _canonical_keys(
+    a: NDArray[np.int64], b: NDArray[np.int64], shifts: NDArray[np.int64]
+) -> NDArray[np.int64]:
+    """(P, 2 + d) keys ``(min, max, shift from min to max)``; a bond to a particle's own
+    image is oriented so that its first non-zero shift is positive."""
+    swap = a > b
+    s = np.where(swap[:, None], -shifts, shifts)
+    if s.shape[0]:
+        first = s[np.arange(s.shape[0]), np.argmax(s != 0, axis=1)]
+        s = np.where(((a == b) & (first < 0))[:, None], -s, s)
+    return np.column_stack([np.minimum(a, b), np.maximum(a, b), s]).astype(np.int64)
+
+
+def unbonded_overlaps(
+    positions: ArrayLike,
+    radii: ArrayLike,
+    cell: ArrayLike,
+    contacts: ArrayLike,
+    shifts: ArrayLike,
+    tolerance: float = OVERLAP_TOLERANCE,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Pairs of particles that overlap by more than ``tolerance * (R_a + R_b)`` without a bond.
+
+    Parameters
+    ----------
+    positions, radii, cell
+        The particles and the cell (box lengths or cell matrix).
+    contacts : (M, 2) array_like of int
+        The bonded contacts.
+    shifts : (M, d) array_like of int
+        Their image shifts.
+    tolerance : float
+        Smallest relative overlap counted.
+
+    Returns
+    -------
+    pairs : (P, 2) int array
+        Particle indices ``a <= b`` of each overlapping pair without a bond.
+    shifts : (P, d) int array
+        Image shift of ``b``.
+    overlap : (P,) float array
+        Overlap ``R_a + R_b - |l|`` relative to ``R_a + R_b`` (1 for coincident centres).
+
+    Examples
+    --------
+    >>> pairs, _, ov = unbonded_overlaps([[0.2, 0.5], [0.2, 0.5]], [0.1, 0.1], [1.0, 1.0],
+    ...                                  np.zeros((0, 2), int), np.zeros((0, 2), int))
+    >>> pairs.tolist(), ov.tolist()
+    ([[0, 1]], [1.0])
+    """
+    x = np.asarray(positions, dtype=float)
+    r = np.asarray(radii, dtype=float)
+    H = np.asarray(cell, dtype=float)
+    if H.ndim == 1:
+        H = np.diag(H)
+    con = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
+    sh = np.asarray(shifts, dtype=np.int64).reshape(con.shape[0], x.shape[1])
+    a, b, s = candidate_pairs(x, H, 2.0 * r.max())
+    dist = np.linalg.norm(x[b] + s @ H.T - x[a], axis=1)
+    rel = 1.0 - dist / (r[a] + r[b])
+    keep = rel > tolerance
+    a, b, s, rel = a[keep], b[keep], s[keep], rel[keep]
+    if a.size == 0:
+        return np.zeros((0, 2), np.int64), s, rel
+    found = _canonical_keys(a, b, s)
+    bonded = _canonical_keys(con[:, 0], con[:, 1], sh)
+    _, inv = np.unique(np.concatenate([bonded, found]), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    is_bonded = np.isin(inv[bonded.shape[0] :], inv[: bonded.shape[0]])
+    new = ~is_bonded
+    order = np.argsort(-rel[new], kind="stable")
+    return np.column_stack([a[new], b[new]])[order], s[new][order], rel[new][order]

@@ -59,8 +59,8 @@ import numpy as np
 import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 
-from .contacts import find_contacts
-from .errors import GranmodError, PackingError, ReadError
+from .contacts import find_contacts, unbonded_overlaps
+from .errors import GranmodError, GranmodWarning, PackingError, ReadError
 from .packing import DEFAULT_GAP_TOLERANCE, Packing
 
 #: Format marker and version of packing files written by this module.
@@ -587,6 +587,7 @@ def read_csv_packing(
     gap_tolerance: float | None = None,
     length_unit: str = "mm",
     attrs: dict[str, Any] | None = None,
+    unbonded_overlaps: str = "error",
 ) -> Packing:
     """Import a packing made elsewhere (YADE, LIGGGHTS, LAMMPS exports) from CSV files.
 
@@ -612,6 +613,13 @@ def read_csv_packing(
         Unit of the lengths in the files.
     attrs : dict, optional
         Metadata stored with the packing (the source files are added).
+    unbonded_overlaps : {"error", "warn"}
+        What to do with particles that overlap by more than
+        :data:`~granmod.contacts.OVERLAP_TOLERANCE` x (R_i + R_j) without a bond in the
+        contacts file (a duplicated row, or a contact missing from the list): a
+        :class:`~granmod.errors.ReadError` (default), or a :class:`GranmodWarning` with their
+        count (``granmod import --allow-unbonded-overlaps``). Without a contacts file every
+        overlapping pair becomes a contact.
 
     Returns
     -------
@@ -620,10 +628,15 @@ def read_csv_packing(
     Raises
     ------
     ReadError
-        A malformed file: the message names the file, the line, the column and the value.
+        A malformed file: the message names the file, the line, the column and the value;
+        or particles that overlap without a bond.
     PackingError
         An invalid cell.
     """
+    if unbonded_overlaps not in ("error", "warn"):
+        raise PackingError(
+            f"unbonded_overlaps must be 'error' or 'warn', got {unbonded_overlaps!r}"
+        )
     ppath = Path(particles_path)
     dim, table = _parse_table(ppath, PARTICLE_HEADERS, "particles", integer=False)
     if table.shape[0] == 0:
@@ -661,7 +674,7 @@ def read_csv_packing(
         meta["source_contacts"] = str(cpath)
         source = cpath
     try:
-        return Packing(
+        packing = Packing(
             positions=positions,
             radii=radii,
             cell=H,
@@ -674,6 +687,38 @@ def read_csv_packing(
     except PackingError as exc:
         hint = " (contact k is on line k + 2)" if contacts_path is not None else ""
         raise ReadError(f"{source}: {exc}{hint}") from None
+    if contacts_path is not None:
+        _check_unbonded_overlaps(packing, ppath, Path(contacts_path), unbonded_overlaps)
+    return packing
+
+
+def _check_unbonded_overlaps(packing: Packing, ppath: Path, cpath: Path, mode: str) -> None:
+    """ReadError (or, in ``mode="warn"``, a warning) for particles overlapping without a bond."""
+    p = packing
+    pairs, _, overlap = unbonded_overlaps(p.positions, p.radii, p.cell, p.contacts, p.shifts)
+    if pairs.shape[0] == 0:
+        return
+    i, j = (int(v) for v in pairs[0])
+    if overlap[0] >= 1.0 - 1e-12:
+        what = "coincident centres"
+    else:
+        what = f"overlap {overlap[0]:.3g} x (R_i + R_j)"
+    text = (
+        f"{cpath}: {pairs.shape[0]} pair(s) of particles overlap without a bond in this "
+        f"contacts file (largest: particles {i} and {j}, lines {i + 2} and {j + 2} of "
+        f"{ppath}, {what})"
+    )
+    if mode == "error":
+        raise ReadError(
+            f"{text}; remove duplicated particles or list the pairs as contacts, or accept "
+            "them with --allow-unbonded-overlaps (unbonded_overlaps='warn')"
+        )
+    p.attrs["n_unbonded_overlaps"] = int(pairs.shape[0])
+    warnings.warn(
+        f"{text}; they are kept without a bond (the void ratio counts their shared volume twice)",
+        GranmodWarning,
+        stacklevel=3,
+    )
 
 
 def write_csv_packing(
