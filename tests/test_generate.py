@@ -148,13 +148,17 @@ def test_lognormal_packing():
 
 
 def test_spheres():
-    p = generate_packing(
-        SizeDistribution.uniform(0.4, 0.6, 250),
-        void_ratio=0.5,
-        coordination=6.5,
-        dim=3,
-        seed=1,
-    )
+    # compressed at e = 0.5, the touching network has z ~ 7.3: bonding 6.5 leaves overlapping
+    # pairs unbonded, which is said
+    with pytest.warns(GranmodWarning, match=r"overlapping pair\(s\) are left without a bond"):
+        p = generate_packing(
+            SizeDistribution.uniform(0.4, 0.6, 250),
+            void_ratio=0.5,
+            coordination=6.5,
+            dim=3,
+            seed=1,
+        )
+    assert p.attrs["n_unbonded_overlaps"] > 0
     assert p.dim == 3
     assert p.void_ratio == pytest.approx(0.5, rel=1e-12)
     assert p.coordination == pytest.approx(6.5, rel=0.02)
@@ -171,7 +175,11 @@ def test_fabric_near_isotropic_and_few_rattlers():
 
 
 def test_touching_network_above_target_drops_smallest_overlaps():
-    p = small(void_ratio=0.12, coordination=4.0)
+    with pytest.warns(GranmodWarning) as record:
+        p = small(void_ratio=0.12, coordination=4.0)
+    messages = " ".join(str(w.message) for w in record)
+    assert "overlapping pair(s) are left without a bond" in messages
+    assert "overlaps by up to" in messages  # 0.062 x (R_a + R_b) at this density
     touching, _ = find_contacts(p.positions, p.radii, p.cell, gap_tolerance=0.0)
     assert touching.shape[0] > p.n_contacts  # the touching network alone exceeds z = 4
     assert p.attrs["touching_coordination"] > 4.0
@@ -224,8 +232,56 @@ def test_refuses_unreachable_or_invalid_targets(kwargs, match):
 
 
 def test_refuses_a_void_ratio_too_dense_for_the_tolerance():
-    with pytest.raises(GenerationError, match=r"void_ratio 0.03 is too dense.*reachable"):
+    with pytest.raises(GenerationError, match=r"void_ratio 0.03 .* out of reach.*reachable"):
         small(void_ratio=0.03, gap_tolerance=0.02)
+
+
+# ------------------------------------------------- what no one can make, and honesty
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        # Table 1's packing A as spheres: solid fraction 0.83, far above where the mixture
+        # jams in 3D; the compressed state overlaps by far more than a few percent
+        ({"void_ratio": 0.202, "dim": 3}, r"solid fraction 0.832\) is out of reach .* in 3D"),
+        # disks at solid fraction 1
+        ({"void_ratio": 1e-9}, r"out of reach .* in 2D"),
+    ],
+)
+def test_refuses_packings_no_one_can_make(kwargs, match):
+    sizes = SizeDistribution.discrete({0.105: 30, 0.21: 42})
+    with pytest.raises(GenerationError, match=match) as info:
+        generate_packing(sizes, coordination=4.54, seed=1, **kwargs)
+    msg = str(info.value)
+    assert "reachable void_ratio >= ~" in msg
+    # the reachable bound is reachable: a packing at it has overlaps within the limit
+    e_ok = float(msg.split("reachable void_ratio >= ~")[1].split()[0])
+    assert e_ok > kwargs["void_ratio"]
+
+
+def test_overlaps_above_a_few_percent_warn():
+    from granmod.generate import MAX_OVERLAP, WARN_OVERLAP
+
+    with pytest.warns(GranmodWarning) as record:
+        p = small(void_ratio=0.1, coordination=4.5)
+    assert WARN_OVERLAP < p.attrs["max_overlap"] <= MAX_OVERLAP
+    assert any("denser than where" in str(w.message) for w in record)
+    assert any("overlaps by up to" in str(w.message) for w in record)
+
+
+def test_overlapping_pairs_left_unbonded_are_counted_and_said(table1):
+    _name, p = table1
+    from granmod.contacts import unbonded_overlaps
+
+    pairs, _, _ = unbonded_overlaps(p.positions, p.radii, p.cell, p.contacts, p.shifts)
+    assert p.attrs["n_unbonded_overlaps"] == pairs.shape[0]
+
+
+def test_preset_b_below_its_touching_coordination_says_so():
+    with pytest.warns(GranmodWarning, match=r"(\d+) overlapping pair\(s\) are left") as rec:
+        p = preset("B", seed=1, coordination=4.0)
+    n = p.attrs["n_unbonded_overlaps"]
+    assert n > 0
+    assert any(f"{n} overlapping pair(s)" in str(w.message) for w in rec)
 
 
 def test_refuses_a_coordination_beyond_the_nearest_gaps():
@@ -313,7 +369,7 @@ def test_numba_and_numpy_kernels_give_the_same_packing_bit_for_bit(monkeypatch):
             "sizes": SizeDistribution.uniform(0.4, 0.6, 300),
             "dim": 3,
             "void_ratio": 0.5,
-            "coordination": 6.5,
+            "coordination": 8.0,  # above the touching network's: every overlap bonded
         },
     ):
         p = small(**kw)
@@ -338,3 +394,21 @@ def test_spatial_order_is_a_permutation_keeping_neighbours_close():
     # consecutive particles in Morton order are much closer than random pairs (~20)
     step = np.linalg.norm(np.diff(x[perm], axis=0), axis=1)
     assert np.median(step) < 2.0
+
+
+def test_pack_command_refuses_spheres_of_preset_a_and_prints_what_the_targets_cost(
+    capsys, tmp_path
+):
+    from granmod.cli import main
+
+    assert main(["pack", "--preset", "A", "--dim", "3", "-o", str(tmp_path / "a3.nc")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "is out of reach for this size distribution in 3D" in err[0]
+    assert "reachable void_ratio >= ~" in err[0]
+    assert not (tmp_path / "a3.nc").exists()
+    assert main(["pack", "--preset", "B", "--seed", "1", "-o", str(tmp_path / "b.nc")]) == 0
+    out = capsys.readouterr().out
+    assert "(target 0.153)" in out
+    assert "max_overlap (x (Ra + Rb))" in out
+    assert "n_unbonded_overlaps" in out

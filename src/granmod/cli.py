@@ -211,6 +211,14 @@ def _print_packing(summary: dict[str, Any], attrs: dict[str, Any] | None = None)
             target = attrs.get(f"target_{key}")
             if target is not None and key in rows:
                 rows[key] = f"{rows[key]:.6g} (target {_fmt(target)})"
+        # what the targets cost: overlaps, and overlapping pairs without a bond
+        for key, label in (
+            ("max_overlap", "max_overlap (x (Ra + Rb))"),
+            ("max_bonded_gap", "max_bonded_gap (x (Ra + Rb))"),
+            ("n_unbonded_overlaps", "n_unbonded_overlaps"),
+        ):
+            if key in attrs:
+                rows[label] = attrs[key]
     _print_table(rows)
 
 

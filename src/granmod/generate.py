@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _fire
-from .contacts import candidate_pairs
+from .contacts import OVERLAP_TOLERANCE, candidate_pairs
 from .errors import GenerationError, GranmodWarning
 from .packing import DEFAULT_GAP_TOLERANCE, Packing
 
@@ -72,6 +72,14 @@ _LOW_JAMMING = {2: 0.78, 3: 0.58}
 #: Relative tolerances on the achieved void ratio and coordination (warning beyond).
 VOID_RATIO_RTOL = 0.01
 COORDINATION_RTOL = 0.02
+#: Largest overlap (relative to ``R_a + R_b``) of a generated packing: a target denser than
+#: the size distribution jams at is met only by compressing the jammed state, and beyond
+#: this the "particles" overlap by more than a small-strain contact model describes (the
+#: packing cannot be made). Refused whatever ``gap_tolerance`` allows. (Preset B, compressed
+#: at its Table 1 void ratio, overlaps by up to ~0.04.)
+MAX_OVERLAP = 0.10
+#: Overlap from which a generated packing is valid but flagged with a warning.
+WARN_OVERLAP = 0.05
 
 
 # ---------------------------------------------------------------- size distributions
@@ -548,18 +556,23 @@ def generate_packing(
         ``target_void_ratio``, ``void_ratio``, ``target_coordination``, ``coordination``,
         ``state`` ("compressed": jammed at the target density; "decompressed": jammed at
         ``jamming_solid_fraction`` and opened to the target), ``max_overlap``,
-        ``max_bonded_gap``, ``touching_coordination`` and solver counts.
+        ``max_bonded_gap``, ``touching_coordination``, ``n_unbonded_overlaps`` and
+        ``max_unbonded_overlap`` (overlapping pairs left without a bond when the target
+        coordination is below the touching network's) and solver counts.
 
     Raises
     ------
     GenerationError
-        Naming the field and value, and what is reachable, when the target cannot be met.
+        Naming the field and value, and what is reachable, when the target cannot be met:
+        among others a void ratio denser than the size distribution can be compressed to
+        with overlaps below :data:`MAX_OVERLAP` (and ``gap_tolerance``).
 
     Warns
     -----
     GranmodWarning
-        When the achieved void ratio or coordination is off by more than 1 % or 2 %, or a
-        minimisation stopped at its iteration limit.
+        When the achieved void ratio or coordination is off by more than 1 % or 2 %, when
+        overlaps exceed :data:`WARN_OVERLAP`, when overlapping pairs are left without a
+        bond, or when a minimisation stopped at its iteration limit.
     """
     if not isinstance(sizes, SizeDistribution):
         raise GenerationError(f"sizes must be a SizeDistribution, got {type(sizes).__name__}")
@@ -628,12 +641,17 @@ def generate_packing(
     order = np.lexsort((*s.T[::-1], b, a, rel))
     a, b, s, rel = a[order], b[order], s[order], rel[order]
     max_overlap = float(max(0.0, -rel[0])) if rel.size else 0.0
-    if max_overlap > tol:
-        e_ok = (1.0 + e) / (1.0 - (max_overlap - tol)) ** dim - 1.0
+    limit = min(tol, MAX_OVERLAP)
+    if max_overlap > limit:
+        # compressing the jammed state by (1 - overlap) per length: the void ratio at which
+        # the largest overlap would be `limit`
+        e_ok = (1.0 + e) / (1.0 - (max_overlap - limit)) ** dim - 1.0
+        which = f"gap_tolerance {tol}" if tol <= MAX_OVERLAP else f"the limit {MAX_OVERLAP}"
         raise GenerationError(
-            f"void_ratio {e} is too dense for this size distribution: the jammed state has "
-            f"overlaps up to {max_overlap:.3g} x (R_a + R_b), above gap_tolerance {tol}; "
-            f"reachable void_ratio >= ~{e_ok:.3g}"
+            f"void_ratio {e} (solid fraction {phi:.3g}) is out of reach for this size "
+            f"distribution in {dim}D: it jams looser, and the compressed state overlaps by "
+            f"up to {max_overlap:.3g} x (R_a + R_b), above {which}; reachable void_ratio "
+            f">= ~{e_ok:.3g} (solid fraction <= ~{1.0 / (1.0 + e_ok):.3g})"
         )
     within = int(np.count_nonzero(rel <= tol * (1.0 + 1e-12)))
     m = round(z * n / 2.0)
@@ -643,6 +661,8 @@ def generate_packing(
             f"within gap_tolerance {tol}, so z <= {2.0 * within / n:.4g}"
         )
     touching = int(np.count_nonzero(rel <= 0.0))
+    # overlapping pairs left without a bond (the target z is below the touching network)
+    unbonded = int(np.count_nonzero(rel[m:] < -OVERLAP_TOLERANCE))
     con = np.stack([a[:m], b[:m]], axis=1)
     shifts = s[:m]
     csort = np.lexsort((*shifts.T[::-1], con[:, 1], con[:, 0]))
@@ -661,6 +681,8 @@ def generate_packing(
         "max_overlap": max_overlap,
         "max_bonded_gap": float(max(0.0, rel[m - 1])) if m else 0.0,
         "touching_coordination": 2.0 * touching / n,
+        "n_unbonded_overlaps": unbonded,
+        "max_unbonded_overlap": float(max(0.0, -rel[m])) if unbonded else 0.0,
         "fire_iterations": int(info["fire_iterations"]),
         "minimisations": int(info["minimisations"]),
         "unconverged_minimisations": int(info.get("unconverged", 0)),
@@ -673,6 +695,22 @@ def generate_packing(
             f"{attrs['unconverged_minimisations']} energy minimisation(s) stopped at "
             f"{_MAX_ITER} FIRE steps before the force tolerance (a state close to jamming); "
             "the packing is valid but less relaxed",
+            GranmodWarning,
+            stacklevel=2,
+        )
+    if max_overlap > WARN_OVERLAP:
+        warnings.warn(
+            f"the packing overlaps by up to {max_overlap:.3g} x (R_a + R_b) (above "
+            f"{WARN_OVERLAP:g}): the target void_ratio {e} is denser than where this size "
+            f"distribution jams in {dim}D (state {info['state']})",
+            GranmodWarning,
+            stacklevel=2,
+        )
+    if unbonded:
+        warnings.warn(
+            f"{unbonded} overlapping pair(s) are left without a bond (overlap up to "
+            f"{attrs['max_unbonded_overlap']:.3g} x (R_a + R_b)): the target coordination "
+            f"{z:g} is below the touching network's {2.0 * touching / n:.4g}",
             GranmodWarning,
             stacklevel=2,
         )
