@@ -390,8 +390,9 @@ def cmd_pack(args: argparse.Namespace) -> None:
         from . import generate
     except ImportError as exc:  # pragma: no cover - the generator ships with granmod
         raise GranmodError(f"the packing generator is not available ({exc})") from None
-    from .io import write_packing
+    from .io import check_output_path, write_packing
 
+    check_output_path(args.output, what="-o")
     overrides = {
         k: v
         for k, v in (
@@ -437,8 +438,9 @@ def cmd_pack(args: argparse.Namespace) -> None:
 
 def cmd_import(args: argparse.Namespace) -> None:
     """``granmod import``: read CSV files, write a packing file."""
-    from .io import read_csv_packing, write_packing
+    from .io import check_output_path, read_csv_packing, write_packing
 
+    check_output_path(args.output, inputs=(args.particles, args.contacts), what="-o")
     packing = read_csv_packing(
         args.particles,
         args.contacts,
@@ -458,8 +460,11 @@ def cmd_import(args: argparse.Namespace) -> None:
 
 def cmd_export(args: argparse.Namespace) -> None:
     """``granmod export``: read a packing file, write CSV files."""
-    from .io import read_packing, write_csv_packing
+    from .io import check_output_path, read_packing, write_csv_packing
 
+    check_output_path(args.particles, inputs=(args.packing,), what="--particles")
+    if args.contacts:
+        check_output_path(args.contacts, inputs=(args.packing, args.particles), what="--contacts")
     packing = read_packing(args.packing)
     paths = write_csv_packing(packing, args.particles, args.contacts)
     cell = ",".join(repr(float(v)) for v in np.diag(packing.cell))
@@ -515,9 +520,11 @@ def cmd_info(args: argparse.Namespace) -> None:
 def cmd_moduli(args: argparse.Namespace) -> None:
     """``granmod moduli``: effective stiffness by one method (one compute_moduli call)."""
     from .calculators import compute_moduli
-    from .io import read_packing, write_result
+    from .io import check_output_path, read_packing, write_result
     from .results import summary as result_summary
 
+    if args.output:
+        check_output_path(args.output, inputs=(args.packing,), what="-o")
     packing = read_packing(args.packing)
     options = dict(args.option)
     with ProgressBar(f"computing moduli ({args.method})", quiet=args.quiet):

@@ -49,6 +49,7 @@ import hashlib
 import json
 import os
 import re
+import stat
 import tempfile
 import warnings
 from collections.abc import Iterator
@@ -103,6 +104,76 @@ class WriteError(GranmodError, OSError):
     """A file cannot be written (missing directory, permissions, unsupported content)."""
 
 
+# --------------------------------------------------------------------------- output paths
+def check_output_path(
+    path: str | os.PathLike[str],
+    *,
+    inputs: tuple[str | os.PathLike[str] | None, ...] = (),
+    what: str = "output",
+) -> Path:
+    """Refuse an output path that cannot or must not be written, before any work is done.
+
+    Parameters
+    ----------
+    path : path
+        The file to write.
+    inputs : tuple of path
+        Files the command reads: the output must not be one of them (``None`` entries are
+        skipped).
+    what : str
+        Name of the option in the messages (``-o``, ``--particles``, ...).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    WriteError
+        When ``path`` names an input file, exists and is not a regular file (a directory, a
+        device such as ``/dev/null``, a FIFO or a socket), or lies in a directory that does
+        not exist or cannot be written.
+
+    Examples
+    --------
+    >>> check_output_path("/no/such/dir/p.nc")
+    Traceback (most recent call last):
+    ...
+    granmod.io.WriteError: output /no/such/dir/p.nc: the directory /no/such/dir does not exist
+    """
+    target = Path(path)
+    for source in inputs:
+        if source is None:
+            continue
+        src = Path(source)
+        same = src.exists() and target.exists() and os.path.samefile(src, target)
+        if same or target.resolve() == src.resolve():
+            raise WriteError(f"{what} {target}: it is the input file {src}; choose another path")
+    if target.exists() or target.is_symlink():
+        try:
+            mode = target.stat().st_mode
+        except OSError as exc:
+            raise WriteError(f"{what} {target}: {exc.strerror or exc}") from None
+        if not stat.S_ISREG(mode):
+            kind = (
+                "a directory" if stat.S_ISDIR(mode)
+                else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a socket" if stat.S_ISSOCK(mode)
+                else "not a regular file"
+            )  # fmt: skip
+            raise WriteError(
+                f"{what} {target}: it is {kind}; granmod writes only regular files (a new "
+                "file, or one it replaces)"
+            )
+    parent = target.parent
+    if not parent.is_dir():
+        raise WriteError(f"{what} {target}: the directory {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise WriteError(f"{what} {target}: the directory {parent} is not writable")
+    return target
+
+
 # --------------------------------------------------------------------------- atomic writes
 def _read_umask() -> int:
     mask = os.umask(0)
@@ -136,6 +207,9 @@ def atomic_write(*paths: str | os.PathLike[str]) -> Iterator[list[Path]]:
         for target in targets:
             if target.is_dir():
                 raise WriteError(f"cannot write {target}: it is a directory")
+            if target.exists() and not target.is_file():
+                # os.replace would put a regular file in place of a device or FIFO
+                raise WriteError(f"cannot write {target}: it is not a regular file")
             try:
                 fd, name = tempfile.mkstemp(
                     dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"
@@ -820,6 +894,7 @@ __all__ = [
     "PARTICLE_DIM",
     "WriteError",
     "atomic_write",
+    "check_output_path",
     "packing_to_dataset",
     "read_csv_packing",
     "read_packing",
