@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -10,7 +14,9 @@ import pytest
 from granmod import io as gio
 from granmod.cli import main
 from granmod.errors import GranmodError
-from granmod.lattices import square
+from granmod.lattices import hexagonal, square
+
+SRC = Path(__file__).resolve().parents[1] / "src"
 
 
 def run(capsys, *argv):
@@ -96,3 +102,75 @@ def test_atomic_write_never_replaces_a_device_or_fifo(tmp_path):
     with pytest.raises(GranmodError, match="not a regular file"):
         gio.write_packing(square(1, 1), fifo)
     assert fifo.is_fifo()
+
+
+# ------------------------------------------------------------------ item: interrupts
+def test_interrupt_while_writing_removes_the_temporary_and_keeps_the_old_file(
+    tmp_path, monkeypatch
+):
+    """SIGINT arriving inside to_netcdf: held back, then raised once the file is closed."""
+    import xarray as xr
+
+    target = tmp_path / "p.nc"
+    gio.write_packing(square(1, 1), target)
+    before = target.read_bytes()
+    real = xr.Dataset.to_netcdf
+    reached = []
+
+    def interrupted(self, path, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # the user presses Ctrl-C mid-write
+        reached.append(Path(path))
+        return real(self, path, *args, **kwargs)  # the write still completes
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        gio.write_packing(hexagonal(3, 3), target)
+    assert reached, "the interrupt was not raised inside the write"
+    assert target.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def _big_packing(tmp_path):
+    """A packing whose discrete result file takes a measurable time to write."""
+    from granmod.generate import SizeDistribution, generate_packing
+
+    p = generate_packing(
+        SizeDistribution.uniform(0.4, 0.6, 3000), void_ratio=0.18, coordination=4.5, seed=3
+    )
+    return gio.write_packing(p, tmp_path / "big.nc")
+
+
+@pytest.mark.slow
+def test_interrupt_at_several_moments_exits_130_and_leaves_no_file(tmp_path):
+    src = _big_packing(tmp_path)
+    out = tmp_path / "r.nc"
+    out.write_bytes(b"previous result")
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    cmd = [sys.executable, "-m", "granmod", "moduli", str(src), "--kn", "1", "--ks-kn", "0.5",
+           "-o", str(out), "-q"]  # fmt: skip
+    # how long a whole run takes here: interrupt at fractions of it, writing included
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    total = time.perf_counter() - t0
+    out.write_bytes(b"previous result")
+    for frac in (0.3, 0.6, 0.8, 0.9, 0.95, 0.98):
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        time.sleep(frac * total)
+        proc.send_signal(signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:  # the hang this test is about
+            proc.kill()
+            pytest.fail(f"granmod hung after an interrupt at {frac:.0%} of the run")
+        leftovers = [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+        assert leftovers == [], f"temporary files left at {frac:.0%}: {leftovers}"
+        if proc.returncode == 130:
+            assert b"interrupted" in err
+            if out.read_bytes() != b"previous result":  # interrupted after the rename
+                gio.read_result(out)  # then the new file is complete
+                out.write_bytes(b"previous result")
+        else:  # the interrupt came after the run ended: a complete new file
+            assert proc.returncode == 0, err
+            gio.read_result(out)
+            out.write_bytes(b"previous result")

@@ -8,13 +8,25 @@ Misra & Chang (uniform strain, local fluctuation, self-consistent).
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 from .errors import GranmodError, GranmodWarning
-from .packing import Packing
 
 try:
     __version__ = version("granmod")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
+
+
+
+def __getattr__(name: str) -> Any:
+    """``granmod.Packing``, imported on first use: ``import granmod`` (and the command line's
+    start-up) stays free of numpy, so that an interrupt during it is handled by the CLI."""
+    if name == "Packing":
+        from .packing import Packing
+
+        return Packing
+    raise AttributeError(f"module 'granmod' has no attribute {name!r}")
+
 
 __all__ = ["GranmodError", "GranmodWarning", "Packing", "__version__"]

@@ -2,6 +2,10 @@
 
 import sys
 
-from .cli import main
+try:
+    from .cli import main
+except KeyboardInterrupt:  # pragma: no cover - an interrupt within the first milliseconds
+    print("granmod: error: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

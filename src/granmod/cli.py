@@ -16,7 +16,9 @@ info       :func:`granmod.io.read_packing` and :meth:`granmod.Packing.summary`
 moduli     :func:`granmod.calculators.compute_moduli` (``-o``: :func:`granmod.io.write_result`)
 =========  ==================================================================
 
-Exit codes: 0 success, 1 error, 2 usage error, 130 interrupted.
+Exit codes: 0 success, 1 error, 2 usage error, 130 interrupted. The module imports only the
+standard library at import time (numpy and the rest come inside :func:`main`), so that an
+interrupt at any moment, start-up included, exits with 130.
 """
 
 from __future__ import annotations
@@ -32,8 +34,6 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, TextIO
-
-import numpy as np
 
 from .errors import GranmodError
 
@@ -173,6 +173,8 @@ def _one_line(text: str) -> str:
 
 def _jsonable(value: Any) -> Any:
     """Plain JSON (NaN and inf become null; numpy types become Python types)."""
+    import numpy as np
+
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -460,6 +462,8 @@ def cmd_import(args: argparse.Namespace) -> None:
 
 def cmd_export(args: argparse.Namespace) -> None:
     """``granmod export``: read a packing file, write CSV files."""
+    import numpy as np
+
     from .io import check_output_path, read_packing, write_csv_packing
 
     check_output_path(args.particles, inputs=(args.packing,), what="--particles")

@@ -49,8 +49,10 @@ import hashlib
 import json
 import os
 import re
+import signal
 import stat
 import tempfile
+import threading
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -172,6 +174,33 @@ def check_output_path(
     if not os.access(parent, os.W_OK | os.X_OK):
         raise WriteError(f"{what} {target}: the directory {parent} is not writable")
     return target
+
+
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Hold back Ctrl-C (SIGINT) while the block runs, then raise it.
+
+    A KeyboardInterrupt raised inside the netCDF library (xarray's ``to_netcdf`` holds
+    locks) can leave the process hung; inside this block the interrupt is recorded and
+    raised as :class:`KeyboardInterrupt` when the block ends, so that :func:`atomic_write`
+    removes its temporary file and leaves the target untouched. Outside the main thread (no
+    signal handler can be set there) the block runs unchanged.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum: int, frame: Any) -> None:
+        caught.append(signum)
+
+    previous = signal.signal(signal.SIGINT, hold)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
 
 
 # --------------------------------------------------------------------------- atomic writes
@@ -356,7 +385,7 @@ def write_packing(packing: Packing, path: str | os.PathLike[str]) -> Path:
     """
     ds = packing_to_dataset(packing)
     path = Path(path)
-    with atomic_write(path) as (tmp,):
+    with atomic_write(path) as (tmp,), deferred_interrupt():
         encoding = {name: {"_FillValue": None} for name in _PACKING_VARIABLES}
         ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
     return path
@@ -864,7 +893,7 @@ def write_result(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     for name in out.variables:
         out[name].attrs = _netcdf_attrs(dict(ds[name].attrs), f"variable {name!r}")
     path = Path(path)
-    with atomic_write(path) as (tmp,):
+    with atomic_write(path) as (tmp,), deferred_interrupt():
         try:
             out.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=result_encoding(out))
         except (TypeError, ValueError) as exc:
@@ -895,6 +924,7 @@ __all__ = [
     "WriteError",
     "atomic_write",
     "check_output_path",
+    "deferred_interrupt",
     "packing_to_dataset",
     "read_csv_packing",
     "read_packing",
