@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import re
+import shlex
 import warnings
 
 import numpy as np
 import pytest
 
 from granmod import io as gio
+from granmod.calculators import compute_moduli
 from granmod.cli import main
-from granmod.contacts import unbonded_overlaps
+from granmod.contacts import same_contacts, unbonded_overlaps
 from granmod.errors import GranmodWarning, ReadError
 from granmod.generate import preset
 from granmod.lattices import hexagonal
@@ -88,3 +91,62 @@ def test_unbonded_overlaps_finds_the_pair_not_the_bonds(packing_b):
     )
     assert pairs2.shape[0] == pairs.shape[0] + 1
     assert sorted(p.contacts[c].tolist()) in pairs2.tolist()
+
+
+def test_import_without_contacts_accepts_small_overlaps(tmp_path, packing_b):
+    p = packing_b
+    assert p.attrs["max_overlap"] > 1e-6  # the preset overlaps a little
+    parts = tmp_path / "p.csv"
+    gio.write_csv_packing(p, parts)
+    q = gio.read_csv_packing(parts, cell=np.diag(p.cell))
+    rel = p.gaps / (p.radii[p.contacts].sum(axis=1))
+    touching = int(np.count_nonzero(rel <= gio.GEOMETRY_GAP_TOLERANCE))
+    assert q.n_contacts >= touching + p.attrs["n_unbonded_overlaps"]
+    assert -np.min(q.gaps / q.radii[q.contacts].sum(axis=1)) == pytest.approx(
+        p.attrs["max_overlap"], rel=1e-9
+    )
+    assert q.gap_tolerance >= p.attrs["max_overlap"]
+
+
+def test_large_overlap_without_contacts_names_the_option(tmp_path):
+    parts = tmp_path / "p.csv"
+    parts.write_text("x,y,radius\n0.5,0.5,0.5\n1.0,0.5,0.5\n")
+    with pytest.raises(ReadError, match=r"overlap by 0\.5 x .*--gap-tolerance 0\.5"):
+        gio.read_csv_packing(parts, cell=[4.0, 4.0])
+    q = gio.read_csv_packing(parts, cell=[4.0, 4.0], gap_tolerance=0.5)
+    assert q.n_contacts == 1
+
+
+@pytest.mark.parametrize("with_contacts", [True, False])
+@pytest.mark.parametrize("which", ["A", "B", "hexagonal"])
+def test_export_then_the_printed_import_gives_the_same_packing(
+    capsys, tmp_path, which, with_contacts
+):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GranmodWarning)
+        p = hexagonal(3, 2) if which == "hexagonal" else preset(which, seed=1)
+    src = gio.write_packing(p, tmp_path / "p.nc")
+    args = ["export", src, "--particles", tmp_path / "p.csv"]
+    if with_contacts:
+        args += ["--contacts", tmp_path / "c.csv"]
+    code, out, err = run(capsys, *args)
+    assert code == 0, err
+    match = re.search(r"^import again with: granmod (.*)$", out, re.M)
+    if match is None:  # bonds across gaps that the geometry cannot give back: said so
+        assert not with_contacts
+        assert "export them with --contacts" in out
+        assert p.attrs["max_bonded_gap"] > 0
+        return
+    command = [*shlex.split(match.group(1)), "-o", str(tmp_path / "q.nc")]
+    code, _, err = run(capsys, *command)
+    assert code == 0, err
+    q = gio.read_packing(tmp_path / "q.nc")
+    np.testing.assert_array_equal(q.positions, p.positions)
+    np.testing.assert_array_equal(q.radii, p.radii)
+    np.testing.assert_array_equal(q.cell, p.cell)
+    assert same_contacts(q.contacts, q.shifts, p.contacts, p.shifts)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GranmodWarning)
+        a = compute_moduli(p, "uniform", fields=False)["stiffness"].values
+        b = compute_moduli(q, "uniform", fields=False)["stiffness"].values
+    np.testing.assert_allclose(a, b, rtol=1e-12)

@@ -471,17 +471,7 @@ def cmd_export(args: argparse.Namespace) -> None:
         check_output_path(args.contacts, inputs=(args.packing, args.particles), what="--contacts")
     packing = read_packing(args.packing)
     paths = write_csv_packing(packing, args.particles, args.contacts)
-    cell = ",".join(repr(float(v)) for v in np.diag(packing.cell))
-    again = f"granmod import {paths[0]}"
-    if args.contacts:
-        from .contacts import unbonded_overlaps
-
-        again += f" --contacts {paths[1]} --gap-tolerance {packing.gap_tolerance!r}"
-        p = packing
-        pairs, _, _ = unbonded_overlaps(p.positions, p.radii, p.cell, p.contacts, p.shifts)
-        if pairs.shape[0]:
-            again += " --allow-unbonded-overlaps"
-    again += f" --cell {cell} --length-unit {packing.length_unit}"
+    again, note = import_command(packing, paths[0], paths[1] if args.contacts else None)
     if args.json:
         _print_json(
             {
@@ -492,11 +482,58 @@ def cmd_export(args: argparse.Namespace) -> None:
                 "length_unit": packing.length_unit,
                 "n_particles": packing.n_particles,
                 "n_contacts": packing.n_contacts,
+                "import_command": again,
+                "note": note,
             }
         )
     else:
         print("wrote " + ", ".join(str(p) for p in paths))
-        print(f"import again with: {again}")
+        if note:
+            print(f"note: {note}")
+        if again:
+            print(f"import again with: {again}")
+
+
+def import_command(
+    packing: Any, particles: Any, contacts: Any | None
+) -> tuple[str | None, str | None]:
+    """The ``granmod import`` command that gives ``packing`` back from its CSV export.
+
+    Returns the command (None when the files alone cannot give the same contacts) and a note
+    (None when there is nothing to say). With a contacts file the bonds are read as they
+    are; without one they are found from the geometry, which gives the same bonds only when
+    every pair within the largest bonded gap is bonded.
+    """
+    import numpy as np
+
+    from .contacts import find_contacts, same_contacts, unbonded_overlaps
+    from .io import GEOMETRY_GAP_TOLERANCE
+
+    cell = ",".join(repr(float(v)) for v in np.diag(packing.cell))
+    tail = f" --cell {cell} --length-unit {packing.length_unit}"
+    p = packing
+    if contacts is not None:
+        again = f"granmod import {particles} --contacts {contacts}"
+        again += f" --gap-tolerance {packing.gap_tolerance!r}"
+        pairs, _, _ = unbonded_overlaps(p.positions, p.radii, p.cell, p.contacts, p.shifts)
+        note = None
+        if pairs.shape[0]:
+            again += " --allow-unbonded-overlaps"
+            note = f"{pairs.shape[0]} pair(s) of particles overlap without a bond"
+        return again + tail, note
+    gap = float(np.max(p.gaps / (p.radii[p.contacts[:, 0]] + p.radii[p.contacts[:, 1]])))
+    gap = max(gap, GEOMETRY_GAP_TOLERANCE) if p.n_contacts else GEOMETRY_GAP_TOLERANCE
+    found = find_contacts(p.positions, p.radii, p.cell, gap)
+    if not same_contacts(p.contacts, p.shifts, *found):
+        return None, (
+            f"the contacts are not in the CSV files and the geometry does not give them back "
+            f"(pairs within the largest bonded gap {gap:.3g} x (Ra + Rb) are not all bonded); "
+            "export them with --contacts to import the same packing"
+        )
+    again = f"granmod import {particles}"
+    if gap > GEOMETRY_GAP_TOLERANCE:
+        again += f" --gap-tolerance {gap!r}"
+    return again + tail, None
 
 
 def cmd_info(args: argparse.Namespace) -> None:

@@ -219,3 +219,22 @@ def unbonded_overlaps(
     new = ~is_bonded
     order = np.argsort(-rel[new], kind="stable")
     return np.column_stack([a[new], b[new]])[order], s[new][order], rel[new][order]
+
+
+def same_contacts(
+    contacts: ArrayLike, shifts: ArrayLike, other: ArrayLike, other_shifts: ArrayLike
+) -> bool:
+    """Whether two contact lists hold the same bonds (in any order and orientation).
+
+    Examples
+    --------
+    >>> same_contacts([[0, 1]], [[1, 0]], [[1, 0]], [[-1, 0]])
+    True
+    """
+    keys = []
+    for c, s in ((contacts, shifts), (other, other_shifts)):
+        c = np.asarray(c, dtype=np.int64).reshape(-1, 2)
+        s = np.asarray(s, dtype=np.int64).reshape(c.shape[0], -1)
+        k = _canonical_keys(c[:, 0], c[:, 1], s)
+        keys.append(k[np.lexsort(k.T[::-1])] if k.shape[0] else k)
+    return keys[0].shape == keys[1].shape and bool(np.array_equal(keys[0], keys[1]))

@@ -757,6 +757,9 @@ def read_csv_packing(
         tol = GEOMETRY_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
         con, shifts = find_contacts(positions, radii, H, tol)
         source = ppath
+        # every overlapping pair is a contact (DEM dumps and generated packings overlap a
+        # little): accept overlaps up to the usual bonded tolerance, or --gap-tolerance
+        tol = _accept_overlaps(positions, radii, H, con, shifts, tol, ppath)
     else:
         tol = DEFAULT_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
         cpath = Path(contacts_path)
@@ -789,10 +792,46 @@ def read_csv_packing(
         )
     except PackingError as exc:
         hint = " (contact k is on line k + 2)" if contacts_path is not None else ""
+        if "above gap_tolerance" in str(exc):
+            hint += "; accept it with --gap-tolerance (gap_tolerance=)"
         raise ReadError(f"{source}: {exc}{hint}") from None
     if contacts_path is not None:
         _check_unbonded_overlaps(packing, ppath, Path(contacts_path), unbonded_overlaps)
     return packing
+
+
+def _accept_overlaps(
+    positions: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    H: NDArray[np.float64],
+    con: NDArray[np.int64],
+    shifts: NDArray[np.int64],
+    tol: float,
+    ppath: Path,
+) -> float:
+    """The gap tolerance of a packing whose contacts were found from the geometry.
+
+    Found contacts have gaps up to ``tol`` and any overlap; overlaps up to
+    ``max(tol, DEFAULT_GAP_TOLERANCE)`` are accepted (the packing keeps the largest of
+    ``tol`` and its largest overlap as its tolerance), larger ones are a ReadError naming
+    ``--gap-tolerance``.
+    """
+    if con.shape[0] == 0:
+        return tol
+    a, b = con[:, 0], con[:, 1]
+    l = positions[b] + shifts @ H.T - positions[a]
+    overlap = 1.0 - np.linalg.norm(l, axis=1) / (radii[a] + radii[b])
+    worst = int(np.argmax(overlap))
+    limit = max(tol, DEFAULT_GAP_TOLERANCE)
+    if overlap[worst] > limit * (1 + 1e-12):
+        i, j = int(a[worst]), int(b[worst])
+        raise ReadError(
+            f"{ppath}: particles {i} and {j} (lines {i + 2} and {j + 2}) overlap by "
+            f"{overlap[worst]:.4g} x (R_i + R_j), above the {limit:g} accepted for a contact "
+            f"found from the geometry; accept it with --gap-tolerance {overlap[worst]:.4g} "
+            "(gap_tolerance=), or give the contacts file"
+        )
+    return max(tol, float(overlap[worst]) * (1 + 1e-9))
 
 
 def _check_unbonded_overlaps(packing: Packing, ppath: Path, cpath: Path, mode: str) -> None:
