@@ -366,7 +366,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kn", type=_finite, required=True, help="normal contact stiffness Kn")
     p.add_argument("--ks-kn", type=_finite, required=True, help="ratio Ks/Kn")
     p.add_argument(
-        "--stiffness-unit", default="N/m", help="unit of Kn (attribute only; default N/m)"
+        "--stiffness-unit",
+        default="N/m",
+        help="unit of Kn (attribute only; default N/m, printed with the result: the README's "
+        "examples use kN/m)",
     )
     p.add_argument(
         "--option",
@@ -610,6 +613,11 @@ def _print_result(summary: dict[str, Any], as_json: bool, output: str | None = N
         f"method {summary['method']} ({summary['dim']}D), stiffness in "
         f"{summary['stiffness_unit']}, Voigt order {', '.join(summary['voigt_order'])}"
     )
+    law = summary.get("contact_law") or {}
+    if law.get("kn") is not None:
+        print(
+            f"contact law: Kn {_fmt(law['kn'])} {law['unit']}, Ks {_fmt(law['ks'])} {law['unit']}"
+        )
     print("stiffness_voigt:")
     for row in summary["stiffness_voigt"]:
         print("  " + " ".join(f"{v:12.6g}" for v in row))

@@ -266,6 +266,16 @@ def diagnostics(ds: xr.Dataset) -> dict[str, Any]:
     return out
 
 
+def _contact_law(ds: xr.Dataset) -> dict[str, Any]:
+    """``kn``, ``ks`` and their ``unit`` as recorded in the result's parameters."""
+    try:
+        params = json.loads(ds.attrs.get("parameters", "{}"))
+    except (TypeError, ValueError):
+        params = {}
+    unit = params.get("stiffness_unit", ds.attrs.get("stiffness_unit"))
+    return {"kn": params.get("kn"), "ks": params.get("ks"), "unit": unit}
+
+
 def summary(ds: xr.Dataset) -> dict[str, Any]:
     """JSON-ready summary: ``stiffness_voigt`` (nested lists), moduli, diagnostics."""
     moduli = ["bulk_modulus", "shear_modulus", "youngs_modulus", "poisson_ratio", "c2222"]
@@ -273,6 +283,7 @@ def summary(ds: xr.Dataset) -> dict[str, Any]:
         "method": ds.attrs["method"],
         "dim": int(ds.attrs["dim"]),
         "stiffness_unit": ds["stiffness_voigt"].attrs["units"],
+        "contact_law": _contact_law(ds),
         "voigt_order": [str(v) for v in ds["voigt_i"].values],
         "stiffness_voigt": ds["stiffness_voigt"].values.tolist(),
         "stiffness": ds["stiffness"].values.tolist(),

@@ -19,7 +19,7 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 
-from ..errors import GranmodError, PackingError, ParameterError
+from ..errors import GranmodError, PackingError, ParameterError, SolverError
 from ..laws import LinearContactLaw
 from ..packing import Packing
 from ..results import CalculationOutput, build_result, load_cases
@@ -70,6 +70,11 @@ def state_key(
         _update_array(h, np.asarray(loads[1], dtype=float))
     h.update(json.dumps(meta, sort_keys=True, default=repr).encode())
     return h.hexdigest()
+
+
+#: Ks/Kn below which a tangential spring is lost in the round-off of Kn (a solver failure
+#: there is reported as such, with the way out: Ks/Kn = 0).
+TINY_KS_KN = 1e-12
 
 
 class Calculator(ABC):
@@ -154,7 +159,18 @@ class Calculator(ABC):
             )
         names, strains = (loads or load_cases(packing.dim)) if fields else (None, None)
         t0 = time.perf_counter()
-        out = self.calculate(packing, strains)
+        try:
+            out = self.calculate(packing, strains)
+        except SolverError as exc:
+            ratio = self.law.ks_kn[self.law.ks > 0]
+            if ratio.size and float(ratio.min()) < TINY_KS_KN:
+                raise SolverError(
+                    f"method {self.name!r}: the linear system is singular to round-off at "
+                    f"Ks/Kn = {float(ratio.min()):.3g} (below {TINY_KS_KN:g} the tangential "
+                    "springs vanish next to Kn); use Ks/Kn = 0 for frictionless contacts, or "
+                    f"a ratio >= {TINY_KS_KN:g} ({exc})"
+                ) from None
+            raise
         out.diagnostics.setdefault("wall_time", time.perf_counter() - t0)
         out.diagnostics.setdefault("outside_physical_range", self.law.outside_physical_range)
         if fields:
