@@ -11,7 +11,7 @@ $defs:
   positive_number: {type: number, exclusiveMinimum: 0}
   method:
     type: string
-    enum: [discrete, uniform, local, sc]
+    enum: [discrete, uniform, local, sc, cluster, krylov]
   tradeoff_method:
     type: string
     enum: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, sc_cluster1]
@@ -51,16 +51,26 @@ $defs:
       overrides:
         type: object
         description: keyword overrides of the preset (e.g. coordination, void_ratio)
+        additionalProperties: false
+        properties:
+          sizes: {type: string, minLength: 1, description: size spec for parse_radii}
+          void_ratio: {$ref: "#/$defs/positive_number"}
+          coordination: {type: number, minimum: 0}
+          dim: {type: integer, enum: [2, 3]}
+          gap_tolerance: {type: number, minimum: 0, exclusiveMaximum: 1}
+          n: {type: integer, minimum: 1}
       generator:
         type: object
         description: keyword arguments of granmod.generate.generate_packing
         required: [sizes, void_ratio, coordination]
+        additionalProperties: false
         properties:
           sizes: {type: string, minLength: 1, description: size spec for parse_radii}
           void_ratio: {$ref: "#/$defs/positive_number"}
           coordination: {$ref: "#/$defs/positive_number"}
           dim: {type: integer, enum: [2, 3]}
-          gap_tolerance: {type: number, minimum: 0}
+          gap_tolerance: {type: number, minimum: 0, exclusiveMaximum: 1}
+          n: {type: integer, minimum: 1}
       csv:
         type: object
         description: files for granmod.io.read_csv_packing

@@ -95,6 +95,28 @@ def test_vary_refuses_csv_packings():
             {"defaults": {"options": {"sc": {}}, "methods": ["discrete"]}},
             "studies.s.scenes.A.options",
         ),
+        # typos and impossible values inside the packing source and the law
+        ({"scenes": {"A": {"packing": {"preset": "C"}}}}, "studies.s.scenes.A.packing.preset"),
+        (
+            {"scenes": {"A": {"packing": {"preset": "A", "overrides": {"coordnation": 4}}}}},
+            "studies.s.scenes.A.packing.overrides.coordnation",
+        ),
+        (
+            {"scenes": {"G": {"packing": {"generator": {
+                "sizes": "0.1:50", "void_ratio": 0.2, "coordination": 4, "dmi": 3}}}}},
+            "studies.s.scenes.G.packing.generator.dmi",
+        ),
+        (
+            {"scenes": {"G": {"packing": {"generator": {
+                "sizes": "uniform:0.1", "void_ratio": 0.2, "coordination": 4}}}}},
+            "studies.s.scenes.G.packing.generator.sizes",
+        ),
+        ({"defaults": {"law": {"kn": float("inf")}}}, "studies.s.scenes.A.law.kn"),
+        (
+            {"defaults": {"methods": ["discrete", "local"],
+                          "options": {"local": {"relax_rotation": "maybe"}}}},
+            "studies.s.scenes.A.options.local: option relax_rotation='maybe'",
+        ),
     ],
 )
 def test_check_study_names_the_key(change, key):
@@ -363,6 +385,12 @@ def test_default_config_is_valid(schema):
             lambda c: c["studies"]["paper"]["scenes"]["A"].update(packing={}),
             "studies.paper.scenes.A.packing",
         ),
+        (
+            lambda c: c["studies"]["paper"]["scenes"]["A"].update(
+                packing={"preset": "A", "overrides": {"dmi": 3}}
+            ),
+            "studies.paper.scenes.A.packing.overrides",
+        ),
     ],
 )
 def test_config_error_message_names_the_key(schema, edit, key):
@@ -370,6 +398,27 @@ def test_config_error_message_names_the_key(schema, edit, key):
     edit(cfg)
     msg = _error(schema, cfg)
     assert msg.startswith(f"config error at {key}")
+
+
+def test_schema_allows_every_method_the_readme_names(schema):
+    cfg = _config()
+    cfg["studies"]["paper"]["defaults"]["methods"] = ["discrete", "cluster", "krylov"]
+    jsonschema.validate(cfg, schema, cls=jsonschema.Draft202012Validator)
+
+
+@pytest.mark.parametrize(
+    ("source", "n"),
+    [
+        ({"preset": "A"}, 144),
+        ({"preset": "b"}, 576),
+        ({"preset": "A", "overrides": {"n": 500}}, 500),
+        ({"generator": {"sizes": "uniform:0.4,0.6,300"}}, 300),
+        ({"generator": {"sizes": "lognormal:0.5,0.2,250"}}, 250),
+        ({"generator": {"sizes": "0.1:20,0.2:30"}}, 50),
+    ],
+)
+def test_estimated_particles_uses_the_library_parser(source, n):
+    assert gs.estimated_particles(source) == n
 
 
 def test_resize_distribution_keeps_the_mixture_proportions():
@@ -393,3 +442,4 @@ def test_source_fingerprint_names_the_package_source():
     assert gs.provenance(study="s", config={}, seeds=[1])["granmod_source_sha256"] == fp
     params = {"granmod_source": fp, "scene": "A"}
     assert gs.script_params(params) == {"scene": "A"}
+

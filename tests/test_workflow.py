@@ -415,3 +415,75 @@ def test_tradeoff_reruns_only_when_its_own_section_changes(tradeoff_run, tmp_pat
         work, "-n", "tradeoff", "--configfile", str(write_config(tmp_path / "b.yaml", changed))
     )
     assert job_counts(proc.stdout + proc.stderr) == {"tradeoff": 1}
+
+
+# ------------------------------------------------------- CSV inputs, generator scenes
+def _csv_config(tmp_path, particles):
+    cfg = yaml.safe_load(TEST_CONFIG.read_text())
+    st = cfg["studies"]["ci"]
+    st["scenes"] = {"csvscene": {"packing": {"csv": {"particles": str(particles),
+                                                     "cell": [3.0, 3.0]}}}}  # fmt: skip
+    st["defaults"].update(methods=["uniform"], outputs={"figures": False, "vtk": False})
+    st["grid"] = {"seeds": [1], "ks_kn": [0.1]}
+    st["field_ks_kn"] = None
+    return write_config(tmp_path / "csv.yaml", cfg)
+
+
+@pytest.mark.slow
+def test_replacing_the_csv_files_of_a_scene_reruns_its_packing(tmp_path):
+    from granmod import io as gio
+    from granmod.lattices import hexagonal, square
+
+    particles = tmp_path / "p.csv"
+    gio.write_csv_packing(square(3, 3), particles)
+    cfg = _csv_config(tmp_path, particles)
+    target = "results/ci/packings/csvscene/seed1.nc"
+    snakemake(tmp_path, target, "--cores", "1", "--configfile", str(cfg))
+    proc = snakemake(tmp_path, target, "-n", "--configfile", str(cfg))
+    assert "packing" not in job_counts(proc.stdout)  # nothing to do
+    # replace the particles file: the packing (and what follows) must be rebuilt
+    gio.write_csv_packing(hexagonal(3, 2), particles)
+    os.utime(particles)
+    proc = snakemake(tmp_path, target, "-n", "--configfile", str(cfg))
+    assert job_counts(proc.stdout).get("packing") == 1
+
+
+@pytest.mark.parametrize(
+    "sizes", ["uniform:0.4,0.6,100", "lognormal:0.5,0.1,100"], ids=["uniform", "lognormal"]
+)
+def test_generator_scenes_with_continuous_sizes_build_the_dag(tmp_path, sizes):
+    cfg = yaml.safe_load(TEST_CONFIG.read_text())
+    cfg["studies"]["ci"]["scenes"] = {
+        "gen": {"packing": {"generator": {"sizes": sizes, "void_ratio": 0.18,
+                                          "coordination": 4.5}}}}  # fmt: skip
+    proc = snakemake(tmp_path, "-n", "--configfile", str(write_config(tmp_path / "g.yaml", cfg)))
+    assert job_counts(proc.stdout)["packing"] == 1
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (lambda s: s["scenes"]["tiny"]["packing"].update(preset="C"), "packing.preset"),
+        (
+            lambda s: s["scenes"]["tiny"]["packing"].update(overrides={"coordnation": 4}),
+            "packing.overrides",
+        ),
+        (lambda s: s["defaults"]["law"].update(kn=float("inf")), "law.kn"),
+        (
+            lambda s: s["defaults"].update(options={"local": {"relax_rotation": "maybe"}}),
+            "options.local",
+        ),
+    ],
+    ids=["preset-C", "overrides-typo", "kn-inf", "bad-option-value"],
+)
+def test_packing_law_and_option_errors_fail_before_any_job(tmp_path, edit, key):
+    cfg = yaml.safe_load(TEST_CONFIG.read_text())
+    edit(cfg["studies"]["ci"])
+    path = write_config(tmp_path / "bad.yaml", cfg)
+    proc = snakemake(tmp_path, "--cores", "1", "--configfile", str(path), check=False)
+    err = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    assert "config error" in err
+    assert key in err, err
+    assert "Traceback" not in err
+    assert not (tmp_path / "results").exists()

@@ -31,10 +31,11 @@ import functools
 import hashlib
 import itertools
 import json
+import math
 import os
 import re
 import subprocess
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -224,11 +225,130 @@ def check_study(name: str, study: Mapping[str, Any]) -> None:
                 f"{where}.scenes.{scene_name}.options: options for method(s) {sorted(extra)} "
                 f"that the scene does not run ({scene['methods']})"
             )
+        check_packing_source(f"{where}.scenes.{scene_name}.packing", scene["packing"])
+        kn = scene.get("law", {}).get("kn")
+        if kn is not None and not (isinstance(kn, (int, float)) and math.isfinite(kn) and kn > 0):
+            raise ParameterError(
+                f"{where}.scenes.{scene_name}.law.kn: {kn!r} is not a positive finite stiffness"
+            )
+        for method, options in scene.get("options", {}).items():
+            check_method_options(f"{where}.scenes.{scene_name}.options.{method}", method, options)
         if scene["outputs"].get("figures") and REFERENCE not in scene["methods"]:
             raise ParameterError(
                 f"{where}.scenes.{scene_name}.outputs.figures: the figures compare every "
                 f"method with {REFERENCE!r}, which is not in methods {scene['methods']}"
             )
+
+
+#: Keys of a ``generator:`` source and of a preset's ``overrides:``: the keyword arguments of
+#: :func:`granmod.generate.generate_packing` (``seed`` comes from the grid) and ``n``.
+GENERATOR_KEYS = ("sizes", "void_ratio", "coordination", "dim", "gap_tolerance", "n")
+
+
+def _check_generator_values(where: str, params: Mapping[str, Any]) -> None:
+    from . import generate
+    from .errors import GenerationError
+
+    unknown = sorted(set(params) - set(GENERATOR_KEYS))
+    if unknown:
+        raise ParameterError(
+            f"{where}.{unknown[0]}: unknown key (accepted: {', '.join(GENERATOR_KEYS)})"
+        )
+    checks: dict[str, tuple[Callable[[Any], bool], str]] = {
+        "void_ratio": (lambda v: _real(v) and 0 < v, "a positive finite number"),
+        "coordination": (lambda v: _real(v) and 0 <= v, "a non-negative finite number"),
+        "dim": (lambda v: v in (2, 3) and not isinstance(v, bool), "2 or 3"),
+        "gap_tolerance": (lambda v: _real(v) and 0 <= v < 1, "a number in [0, 1)"),
+        "n": (
+            lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+            "an integer >= 1",
+        ),
+    }
+    for key, (ok, accepted) in checks.items():
+        if key in params and not ok(params[key]):
+            raise ParameterError(f"{where}.{key}: {params[key]!r} is not {accepted}")
+    if "sizes" in params:
+        try:
+            generate.parse_radii(str(params["sizes"]))
+        except GenerationError as exc:
+            raise ParameterError(f"{where}.sizes: {exc}") from None
+
+
+def _real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_packing_source(where: str, source: Mapping[str, Any]) -> None:
+    """Checks of a scene's ``packing`` source before any job runs (:class:`ParameterError`).
+
+    The preset name, every key and value of ``overrides:`` and ``generator:`` (typos such
+    as ``dmi`` are named), and the size specification, parsed by the library's
+    :func:`granmod.generate.parse_radii`.
+    """
+    from . import generate
+
+    if "preset" in source:
+        name = str(source["preset"])
+        if name.upper() not in generate.PRESETS:
+            raise ParameterError(
+                f"{where}.preset: {name!r} is not a preset (known: {sorted(generate.PRESETS)})"
+            )
+        _check_generator_values(f"{where}.overrides", dict(source.get("overrides") or {}))
+    if "generator" in source:
+        _check_generator_values(f"{where}.generator", dict(source["generator"]))
+
+
+def check_method_options(where: str, method: str, options: Mapping[str, Any]) -> None:
+    """The options of ``method`` parsed against its declared types (:class:`ParameterError`)."""
+    from .calculators import METHODS, get_calculator
+    from .laws import LinearContactLaw
+
+    if method not in METHODS:
+        return  # reported with the scene's methods
+    try:
+        get_calculator(method, LinearContactLaw(1.0, 1.0), **dict(options))
+    except ParameterError as exc:
+        raise ParameterError(f"{where}: {exc}") from None
+
+
+def packing_source_files(source: Mapping[str, Any]) -> dict[str, str]:
+    """The files a packing ``source`` reads: ``{"particles": ..., "contacts": ...}`` of a CSV
+    source (the inputs of its workflow rule), empty for a preset or generator."""
+    csv = source.get("csv")
+    if not csv:
+        return {}
+    files = {"particles": str(csv["particles"])}
+    if csv.get("contacts"):
+        files["contacts"] = str(csv["contacts"])
+    return files
+
+
+def estimated_particles(source: Mapping[str, Any], default: int = 1000) -> int:
+    """Number of particles of a packing source without building it (for job resources).
+
+    Uses the library's presets and size parser (:func:`granmod.generate.parse_radii`); a CSV
+    source counts the data lines of its particles file; ``default`` when unknown.
+    """
+    from . import generate
+
+    params: dict[str, Any] = {}
+    if "preset" in source:
+        params = dict(generate.PRESETS.get(str(source["preset"]).upper(), {}))
+        params.update(source.get("overrides") or {})
+    elif "generator" in source:
+        params = dict(source["generator"])
+    elif "csv" in source:
+        try:
+            with open(source["csv"]["particles"]) as f:
+                return max(sum(1 for _ in f) - 1, 1)
+        except OSError:
+            return default
+    if "n" in params:
+        return int(params["n"])
+    sizes = params.get("sizes")
+    if isinstance(sizes, str):
+        sizes = generate.parse_radii(sizes)
+    return int(sizes.n) if sizes is not None and sizes.n else default
 
 
 # ------------------------------------------------------------------------ the jobs

@@ -107,6 +107,12 @@ def study_of(wildcards):
     return config["studies"][wildcards.study]
 
 
+def packing_inputs(wildcards):
+    """Files the packing rule reads: a CSV scene's particles and contacts files (so that
+    replacing them reruns the packing and everything after it); none for generated ones."""
+    return gs.packing_source_files(scene_of(wildcards)["packing"])
+
+
 def packing_params(wildcards):
     """The packing rule's slice: the scene's packing source only."""
     return {"source": scene_of(wildcards)["packing"], "seed": int(wildcards.seed)}
@@ -176,27 +182,9 @@ def first_seed(study):
 
 
 # ---------------------------------------------------------------- resources scaled with N
-PRESET_SIZES = {"A": 144, "B": 576}  # Table 1: 60 + 84, 301 + 150 + 125 particles
-
-
 def estimated_n(wildcards):
     """Number of particles of a scene, without building its packing (for resources)."""
-    src = scene_of(wildcards)["packing"]
-    if "overrides" in src and "n" in src["overrides"]:
-        return int(src["overrides"]["n"])
-    if "preset" in src:
-        return PRESET_SIZES.get(src["preset"], 1000)
-    if "generator" in src:
-        gen = src["generator"]
-        if "n" in gen:
-            return int(gen["n"])
-        counts = [int(p.split(":")[1]) for p in str(gen["sizes"]).split(",") if ":" in p]
-        return sum(counts) or 1000
-    try:
-        with open(src["csv"]["particles"]) as f:
-            return max(sum(1 for _ in f) - 1, 1)
-    except OSError:
-        return 1000
+    return gs.estimated_particles(scene_of(wildcards)["packing"])
 
 
 def _res():

@@ -2,6 +2,8 @@
 
 
 rule packing:
+    input:
+        unpack(packing_inputs),
     output:
         PATHS["packing"],
     params:
