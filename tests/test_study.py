@@ -443,3 +443,16 @@ def test_source_fingerprint_names_the_package_source():
     params = {"granmod_source": fp, "scene": "A"}
     assert gs.script_params(params) == {"scene": "A"}
 
+
+def test_table2_csv_columns_carry_units(tmp_path):
+    import pandas as pd
+
+    row = {"scene": "A", "displacement": "normal", "method": "discrete", "n_seeds": 1}
+    row |= {c: 0.5 for c in gs.FOURIER_COEFFICIENTS}
+    row |= {f"{c}_std": 0.0 for c in gs.FOURIER_COEFFICIENTS}
+    gs.write_table(pd.DataFrame([row]), tmp_path / "t.csv", tmp_path / "t.md", length_unit="mm")
+    header = (tmp_path / "t.csv").read_text().splitlines()[0].split(",")
+    assert "C (mm)" in header
+    assert "C_std (mm)" in header
+    assert "a2 (1)" in header
+    assert "b4_std (1)" in header

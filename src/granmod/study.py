@@ -908,8 +908,18 @@ def write_table(
     *,
     length_unit: str = "mm",
 ) -> None:
-    """Write Table 2 as CSV and Markdown (each atomically)."""
-    _write_text(csv, table.to_csv(index=False, float_format="%.6g"))
+    """Write Table 2 as CSV and Markdown (each atomically).
+
+    The CSV columns carry their units: ``C (<length_unit>)`` and ``C_std (<length_unit>)``
+    (the mean relative displacement of eqn 75 is a length), the shape coefficients ``a2``,
+    ``b2``, ``a4``, ``b4`` and their ``_std`` are ``(1)``.
+    """
+    units = {
+        c: f"{c} ({length_unit if c.split('_')[0] == 'C' else '1'})"
+        for c in table.columns
+        if c.split("_")[0] in FOURIER_COEFFICIENTS
+    }
+    _write_text(csv, table.rename(columns=units).to_csv(index=False, float_format="%.6g"))
     _write_text(
         markdown,
         "Table 2: coefficients of the Fourier approximation (eqn 75) of the relative-"
