@@ -3,9 +3,9 @@
 import sys
 
 try:
-    from .cli import main
+    from .cli import run
 except KeyboardInterrupt:  # pragma: no cover - an interrupt within the first milliseconds
     print("granmod: error: interrupted", file=sys.stderr)
     sys.exit(130)
 
-sys.exit(main())
+run()

@@ -676,5 +676,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_ERROR
 
 
+def run() -> None:
+    """The ``granmod`` program: :func:`main`, then exit with its code.
+
+    Once :func:`main` has returned, SIGINT is ignored: an interrupt while the interpreter
+    shuts down (numpy and the solver libraries take a moment to unload) would otherwise kill
+    the process by the signal after the work is complete.
+    """
+    import signal
+
+    code = main()
+    with contextlib.suppress(ValueError):  # not the main thread
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run()
