@@ -21,6 +21,7 @@ from conftest import random_packing
 from granmod import generate as gen
 from granmod import io as gio
 from granmod.calculators.base import Calculator
+from granmod.calculators.options import Option
 from granmod.cli import ProgressBar, main
 from granmod.errors import ConvergenceError, MechanismWarning
 from granmod.lattices import hexagonal, square
@@ -125,8 +126,10 @@ def test_import_export_round_trip(capsys, tmp_path):
         capsys,
         "import", tmp_path / "particles.csv", "--contacts", tmp_path / "contacts.csv",
         "--cell", "3,3", "--gap-tolerance", "0.25", "-o", tmp_path / "p.nc", "--json",
+        "--allow-unbonded-overlaps",  # the random fixture overlaps without bonds
     )  # fmt: skip
     assert code == 0, err
+    assert "overlap without a bond" in err
     assert json.loads(out)["n_contacts"] == p.n_contacts
     q = gio.read_packing(tmp_path / "p.nc")
     for name in ("positions", "radii", "cell", "contacts", "shifts"):
@@ -202,6 +205,11 @@ class AffineCalculator(Calculator):
 
     name = "affine-test"
     default_parameters = {"tol": 1e-10, "fail": False, "warn": False}  # noqa: RUF012
+    option_specs = {  # noqa: RUF012
+        "tol": Option.number(low=0.0, high=1.0, low_open=True, high_open=True),
+        "fail": Option.boolean(),
+        "warn": Option.boolean(),
+    }
 
     def calculate(self, packing, strains):
         if self.parameters["fail"]:

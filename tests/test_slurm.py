@@ -32,12 +32,21 @@ TEST_CONFIG = ROOT / "config" / "test.yaml"
 SUBMITTED = {"packing", "solve_discrete", "estimate", "vtk"}
 
 
-
 def _snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(ROOT / "src"), os.environ.get("PYTHONPATH", "")])}
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"),
-           "--directory", str(workdir), *args]
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "snakemake",
+        "-s",
+        str(ROOT / "Snakefile"),
+        "--directory",
+        str(workdir),
+        *args,
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     if proc.returncode != 0:
         raise AssertionError(
@@ -55,8 +64,9 @@ def _dry_run_resources(tmp_path: Path, scenes: dict) -> dict[str, dict[str, dict
     study["defaults"]["outputs"] = {"moduli": True, "figures": False}
     study["grid"]["ks_kn"] = [0.1]
     (tmp_path / "big.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
-    out = _snakemake(tmp_path, "-n", "--profile", str(PROFILE),
-                     "--configfile", str(tmp_path / "big.yaml"))
+    out = _snakemake(
+        tmp_path, "-n", "--profile", str(PROFILE), "--configfile", str(tmp_path / "big.yaml")
+    )
     text = out.stdout + out.stderr
     res: dict[str, dict[str, dict[str, int]]] = {}
     for block in re.split(r"\n(?=(?:local)?rule \w+:)", text):
@@ -74,12 +84,23 @@ def test_resources_scale_with_the_scene_size_and_dimension(tmp_path):
     docs/benchmarks.md (*Discrete solver*) measured a 2D 10^6 discrete solve at 6.2 GiB
     peak and 51-76 s."""
     gen = {"sizes": "0.5:500000,0.35:500000", "void_ratio": 0.25, "coordination": 4.5}
-    res = _dry_run_resources(tmp_path, {
-        "small": {"packing": {"preset": "A"}},
-        "big": {"packing": {"generator": {**gen, "dim": 2}}},
-        "big3d": {"packing": {"generator": {**gen, "sizes": "0.5:50000,0.35:50000",
-                                            "dim": 3, "coordination": 6.5}}},
-    })
+    res = _dry_run_resources(
+        tmp_path,
+        {
+            "small": {"packing": {"preset": "A"}},
+            "big": {"packing": {"generator": {**gen, "dim": 2}}},
+            "big3d": {
+                "packing": {
+                    "generator": {
+                        **gen,
+                        "sizes": "0.5:50000,0.35:50000",
+                        "dim": 3,
+                        "coordination": 6.5,
+                    }
+                }
+            },
+        },
+    )
     solve = res["solve_discrete"]
     assert solve["big"]["mem_mb"] >= 6.2 * 1024**3 / 1e6
     assert solve["small"]["mem_mb"] < solve["big"]["mem_mb"] / 10
@@ -107,9 +128,18 @@ def cluster():
 def _sacct(ids: list[str]) -> dict[str, dict[str, str]]:
     """SLURM job id -> its sacct allocation line (state, CPUs, memory, time limit)."""
     out = subprocess.run(
-        ["sacct", "-X", "-n", "-P", "-j", ",".join(ids),
-         "--format=JobIDRaw,State,AllocCPUS,ReqMem,TimelimitRaw,ExitCode"],
-        capture_output=True, text=True, check=True,
+        [
+            "sacct",
+            "-X",
+            "-n",
+            "-P",
+            "-j",
+            ",".join(ids),
+            "--format=JobIDRaw,State,AllocCPUS,ReqMem,TimelimitRaw,ExitCode",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     keys = ["state", "cpus", "req_mem", "timelimit_min", "exit"]
     rows = [line.split("|") for line in out.splitlines() if line]
@@ -139,13 +169,20 @@ def runs(cluster, tmp_path_factory):
     for work in (local, slurm):
         (work / "ci.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     _snakemake(local, "--cores", "2", "--configfile", str(local / "ci.yaml"))
-    dry = _snakemake(slurm, "-n", "-p", "--profile", str(PROFILE),
-                     "--configfile", str(slurm / "ci.yaml"))
+    dry = _snakemake(
+        slurm, "-n", "-p", "--profile", str(PROFILE), "--configfile", str(slurm / "ci.yaml")
+    )
     proc = _snakemake(
-        slurm, "--profile", str(PROFILE), "--configfile", str(slurm / "ci.yaml"),
+        slurm,
+        "--profile",
+        str(PROFILE),
+        "--configfile",
+        str(slurm / "ci.yaml"),
         # a quiet one-node cluster: poll often (the profile's defaults suit a busy cluster)
-        "--slurm-init-seconds-before-status-checks", "1",
-        "--seconds-between-status-checks", "2",
+        "--slurm-init-seconds-before-status-checks",
+        "1",
+        "--seconds-between-status-checks",
+        "2",
     )
     return local, slurm, dry.stdout + dry.stderr, proc.stdout + proc.stderr
 
@@ -177,10 +214,16 @@ def test_jobs_ran_as_slurm_jobs_with_the_declared_resources(runs):
 def test_slurm_outputs_equal_the_local_ones(runs):
     local, slurm, _, _ = runs
     a_dir, b_dir = local / "results" / "ci", slurm / "results" / "ci"
-    names = sorted(str(p.relative_to(a_dir)) for p in a_dir.rglob("*") if p.is_file()
-                   and "logs" not in p.parts)
-    assert names == sorted(str(p.relative_to(b_dir)) for p in b_dir.rglob("*") if p.is_file()
-                           and "logs" not in p.parts)
+    names = sorted(
+        str(p.relative_to(a_dir))
+        for p in a_dir.rglob("*")
+        if p.is_file() and "logs" not in p.parts
+    )
+    assert names == sorted(
+        str(p.relative_to(b_dir))
+        for p in b_dir.rglob("*")
+        if p.is_file() and "logs" not in p.parts
+    )
     with xr.open_dataset(a_dir / "study.nc") as a, xr.open_dataset(b_dir / "study.nc") as b:
         a, b = a.load(), b.load()
         xr.testing.assert_identical(gs.deterministic_part(a), gs.deterministic_part(b))
@@ -192,6 +235,7 @@ def test_slurm_outputs_equal_the_local_ones(runs):
     for job in jobs:
         rel = job.relative_to(a_dir)
         a, b = io.read_result(job), io.read_result(b_dir / rel)
-        xr.testing.assert_identical(a.drop_vars(timing & set(a.data_vars)),
-                                    b.drop_vars(timing & set(b.data_vars)))
+        xr.testing.assert_identical(
+            a.drop_vars(timing & set(a.data_vars)), b.drop_vars(timing & set(b.data_vars))
+        )
     assert (a_dir / "table2_fourier.csv").read_text() == (b_dir / "table2_fourier.csv").read_text()

@@ -95,6 +95,55 @@ def test_vary_refuses_csv_packings():
             {"defaults": {"options": {"sc": {}}, "methods": ["discrete"]}},
             "studies.s.scenes.A.options",
         ),
+        # typos and impossible values inside the packing source and the law
+        ({"scenes": {"A": {"packing": {"preset": "C"}}}}, "studies.s.scenes.A.packing.preset"),
+        (
+            {"scenes": {"A": {"packing": {"preset": "A", "overrides": {"coordnation": 4}}}}},
+            "studies.s.scenes.A.packing.overrides.coordnation",
+        ),
+        (
+            {
+                "scenes": {
+                    "G": {
+                        "packing": {
+                            "generator": {
+                                "sizes": "0.1:50",
+                                "void_ratio": 0.2,
+                                "coordination": 4,
+                                "dmi": 3,
+                            }
+                        }
+                    }
+                }
+            },
+            "studies.s.scenes.G.packing.generator.dmi",
+        ),
+        (
+            {
+                "scenes": {
+                    "G": {
+                        "packing": {
+                            "generator": {
+                                "sizes": "uniform:0.1",
+                                "void_ratio": 0.2,
+                                "coordination": 4,
+                            }
+                        }
+                    }
+                }
+            },
+            "studies.s.scenes.G.packing.generator.sizes",
+        ),
+        ({"defaults": {"law": {"kn": float("inf")}}}, "studies.s.scenes.A.law.kn"),
+        (
+            {
+                "defaults": {
+                    "methods": ["discrete", "local"],
+                    "options": {"local": {"relax_rotation": "maybe"}},
+                }
+            },
+            "studies.s.scenes.A.options.local: option relax_rotation='maybe'",
+        ),
     ],
 )
 def test_check_study_names_the_key(change, key):
@@ -338,6 +387,27 @@ def test_default_config_is_valid():
         gs.check_study(name, st)
 
 
+def test_schema_allows_every_method_the_readme_names(schema):
+    cfg = _config()
+    cfg["studies"]["paper"]["defaults"]["methods"] = ["discrete", "cluster", "krylov"]
+    jsonschema.validate(cfg, schema, cls=jsonschema.Draft202012Validator)
+
+
+@pytest.mark.parametrize(
+    ("source", "n"),
+    [
+        ({"preset": "A"}, 144),
+        ({"preset": "b"}, 576),
+        ({"preset": "A", "overrides": {"n": 500}}, 500),
+        ({"generator": {"sizes": "uniform:0.4,0.6,300"}}, 300),
+        ({"generator": {"sizes": "lognormal:0.5,0.2,250"}}, 250),
+        ({"generator": {"sizes": "0.1:20,0.2:30"}}, 50),
+    ],
+)
+def test_estimated_particles_uses_the_library_parser(source, n):
+    assert gs.estimated_particles(source) == n
+
+
 def test_resize_distribution_keeps_the_mixture_proportions():
     from granmod import generate as gen
 
@@ -358,3 +428,19 @@ def test_source_fingerprint_names_the_package_source():
     fp = gs.source_fingerprint()
     assert re.fullmatch(r"[0-9a-f]{16}", fp)
     assert gs.provenance(study="s", config={}, seeds=[1])["granmod_source_sha256"] == fp
+    params = {"granmod_source": fp, "scene": "A"}
+    assert gs.script_params(params) == {"scene": "A"}
+
+
+def test_table2_csv_columns_carry_units(tmp_path):
+    import pandas as pd
+
+    row = {"scene": "A", "displacement": "normal", "method": "discrete", "n_seeds": 1}
+    row |= {c: 0.5 for c in gs.FOURIER_COEFFICIENTS}
+    row |= {f"{c}_std": 0.0 for c in gs.FOURIER_COEFFICIENTS}
+    gs.write_table(pd.DataFrame([row]), tmp_path / "t.csv", tmp_path / "t.md", length_unit="mm")
+    header = (tmp_path / "t.csv").read_text().splitlines()[0].split(",")
+    assert "C (mm)" in header
+    assert "C_std (mm)" in header
+    assert "a2 (1)" in header
+    assert "b4_std (1)" in header

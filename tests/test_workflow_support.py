@@ -42,6 +42,12 @@ def _config():
             lambda c: c["studies"]["paper"]["scenes"]["A"].update(packing={}),
             "studies.paper.scenes.A.packing",
         ),
+        (
+            lambda c: c["studies"]["paper"]["scenes"]["A"].update(
+                packing={"preset": "A", "overrides": {"dmi": 3}}
+            ),
+            "studies.paper.scenes.A.packing.overrides",
+        ),
     ],
 )
 def test_config_error_message_names_the_key(schema, edit, key):

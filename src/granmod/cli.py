@@ -16,7 +16,9 @@ info       :func:`granmod.io.read_packing` and :meth:`granmod.Packing.summary`
 moduli     :func:`granmod.calculators.compute_moduli` (``-o``: :func:`granmod.io.write_result`)
 =========  ==================================================================
 
-Exit codes: 0 success, 1 error, 2 usage error, 130 interrupted.
+Exit codes: 0 success, 1 error, 2 usage error, 130 interrupted. The module imports only the
+standard library at import time (numpy and the rest come inside :func:`main`), so that an
+interrupt at any moment, start-up included, exits with 130.
 """
 
 from __future__ import annotations
@@ -32,8 +34,6 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, TextIO
-
-import numpy as np
 
 from .errors import GranmodError
 
@@ -173,6 +173,8 @@ def _one_line(text: str) -> str:
 
 def _jsonable(value: Any) -> Any:
     """Plain JSON (NaN and inf become null; numpy types become Python types)."""
+    import numpy as np
+
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -211,6 +213,14 @@ def _print_packing(summary: dict[str, Any], attrs: dict[str, Any] | None = None)
             target = attrs.get(f"target_{key}")
             if target is not None and key in rows:
                 rows[key] = f"{rows[key]:.6g} (target {_fmt(target)})"
+        # what the targets cost: overlaps, and overlapping pairs without a bond
+        for key, label in (
+            ("max_overlap", "max_overlap (x (Ra + Rb))"),
+            ("max_bonded_gap", "max_bonded_gap (x (Ra + Rb))"),
+            ("n_unbonded_overlaps", "n_unbonded_overlaps"),
+        ):
+            if key in attrs:
+                rows[label] = attrs[key]
     _print_table(rows)
 
 
@@ -238,16 +248,17 @@ def _finite(text: str) -> float:
     return value
 
 
-def _option(text: str) -> tuple[str, Any]:
-    """``"tol=1e-10"`` -> ("tol", 1e-10): the value as JSON, else as a string."""
+def _option(text: str) -> tuple[str, str]:
+    """``"tol=1e-10"`` -> ("tol", "1e-10"): the value stays text, parsed by the method.
+
+    Every method declares the type and range of its options
+    (:mod:`granmod.calculators.options`); the calculator parses the text against them, so
+    that ``relax_rotation=off`` is false and ``tol=small`` is one clear error.
+    """
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except ValueError:
-        value = raw
-    return key.strip().replace("-", "_"), value
+    return key.strip().replace("-", "_"), raw.strip()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -311,6 +322,12 @@ def build_parser() -> argparse.ArgumentParser:
         "accepting given contacts (default 0.25)",
     )
     p.add_argument("--length-unit", default="mm", help="unit of the lengths (default mm)")
+    p.add_argument(
+        "--allow-unbonded-overlaps",
+        action="store_true",
+        help="accept particles that overlap without a bond in the contacts file (a warning "
+        "with their count instead of an error)",
+    )
     p.add_argument("-o", "--output", required=True, help="packing file to write (netCDF)")
     p.set_defaults(func=cmd_import)
 
@@ -349,7 +366,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kn", type=_finite, required=True, help="normal contact stiffness Kn")
     p.add_argument("--ks-kn", type=_finite, required=True, help="ratio Ks/Kn")
     p.add_argument(
-        "--stiffness-unit", default="N/m", help="unit of Kn (attribute only; default N/m)"
+        "--stiffness-unit",
+        default="N/m",
+        help="unit of Kn (attribute only; default N/m, printed with the result: the README's "
+        "examples use kN/m)",
     )
     p.add_argument(
         "--option",
@@ -357,7 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="method option (value parsed as JSON), repeatable, e.g. --option tol=1e-10",
+        help="method option, repeatable, e.g. --option tol=1e-10 --option relax_rotation=off; "
+        "checked against the method's declared type and range (see docs/cli.md)",
     )
     p.add_argument(
         "--no-fields", action="store_true", help="stiffness only (no per-contact fields)"
@@ -374,8 +395,9 @@ def cmd_pack(args: argparse.Namespace) -> None:
         from . import generate
     except ImportError as exc:  # pragma: no cover - the generator ships with granmod
         raise GranmodError(f"the packing generator is not available ({exc})") from None
-    from .io import write_packing
+    from .io import check_output_path, write_packing
 
+    check_output_path(args.output, what="-o")
     overrides = {
         k: v
         for k, v in (
@@ -421,14 +443,16 @@ def cmd_pack(args: argparse.Namespace) -> None:
 
 def cmd_import(args: argparse.Namespace) -> None:
     """``granmod import``: read CSV files, write a packing file."""
-    from .io import read_csv_packing, write_packing
+    from .io import check_output_path, read_csv_packing, write_packing
 
+    check_output_path(args.output, inputs=(args.particles, args.contacts), what="-o")
     packing = read_csv_packing(
         args.particles,
         args.contacts,
         cell=args.cell,
         gap_tolerance=args.gap_tolerance,
         length_unit=args.length_unit,
+        unbonded_overlaps="warn" if args.allow_unbonded_overlaps else "error",
     )
     path = write_packing(packing, args.output)
     summary = packing.summary()
@@ -441,15 +465,16 @@ def cmd_import(args: argparse.Namespace) -> None:
 
 def cmd_export(args: argparse.Namespace) -> None:
     """``granmod export``: read a packing file, write CSV files."""
-    from .io import read_packing, write_csv_packing
+    import numpy as np
 
+    from .io import check_output_path, read_packing, write_csv_packing
+
+    check_output_path(args.particles, inputs=(args.packing,), what="--particles")
+    if args.contacts:
+        check_output_path(args.contacts, inputs=(args.packing, args.particles), what="--contacts")
     packing = read_packing(args.packing)
     paths = write_csv_packing(packing, args.particles, args.contacts)
-    cell = ",".join(repr(float(v)) for v in np.diag(packing.cell))
-    again = f"granmod import {paths[0]}"
-    if args.contacts:
-        again += f" --contacts {paths[1]} --gap-tolerance {packing.gap_tolerance!r}"
-    again += f" --cell {cell} --length-unit {packing.length_unit}"
+    again, note = import_command(packing, paths[0], paths[1] if args.contacts else None)
     if args.json:
         _print_json(
             {
@@ -460,11 +485,58 @@ def cmd_export(args: argparse.Namespace) -> None:
                 "length_unit": packing.length_unit,
                 "n_particles": packing.n_particles,
                 "n_contacts": packing.n_contacts,
+                "import_command": again,
+                "note": note,
             }
         )
     else:
         print("wrote " + ", ".join(str(p) for p in paths))
-        print(f"import again with: {again}")
+        if note:
+            print(f"note: {note}")
+        if again:
+            print(f"import again with: {again}")
+
+
+def import_command(
+    packing: Any, particles: Any, contacts: Any | None
+) -> tuple[str | None, str | None]:
+    """The ``granmod import`` command that gives ``packing`` back from its CSV export.
+
+    Returns the command (None when the files alone cannot give the same contacts) and a note
+    (None when there is nothing to say). With a contacts file the bonds are read as they
+    are; without one they are found from the geometry, which gives the same bonds only when
+    every pair within the largest bonded gap is bonded.
+    """
+    import numpy as np
+
+    from .contacts import find_contacts, same_contacts, unbonded_overlaps
+    from .io import GEOMETRY_GAP_TOLERANCE
+
+    cell = ",".join(repr(float(v)) for v in np.diag(packing.cell))
+    tail = f" --cell {cell} --length-unit {packing.length_unit}"
+    p = packing
+    if contacts is not None:
+        again = f"granmod import {particles} --contacts {contacts}"
+        again += f" --gap-tolerance {packing.gap_tolerance!r}"
+        pairs, _, _ = unbonded_overlaps(p.positions, p.radii, p.cell, p.contacts, p.shifts)
+        note = None
+        if pairs.shape[0]:
+            again += " --allow-unbonded-overlaps"
+            note = f"{pairs.shape[0]} pair(s) of particles overlap without a bond"
+        return again + tail, note
+    gap = float(np.max(p.gaps / (p.radii[p.contacts[:, 0]] + p.radii[p.contacts[:, 1]])))
+    gap = max(gap, GEOMETRY_GAP_TOLERANCE) if p.n_contacts else GEOMETRY_GAP_TOLERANCE
+    found = find_contacts(p.positions, p.radii, p.cell, gap)
+    if not same_contacts(p.contacts, p.shifts, *found):
+        return None, (
+            f"the contacts are not in the CSV files and the geometry does not give them back "
+            f"(pairs within the largest bonded gap {gap:.3g} x (Ra + Rb) are not all bonded); "
+            "export them with --contacts to import the same packing"
+        )
+    again = f"granmod import {particles}"
+    if gap > GEOMETRY_GAP_TOLERANCE:
+        again += f" --gap-tolerance {gap!r}"
+    return again + tail, None
 
 
 def cmd_info(args: argparse.Namespace) -> None:
@@ -492,9 +564,11 @@ def cmd_info(args: argparse.Namespace) -> None:
 def cmd_moduli(args: argparse.Namespace) -> None:
     """``granmod moduli``: effective stiffness by one method (one compute_moduli call)."""
     from .calculators import compute_moduli
-    from .io import read_packing, write_result
+    from .io import check_output_path, read_packing, write_result
     from .results import summary as result_summary
 
+    if args.output:
+        check_output_path(args.output, inputs=(args.packing,), what="-o")
     packing = read_packing(args.packing)
     options = dict(args.option)
     with ProgressBar(f"computing moduli ({args.method})", quiet=args.quiet):
@@ -539,6 +613,11 @@ def _print_result(summary: dict[str, Any], as_json: bool, output: str | None = N
         f"method {summary['method']} ({summary['dim']}D), stiffness in "
         f"{summary['stiffness_unit']}, Voigt order {', '.join(summary['voigt_order'])}"
     )
+    law = summary.get("contact_law") or {}
+    if law.get("kn") is not None:
+        print(
+            f"contact law: Kn {_fmt(law['kn'])} {law['unit']}, Ks {_fmt(law['ks'])} {law['unit']}"
+        )
     print("stiffness_voigt:")
     for row in summary["stiffness_voigt"]:
         print("  " + " ".join(f"{v:12.6g}" for v in row))
@@ -597,5 +676,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_ERROR
 
 
+def run() -> None:
+    """The ``granmod`` program: :func:`main`, then exit with its code.
+
+    Once :func:`main` has returned, SIGINT is ignored: an interrupt while the interpreter
+    shuts down (numpy and the solver libraries take a moment to unload) would otherwise kill
+    the process by the signal after the work is complete.
+    """
+    import signal
+
+    code = main()
+    with contextlib.suppress(ValueError):  # not the main thread
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run()

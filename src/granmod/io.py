@@ -49,7 +49,10 @@ import hashlib
 import json
 import os
 import re
+import signal
+import stat
 import tempfile
+import threading
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -59,8 +62,8 @@ import numpy as np
 import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 
-from .contacts import find_contacts
-from .errors import GranmodError, PackingError, ReadError
+from .contacts import find_contacts, unbonded_overlaps
+from .errors import GranmodError, GranmodWarning, PackingError, ReadError
 from .packing import DEFAULT_GAP_TOLERANCE, Packing
 
 #: Format marker and version of packing files written by this module.
@@ -103,6 +106,103 @@ class WriteError(GranmodError, OSError):
     """A file cannot be written (missing directory, permissions, unsupported content)."""
 
 
+# --------------------------------------------------------------------------- output paths
+def check_output_path(
+    path: str | os.PathLike[str],
+    *,
+    inputs: tuple[str | os.PathLike[str] | None, ...] = (),
+    what: str = "output",
+) -> Path:
+    """Refuse an output path that cannot or must not be written, before any work is done.
+
+    Parameters
+    ----------
+    path : path
+        The file to write.
+    inputs : tuple of path
+        Files the command reads: the output must not be one of them (``None`` entries are
+        skipped).
+    what : str
+        Name of the option in the messages (``-o``, ``--particles``, ...).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    WriteError
+        When ``path`` names an input file, exists and is not a regular file (a directory, a
+        device such as ``/dev/null``, a FIFO or a socket), or lies in a directory that does
+        not exist or cannot be written.
+
+    Examples
+    --------
+    >>> check_output_path("/no/such/dir/p.nc")
+    Traceback (most recent call last):
+    ...
+    granmod.io.WriteError: output /no/such/dir/p.nc: the directory /no/such/dir does not exist
+    """
+    target = Path(path)
+    for source in inputs:
+        if source is None:
+            continue
+        src = Path(source)
+        same = src.exists() and target.exists() and os.path.samefile(src, target)
+        if same or target.resolve() == src.resolve():
+            raise WriteError(f"{what} {target}: it is the input file {src}; choose another path")
+    if target.exists() or target.is_symlink():
+        try:
+            mode = target.stat().st_mode
+        except OSError as exc:
+            raise WriteError(f"{what} {target}: {exc.strerror or exc}") from None
+        if not stat.S_ISREG(mode):
+            kind = (
+                "a directory" if stat.S_ISDIR(mode)
+                else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a socket" if stat.S_ISSOCK(mode)
+                else "not a regular file"
+            )  # fmt: skip
+            raise WriteError(
+                f"{what} {target}: it is {kind}; granmod writes only regular files (a new "
+                "file, or one it replaces)"
+            )
+    parent = target.parent
+    if not parent.is_dir():
+        raise WriteError(f"{what} {target}: the directory {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise WriteError(f"{what} {target}: the directory {parent} is not writable")
+    return target
+
+
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Hold back Ctrl-C (SIGINT) while the block runs, then raise it.
+
+    A KeyboardInterrupt raised inside the netCDF library (xarray's ``to_netcdf`` holds
+    locks) can leave the process hung; inside this block the interrupt is recorded and
+    raised as :class:`KeyboardInterrupt` when the block ends, so that :func:`atomic_write`
+    removes its temporary file and leaves the target untouched. Outside the main thread (no
+    signal handler can be set there) the block runs unchanged.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum: int, frame: Any) -> None:
+        caught.append(signum)
+
+    previous = signal.signal(signal.SIGINT, hold)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
 # --------------------------------------------------------------------------- atomic writes
 def _read_umask() -> int:
     mask = os.umask(0)
@@ -136,6 +236,9 @@ def atomic_write(*paths: str | os.PathLike[str]) -> Iterator[list[Path]]:
         for target in targets:
             if target.is_dir():
                 raise WriteError(f"cannot write {target}: it is a directory")
+            if target.exists() and not target.is_file():
+                # os.replace would put a regular file in place of a device or FIFO
+                raise WriteError(f"cannot write {target}: it is not a regular file")
             try:
                 fd, name = tempfile.mkstemp(
                     dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"
@@ -281,7 +384,7 @@ def write_packing(packing: Packing, path: str | os.PathLike[str]) -> Path:
     """
     ds = packing_to_dataset(packing)
     path = Path(path)
-    with atomic_write(path) as (tmp,):
+    with atomic_write(path) as (tmp,), deferred_interrupt():
         encoding = {name: {"_FillValue": None} for name in _PACKING_VARIABLES}
         ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
     return path
@@ -599,6 +702,7 @@ def read_csv_packing(
     gap_tolerance: float | None = None,
     length_unit: str = "mm",
     attrs: dict[str, Any] | None = None,
+    unbonded_overlaps: str = "error",
 ) -> Packing:
     """Import a packing made elsewhere (YADE, LIGGGHTS, LAMMPS exports) from CSV files.
 
@@ -624,6 +728,13 @@ def read_csv_packing(
         Unit of the lengths in the files.
     attrs : dict, optional
         Metadata stored with the packing (the source files are added).
+    unbonded_overlaps : {"error", "warn"}
+        What to do with particles that overlap by more than
+        :data:`~granmod.contacts.OVERLAP_TOLERANCE` x (R_i + R_j) without a bond in the
+        contacts file (a duplicated row, or a contact missing from the list): a
+        :class:`~granmod.errors.ReadError` (default), or a :class:`GranmodWarning` with their
+        count (``granmod import --allow-unbonded-overlaps``). Without a contacts file every
+        overlapping pair becomes a contact.
 
     Returns
     -------
@@ -632,10 +743,15 @@ def read_csv_packing(
     Raises
     ------
     ReadError
-        A malformed file: the message names the file, the line, the column and the value.
+        A malformed file: the message names the file, the line, the column and the value;
+        or particles that overlap without a bond.
     PackingError
         An invalid cell.
     """
+    if unbonded_overlaps not in ("error", "warn"):
+        raise PackingError(
+            f"unbonded_overlaps must be 'error' or 'warn', got {unbonded_overlaps!r}"
+        )
     ppath = Path(particles_path)
     dim, table = _parse_table(ppath, PARTICLE_HEADERS, "particles", integer=False)
     if table.shape[0] == 0:
@@ -653,6 +769,9 @@ def read_csv_packing(
         tol = GEOMETRY_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
         con, shifts = find_contacts(positions, radii, H, tol)
         source = ppath
+        # every overlapping pair is a contact (DEM dumps and generated packings overlap a
+        # little): accept overlaps up to the usual bonded tolerance, or --gap-tolerance
+        tol = _accept_overlaps(positions, radii, H, con, shifts, tol, ppath)
     else:
         tol = DEFAULT_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
         cpath = Path(contacts_path)
@@ -673,7 +792,7 @@ def read_csv_packing(
         meta["source_contacts"] = str(cpath)
         source = cpath
     try:
-        return Packing(
+        packing = Packing(
             positions=positions,
             radii=radii,
             cell=H,
@@ -685,7 +804,75 @@ def read_csv_packing(
         )
     except PackingError as exc:
         hint = " (contact k is on line k + 2)" if contacts_path is not None else ""
+        if "above gap_tolerance" in str(exc):
+            hint += "; accept it with --gap-tolerance (gap_tolerance=)"
         raise ReadError(f"{source}: {exc}{hint}") from None
+    if contacts_path is not None:
+        _check_unbonded_overlaps(packing, ppath, Path(contacts_path), unbonded_overlaps)
+    return packing
+
+
+def _accept_overlaps(
+    positions: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    H: NDArray[np.float64],
+    con: NDArray[np.int64],
+    shifts: NDArray[np.int64],
+    tol: float,
+    ppath: Path,
+) -> float:
+    """The gap tolerance of a packing whose contacts were found from the geometry.
+
+    Found contacts have gaps up to ``tol`` and any overlap; overlaps up to
+    ``max(tol, DEFAULT_GAP_TOLERANCE)`` are accepted (the packing keeps the largest of
+    ``tol`` and its largest overlap as its tolerance), larger ones are a ReadError naming
+    ``--gap-tolerance``.
+    """
+    if con.shape[0] == 0:
+        return tol
+    a, b = con[:, 0], con[:, 1]
+    l = positions[b] + shifts @ H.T - positions[a]
+    overlap = 1.0 - np.linalg.norm(l, axis=1) / (radii[a] + radii[b])
+    worst = int(np.argmax(overlap))
+    limit = max(tol, DEFAULT_GAP_TOLERANCE)
+    if overlap[worst] > limit * (1 + 1e-12):
+        i, j = int(a[worst]), int(b[worst])
+        raise ReadError(
+            f"{ppath}: particles {i} and {j} (lines {i + 2} and {j + 2}) overlap by "
+            f"{overlap[worst]:.4g} x (R_i + R_j), above the {limit:g} accepted for a contact "
+            f"found from the geometry; accept it with --gap-tolerance {overlap[worst]:.4g} "
+            "(gap_tolerance=), or give the contacts file"
+        )
+    return max(tol, float(overlap[worst]) * (1 + 1e-9))
+
+
+def _check_unbonded_overlaps(packing: Packing, ppath: Path, cpath: Path, mode: str) -> None:
+    """ReadError (or, in ``mode="warn"``, a warning) for particles overlapping without a bond."""
+    p = packing
+    pairs, _, overlap = unbonded_overlaps(p.positions, p.radii, p.cell, p.contacts, p.shifts)
+    if pairs.shape[0] == 0:
+        return
+    i, j = (int(v) for v in pairs[0])
+    if overlap[0] >= 1.0 - 1e-12:
+        what = "coincident centres"
+    else:
+        what = f"overlap {overlap[0]:.3g} x (R_i + R_j)"
+    text = (
+        f"{cpath}: {pairs.shape[0]} pair(s) of particles overlap without a bond in this "
+        f"contacts file (largest: particles {i} and {j}, lines {i + 2} and {j + 2} of "
+        f"{ppath}, {what})"
+    )
+    if mode == "error":
+        raise ReadError(
+            f"{text}; remove duplicated particles or list the pairs as contacts, or accept "
+            "them with --allow-unbonded-overlaps (unbonded_overlaps='warn')"
+        )
+    p.attrs["n_unbonded_overlaps"] = int(pairs.shape[0])
+    warnings.warn(
+        f"{text}; they are kept without a bond (the void ratio counts their shared volume twice)",
+        GranmodWarning,
+        stacklevel=3,
+    )
 
 
 def write_csv_packing(
@@ -758,7 +945,7 @@ def write_result(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     for name in out.variables:
         out[name].attrs = _netcdf_attrs(dict(ds[name].attrs), f"variable {name!r}")
     path = Path(path)
-    with atomic_write(path) as (tmp,):
+    with atomic_write(path) as (tmp,), deferred_interrupt():
         try:
             out.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=result_encoding(out))
         except (TypeError, ValueError) as exc:
@@ -788,6 +975,8 @@ __all__ = [
     "PARTICLE_DIM",
     "WriteError",
     "atomic_write",
+    "check_output_path",
+    "deferred_interrupt",
     "packing_to_dataset",
     "read_csv_packing",
     "read_packing",

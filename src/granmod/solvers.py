@@ -267,7 +267,8 @@ def _pardiso_call(solver: Any, A: sp.csr_matrix, phase: int, b: NDArray[np.float
     return x
 
 
-def factorize(
+# C901: waived: one branch per backend and its fallbacks
+def factorize(  # noqa: C901
     upper: sp.spmatrix, solver: str = "auto", precision: str = "double"
 ) -> Factorization:
     """Factorise the symmetric positive definite matrix whose upper triangle is ``upper``.

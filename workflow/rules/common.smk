@@ -119,6 +119,12 @@ def study_of(wildcards):
     return config["studies"][wildcards.study]
 
 
+def packing_inputs(wildcards):
+    """Files the packing rule reads: a CSV scene's particles and contacts files (so that
+    replacing them reruns the packing and everything after it); none for generated ones."""
+    return gs.packing_source_files(scene_of(wildcards)["packing"])
+
+
 def packing_params(wildcards):
     """The packing rule's slice: the scene's packing source only."""
     return {"source": scene_of(wildcards)["packing"], "seed": int(wildcards.seed)}

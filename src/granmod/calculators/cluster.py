@@ -76,6 +76,7 @@ from ..network import ContactNetwork, contact_fields
 from ..packing import Packing
 from ..results import CalculationOutput
 from .base import Calculator
+from .options import CELL_OPTIONS, SELF_CONSISTENT_OPTIONS, Option
 from .selfconsistent import SC_DEFAULTS
 
 Form = Literal["stress", "energy"]
@@ -555,6 +556,15 @@ class ClusterCalculator(Calculator):
         "cell_volume": "paper",
         "tether": 1e-10,
         **SC_DEFAULTS,
+    }
+    option_specs: ClassVar[dict[str, Option]] = {
+        "k": Option.integer(low=0),
+        "form": Option.choice("stress", "energy", nullable=True),
+        "average": Option.choice("volume", "self_consistent"),
+        "tether": Option.number(low=0.0, high=1e-4, low_open=True),
+        "relax_rotation": CELL_OPTIONS["relax_rotation"],
+        "cell_volume": CELL_OPTIONS["cell_volume"],
+        **SELF_CONSISTENT_OPTIONS,
     }
 
     # D102: the docstring of Calculator.calculate applies

@@ -70,6 +70,7 @@ from .discrete import (
     reduce_network,
     warn_mechanisms,
 )
+from .options import FRACTION, Option
 
 #: Iterations ``w`` of the window whose decrease and contraction give the error estimate.
 ERROR_WINDOW = 4
@@ -153,6 +154,14 @@ class KrylovCalculator(Calculator):
         "preconditioner": "auto",
         "max_iter": 10_000,
         "zero_modulus_rtol": 1e-18,
+    }
+
+    option_specs: ClassVar[dict[str, Option]] = {
+        "rtol": FRACTION,
+        "iterations": Option.integer(low=0, nullable=True),
+        "preconditioner": Option.choice(*PRECONDITIONERS),
+        "max_iter": Option.integer(low=1),
+        "zero_modulus_rtol": FRACTION,
     }
 
     def _check_parameters(self) -> None:

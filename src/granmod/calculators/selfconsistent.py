@@ -71,6 +71,7 @@ from ..results import CalculationOutput
 from ..tensors import symmetric_projector
 from .base import Calculator
 from .estimates import cell_diagnostics, estimate_fields
+from .options import CELL_OPTIONS, SELF_CONSISTENT_OPTIONS, Option
 
 #: Default options of the self-consistent scheme (docs/theory.md §7.2): the one home of these
 #: values, read by :func:`self_consistent`, by the ``sc`` calculator and by the ``cluster``
@@ -509,6 +510,7 @@ class SelfConsistentCalculator(Calculator):
         "cell_volume": "paper",
         "pinv_rtol": PINV_RTOL,
     }
+    option_specs: ClassVar[dict[str, Option]] = CELL_OPTIONS | SELF_CONSISTENT_OPTIONS
 
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
