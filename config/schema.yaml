@@ -19,9 +19,28 @@ $defs:
     type: object
     additionalProperties: false
     description: >
-      Linear contact law (eqn 3). Unset keys come from the study's defaults, then from
-      granmod.study.DEFAULT_SCENE (kn 1750, stiffness_unit kN/m).
+      Contact law. type linear (the paper's, eqn 3; the default): kn and the grid's Ks/Kn.
+      type hertz-mindlin: per-contact Kn, Ks from the overlaps and the grains' young,
+      poisson (in young_unit, default MPa); the grid's Ks/Kn does not apply (Hertz-Mindlin
+      gives Ks/Kn = 2(1-nu)/(2-nu)). Unset keys come from the study's defaults, then from
+      granmod.study.DEFAULT_SCENE (linear, kn 1750, stiffness_unit kN/m).
     properties:
+      type:
+        type: string
+        enum: [linear, hertz-mindlin]
+      young:
+        description: Young's modulus E of the grains (hertz-mindlin)
+        type: number
+        exclusiveMinimum: 0
+      poisson:
+        description: Poisson's ratio of the grains (hertz-mindlin)
+        type: number
+        exclusiveMinimum: -1
+        exclusiveMaximum: 0.5
+      young_unit:
+        description: unit of young (attribute; 3D moduli come out in it)
+        type: string
+        minLength: 1
       kn:
         description: normal contact stiffness Kn (force / length)
         type: number

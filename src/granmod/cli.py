@@ -346,10 +346,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--method", choices=sorted(METHODS), default="discrete", help="method (default discrete)"
     )
-    p.add_argument("--kn", type=_finite, required=True, help="normal contact stiffness Kn")
-    p.add_argument("--ks-kn", type=_finite, required=True, help="ratio Ks/Kn")
     p.add_argument(
-        "--stiffness-unit", default="N/m", help="unit of Kn (attribute only; default N/m)"
+        "--law",
+        choices=("linear", "hertz-mindlin"),
+        default="linear",
+        help="contact law: linear springs --kn, --ks-kn (the paper's; default) or "
+        "hertz-mindlin: per-contact Kn, Ks from the overlaps and --young, --poisson",
+    )
+    p.add_argument("--kn", type=_finite, help="normal contact stiffness Kn (linear law)")
+    p.add_argument("--ks-kn", type=_finite, help="ratio Ks/Kn (linear law)")
+    p.add_argument(
+        "--young",
+        type=_finite,
+        help="Young's modulus E of the grains (hertz-mindlin; default: the packing's record)",
+    )
+    p.add_argument(
+        "--poisson",
+        type=_finite,
+        help="Poisson's ratio of the grains (hertz-mindlin; default: the packing's record)",
+    )
+    p.add_argument(
+        "--stiffness-unit",
+        help="unit of Kn (linear; default N/m) or of E (hertz-mindlin; default the "
+        "packing's record, else MPa); attribute only",
     )
     p.add_argument(
         "--option",
@@ -495,6 +514,21 @@ def cmd_moduli(args: argparse.Namespace) -> None:
     from .io import read_packing, write_result
     from .results import summary as result_summary
 
+    if args.law == "linear":
+        missing = [o for o, v in (("--kn", args.kn), ("--ks-kn", args.ks_kn)) if v is None]
+        if missing:
+            raise UsageError(f"law linear needs {' and '.join(missing)}")
+        if args.young is not None or args.poisson is not None:
+            raise UsageError("--young and --poisson are for --law hertz-mindlin")
+        law_kw: dict[str, Any] = {"kn": args.kn, "ks_kn": args.ks_kn}
+    else:
+        given = [o for o, v in (("--kn", args.kn), ("--ks-kn", args.ks_kn)) if v is not None]
+        if given:
+            raise UsageError(
+                f"{' and '.join(given)}: law hertz-mindlin takes the stiffness from the "
+                "overlaps and --young, --poisson"
+            )
+        law_kw = {"law": "hertz-mindlin", "young": args.young, "poisson": args.poisson}
     packing = read_packing(args.packing)
     options = dict(args.option)
     with ProgressBar(f"computing moduli ({args.method})", quiet=args.quiet):
@@ -507,9 +541,8 @@ def cmd_moduli(args: argparse.Namespace) -> None:
         ds = compute_moduli(
             packing,
             args.method,
-            kn=args.kn,
-            ks_kn=args.ks_kn,
             stiffness_unit=args.stiffness_unit,
+            **law_kw,
             fields=not args.no_fields,
             **options,
         )

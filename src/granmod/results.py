@@ -129,8 +129,16 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
 
 
 def unit_of(kind: str, law_unit: str, length_unit: str, dim: int) -> str:
-    """The unit string of a variable of unit kind ``kind``."""
-    stress = law_unit if dim == 2 else f"{law_unit}/{length_unit}"
+    """The unit string of a variable of unit kind ``kind``.
+
+    A law unit ``"<u>*<length_unit>"`` (a Hertz-Mindlin law, stiffness = modulus x length)
+    gives 3D stresses in ``<u>``.
+    """
+    suffix = f"*{length_unit}"
+    if dim == 3 and law_unit.endswith(suffix):
+        stress = law_unit[: -len(suffix)]
+    else:
+        stress = law_unit if dim == 2 else f"{law_unit}/{length_unit}"
     return {
         "stiffness": stress,
         "stress": stress,
@@ -279,4 +287,20 @@ def summary(ds: xr.Dataset) -> dict[str, Any]:
         "stiffness": ds["stiffness"].values.tolist(),
         "moduli": {m: float(ds[m]) for m in moduli},
         "diagnostics": diagnostics(ds),
+        **(
+            {"contact_law": {k: ds.attrs[k] for k in LAW_ATTRS if k in ds.attrs}}
+            if "contact_law" in ds.attrs
+            else {}
+        ),
     }
+
+
+#: Result attributes of a non-default contact law (Hertz-Mindlin), shown by :func:`summary`.
+LAW_ATTRS = (
+    "contact_law",
+    "young",
+    "poisson",
+    "young_unit",
+    "hertz_removed_contacts",
+    "hertz_mean_stress",
+)

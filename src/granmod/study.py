@@ -312,24 +312,21 @@ def run_job(
     stiffness_unit: str,
     fields: bool,
     options: Mapping[str, Any] | None = None,
+    law: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
     """One solve of the grid: :func:`granmod.calculators.compute_moduli` plus its grid keys.
 
     The dataset is the method's result with attributes ``scene``, ``seed``, ``ks_kn`` and
     the packing measures (``void_ratio``, ``coordination``, ``n_rattlers``) that the study
-    dataset collects.
+    dataset collects. ``law`` (from :func:`law_parameters`) selects the Hertz-Mindlin law:
+    then ``kn``, ``ks_kn`` and ``stiffness_unit`` do not apply.
     """
     from .calculators import compute_moduli
 
-    ds = compute_moduli(
-        packing,
-        method,
-        kn=kn,
-        ks_kn=ks_kn,
-        stiffness_unit=stiffness_unit,
-        fields=fields,
-        **dict(options or {}),
-    )
+    law_kw = dict(law or {})
+    if law_kw.get("law", "linear") == "linear":
+        law_kw = {"kn": kn, "ks_kn": ks_kn, "stiffness_unit": stiffness_unit}
+    ds = compute_moduli(packing, method, fields=fields, **law_kw, **dict(options or {}))
     ds.attrs.update(
         {
             "scene": scene,
@@ -343,6 +340,37 @@ def run_job(
         }
     )
     return ds
+
+
+def law_parameters(law: Mapping[str, Any]) -> dict[str, Any]:
+    """The :func:`~granmod.calculators.compute_moduli` keywords of a scene's ``law``.
+
+    ``{}`` for the linear law (its ``kn`` and the grid's Ks/Kn are passed on their own);
+    for ``type: hertz-mindlin``: ``law``, ``young``, ``poisson`` and ``stiffness_unit`` (the
+    scene's ``young_unit``, default MPa).
+
+    Examples
+    --------
+    >>> law_parameters({"type": "hertz-mindlin", "young": 70e3, "poisson": 0.2})
+    {'law': 'hertz-mindlin', 'young': 70000.0, 'poisson': 0.2, 'stiffness_unit': 'MPa'}
+    """
+    kind = law.get("type", "linear")
+    if kind == "linear":
+        extra = sorted(set(law) & {"young", "poisson", "young_unit"})
+        if extra:
+            raise ParameterError(f"law: {extra} need type hertz-mindlin, got type {kind!r}")
+        return {}
+    if kind != "hertz-mindlin":
+        raise ParameterError(f"law.type must be 'linear' or 'hertz-mindlin', got {kind!r}")
+    missing = [k for k in ("young", "poisson") if k not in law]
+    if missing:
+        raise ParameterError(f"law: type hertz-mindlin needs {' and '.join(missing)}")
+    return {
+        "law": "hertz-mindlin",
+        "young": float(law["young"]),
+        "poisson": float(law["poisson"]),
+        "stiffness_unit": str(law.get("young_unit", "MPa")),
+    }
 
 
 # ------------------------------------------------------------------ eqn 75 (Table 2)

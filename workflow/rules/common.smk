@@ -125,6 +125,7 @@ def solve_params(wildcards, method=None):
         "method": method,
         "kn": float(sc["law"]["kn"]),
         "stiffness_unit": sc["law"]["stiffness_unit"],
+        "law": gs.law_parameters(sc["law"]),
         "fields": bool(gs.needs_fields(sc) and fks is not None and ks == fks),
         "options": sc["options"].get(method, {}),
     }

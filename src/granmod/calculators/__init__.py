@@ -20,7 +20,7 @@ import xarray as xr
 from numpy.typing import ArrayLike
 
 from ..errors import ParameterError
-from ..laws import LinearContactLaw
+from ..laws import HertzMindlinLaw, LinearContactLaw, law_from_attrs
 from ..packing import Packing
 from .base import Calculator
 
@@ -50,11 +50,37 @@ def compute_moduli(
     *,
     kn: ArrayLike = 1.0,
     ks_kn: ArrayLike = 1.0,
-    stiffness_unit: str = "N/m",
+    stiffness_unit: str | None = None,
     fields: bool = True,
+    law: str = "linear",
+    young: float | None = None,
+    poisson: float | None = None,
     **parameters: Any,
 ) -> xr.Dataset:
     """Effective stiffness (and fields) of ``packing`` by ``method``: one call, one dataset.
+
+    Parameters
+    ----------
+    packing : Packing
+        The packing.
+    method : str
+        One of :data:`METHODS`.
+    kn, ks_kn : float or (M,) array_like
+        The linear law (``law="linear"``, the paper's; the default).
+    stiffness_unit : str, optional
+        Unit of ``kn`` (linear law, default ``"N/m"``) or of ``young`` (Hertz-Mindlin,
+        default the packing's record, else ``"MPa"``).
+    fields : bool
+        Per-contact and per-particle fields as well as the stiffness.
+    law : {"linear", "hertz-mindlin"}
+        ``"hertz-mindlin"``: per-contact ``Kn, Ks`` from the overlaps and the grains'
+        ``young`` and ``poisson`` (:class:`granmod.laws.HertzMindlinLaw`; non-overlapping
+        contacts are dropped). Without ``young`` and ``poisson`` they are read from the
+        packing's attrs (written by ``granmod pack --pressure``), and so is the unit.
+    young, poisson : float, optional
+        Young's modulus and Poisson's ratio of the grains (Hertz-Mindlin only).
+    **parameters
+        Method options.
 
     Examples
     --------
@@ -63,8 +89,52 @@ def compute_moduli(
     >>> ds["stiffness_voigt"].shape
     (3, 3)
     """
-    law = LinearContactLaw.from_ratio(kn, ks_kn, unit=stiffness_unit)
-    return get_calculator(method, law, **parameters).compute(packing, fields=fields).result
+    if law == "linear":
+        if young is not None or poisson is not None:
+            raise ParameterError("young and poisson are for law 'hertz-mindlin', not 'linear'")
+        linear = LinearContactLaw.from_ratio(kn, ks_kn, unit=stiffness_unit or "N/m")
+        return get_calculator(method, linear, **parameters).compute(packing, fields=fields).result
+    if law != "hertz-mindlin":
+        raise ParameterError(f"law must be 'linear' or 'hertz-mindlin', got {law!r}")
+    hertz = hertz_law_for(packing, young, poisson, stiffness_unit)
+    contacts, linear = hertz.apply(packing)
+    ds = get_calculator(method, linear, **parameters).compute(contacts, fields=fields).result
+    ds.attrs.update(hertz.as_attrs())
+    ds.attrs["hertz_removed_contacts"] = packing.n_contacts - contacts.n_contacts
+    ds.attrs["hertz_mean_stress"] = hertz.mean_stress(contacts)
+    if fields:
+        unit = linear.unit
+        ds["contact_kn"] = ("contact", linear.kn, {"long_name": "Hertz-Mindlin Kn", "units": unit})
+        ds["contact_ks"] = ("contact", linear.ks, {"long_name": "Mindlin Ks", "units": unit})
+        ds["overlap"] = (
+            "contact",
+            hertz.overlaps(contacts),
+            {"long_name": "overlap R_a + R_b - |l|", "units": contacts.length_unit},
+        )
+    return ds
 
 
-__all__ = ["METHODS", "Calculator", "compute_moduli", "get_calculator"]
+def hertz_law_for(
+    packing: Packing, young: float | None, poisson: float | None, unit: str | None = None
+) -> HertzMindlinLaw:
+    """The Hertz-Mindlin law of ``young``/``poisson``, or the one ``packing.attrs`` records."""
+    stored = law_from_attrs(packing.attrs)
+    if young is None and poisson is None:
+        if stored is None:
+            raise ParameterError(
+                "law 'hertz-mindlin' needs young and poisson (the packing records no "
+                "contact_law 'hertz-mindlin' in its attrs)"
+            )
+        return stored
+    if young is None or poisson is None:
+        if stored is None:
+            missing = "young" if young is None else "poisson"
+            raise ParameterError(f"law 'hertz-mindlin' needs {missing} as well")
+        young = stored.young if young is None else young
+        poisson = stored.poisson if poisson is None else poisson
+    if unit is None:
+        unit = stored.unit if stored is not None else "MPa"
+    return HertzMindlinLaw(young, poisson, unit=unit)
+
+
+__all__ = ["METHODS", "Calculator", "compute_moduli", "get_calculator", "hertz_law_for"]
