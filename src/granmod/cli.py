@@ -10,7 +10,8 @@ command    API call
 =========  ==================================================================
 pack       :func:`granmod.generate.preset` / :func:`~granmod.generate.generate_packing`,
            then :func:`granmod.io.write_packing`
-import     :func:`granmod.io.read_csv_packing`, then :func:`~granmod.io.write_packing`
+import     :func:`granmod.io.read_csv_packing` (or :mod:`granmod.dem` readers), then
+           :func:`~granmod.io.write_packing`
 export     :func:`granmod.io.read_packing`, then :func:`~granmod.io.write_csv_packing`
 info       :func:`granmod.io.read_packing` and :meth:`granmod.Packing.summary`
 moduli     :func:`granmod.calculators.compute_moduli` (``-o``: :func:`granmod.io.write_result`)
@@ -301,9 +302,21 @@ def build_parser() -> argparse.ArgumentParser:
         description="Import a packing made elsewhere from a particles CSV (x,y,radius or "
         "x,y,z,radius) and an optional contacts CSV (i,j,shift_x,shift_y[,shift_z]).",
     )
-    p.add_argument("particles", help="particles CSV file")
+    p.add_argument("particles", help="particles file (CSV, LAMMPS dump or YADE text)")
+    p.add_argument(
+        "--format",
+        choices=("csv", "lammps", "yade"),
+        default="csv",
+        help="particles file format: csv (default), lammps (LAMMPS/LIGGGHTS text dump, "
+        "periodic box from the file) or yade (yade.export.text)",
+    )
     p.add_argument("--contacts", help="contacts CSV file (default: found from the geometry)")
-    p.add_argument("--cell", type=_floats, required=True, help="cell lengths, e.g. 4.05,4.05")
+    p.add_argument(
+        "--cell", type=_floats, help="cell lengths, e.g. 4.05,4.05 (csv and yade; required)"
+    )
+    p.add_argument(
+        "--dim", type=int, choices=(2, 3), default=3, help="lammps: 2 for disks (default 3)"
+    )
     p.add_argument(
         "--gap-tolerance",
         type=_finite,
@@ -442,13 +455,22 @@ def cmd_import(args: argparse.Namespace) -> None:
     """``granmod import``: read CSV files, write a packing file."""
     from .io import read_csv_packing, write_packing
 
-    packing = read_csv_packing(
-        args.particles,
-        args.contacts,
-        cell=args.cell,
-        gap_tolerance=args.gap_tolerance,
-        length_unit=args.length_unit,
-    )
+    common = {"gap_tolerance": args.gap_tolerance, "length_unit": args.length_unit}
+    if args.format == "lammps":
+        from .dem import read_lammps_dump
+
+        if args.cell is not None:
+            raise UsageError("--format lammps reads the cell from the dump; drop --cell")
+        packing = read_lammps_dump(args.particles, args.contacts, dim=args.dim, **common)
+    else:
+        if args.cell is None:
+            raise UsageError(f"--format {args.format} needs --cell")
+        if args.format == "yade":
+            from .dem import read_yade_text
+
+            packing = read_yade_text(args.particles, args.contacts, cell=args.cell, **common)
+        else:
+            packing = read_csv_packing(args.particles, args.contacts, cell=args.cell, **common)
     path = write_packing(packing, args.output)
     summary = packing.summary()
     if args.json:
