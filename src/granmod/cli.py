@@ -292,6 +292,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gap-tolerance", type=_finite, help="largest bonded gap / overlap, relative to Ra+Rb"
     )
+    p.add_argument(
+        "--pressure",
+        type=_finite,
+        help="compress Hertzian grains (--young, --poisson) to this mean stress instead of "
+        "a target void ratio and coordination (unit of --young; 2D: times mm)",
+    )
+    p.add_argument("--young", type=_finite, help="Young's modulus E of the grains (--pressure)")
+    p.add_argument("--poisson", type=_finite, help="Poisson's ratio of the grains (--pressure)")
+    p.add_argument("--young-unit", default="MPa", help="unit of --young (default MPa)")
     p.add_argument("-o", "--output", required=True, help="packing file to write (netCDF)")
     p.set_defaults(func=cmd_pack)
 
@@ -408,6 +417,64 @@ def cmd_pack(args: argparse.Namespace) -> None:
         raise GranmodError(f"the packing generator is not available ({exc})") from None
     from .io import write_packing
 
+    if args.pressure is not None:
+        packing = _pack_at_pressure(args)
+    else:
+        if args.young is not None or args.poisson is not None:
+            raise UsageError("--young and --poisson go with --pressure")
+        packing = _pack_to_targets(args, generate)
+    path = write_packing(packing, args.output)
+    summary = packing.summary()
+    if args.json:
+        _print_json({"output": str(path), **summary, "attrs": packing.attrs})
+    else:
+        print(f"wrote {path}")
+        _print_packing(summary, packing.attrs)
+        if args.pressure is not None:
+            a = packing.attrs
+            print(
+                f"pressure  {a['pressure']:.6g} {a['pressure_unit']} "
+                f"(target {a['target_pressure']:.6g})"
+            )
+
+
+def _pack_at_pressure(args: argparse.Namespace) -> Any:
+    from . import generate
+    from .pressure import compress_to_pressure
+
+    wrong = [
+        o
+        for o, v in (
+            ("--preset", args.preset),
+            ("--void-ratio", args.void_ratio),
+            ("--coordination", args.coordination),
+            ("--gap-tolerance", args.gap_tolerance),
+        )
+        if v is not None
+    ]
+    if wrong:
+        raise UsageError(f"--pressure sets the density and the contacts; drop {', '.join(wrong)}")
+    missing = [
+        o for o, v in (("--radii", args.radii), ("--young", args.young),
+                       ("--poisson", args.poisson)) if v is None
+    ]  # fmt: skip
+    if missing:
+        raise UsageError(f"pack --pressure needs {', '.join(missing)}")
+    sizes = generate.parse_radii(args.radii)
+    with ProgressBar("compressing to pressure", quiet=args.quiet) as bar:
+        return compress_to_pressure(
+            sizes,
+            pressure=args.pressure,
+            young=args.young,
+            poisson=args.poisson,
+            dim=args.dim or 2,
+            seed=args.seed,
+            young_unit=args.young_unit,
+            progress=bar,
+        )
+
+
+def _pack_to_targets(args: argparse.Namespace, generate: Any) -> Any:
     overrides = {
         k: v
         for k, v in (
@@ -442,13 +509,7 @@ def cmd_pack(args: argparse.Namespace) -> None:
             packing = generate.generate_packing(
                 sizes, seed=args.seed, progress=bar, **({"dim": 2} | overrides)
             )
-    path = write_packing(packing, args.output)
-    summary = packing.summary()
-    if args.json:
-        _print_json({"output": str(path), **summary, "attrs": packing.attrs})
-    else:
-        print(f"wrote {path}")
-        _print_packing(summary, packing.attrs)
+    return packing
 
 
 def cmd_import(args: argparse.Namespace) -> None:

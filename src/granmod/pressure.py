@@ -1,0 +1,332 @@
+"""Packings of elastic grains at a target pressure: the periodic Hertz energy minimised.
+
+Grains of one material (Young's modulus ``E``, Poisson's ratio ``nu``) interact through
+the Hertz pair energy ``V = (8/15) E* sqrt(R*) delta^(5/2)`` of their overlaps ``delta``
+(:func:`granmod.laws.hertz_energy`). :func:`compress_to_pressure` starts from a jammed
+configuration of the soft-sphere generator (:mod:`granmod.generate`), scales the periodic cell
+and the centres affinely by a factor ``lambda``, minimises the Hertz energy over the centres
+at that cell (L-BFGS, :func:`scipy.optimize.minimize`) and adjusts ``lambda`` until the mean
+stress ``P = (1/(d V)) sum_c F_c |l_c|`` of the minimised state meets the target: a root of
+``P(lambda)^(2/3) - P_target^(2/3)``, close to linear in ``lambda`` since the overlaps grow
+linearly with the compression (Illinois regula falsi, bracketed).
+
+The contacts of the result are the overlapping pairs; the packing records the law and the
+material (``contact_law``, ``young``, ``poisson``, ``young_unit``) so that
+``granmod moduli --law hertz-mindlin`` reuses them, and the achieved pressure, void ratio,
+coordination and rattlers.
+
+Internally lengths are in mean diameters ``D`` and forces in ``E* D^2``, so the target is the
+dimensionless ``p = P / (E* D^(3-d))`` (``P`` a stress in 3D, a force per length in 2D).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import minimize
+
+from .contacts import candidate_pairs
+from .errors import GenerationError
+from .generate import _SKIN, SizeDistribution, _fire_minimise, _spatial_order, _System
+from .laws import MAX_HERTZ_OVERLAP, HertzMindlinLaw, reduced_radii
+from .packing import Packing
+
+__all__ = ["PRESSURE_RTOL", "compress_to_pressure"]
+
+#: Relative tolerance on the achieved pressure.
+PRESSURE_RTOL = 1e-3
+#: Solid fractions of the soft-sphere start, a little above random close packing.
+_START_PHI = {2: 0.86, 3: 0.66}
+#: Smallest reachable ``P / (E* D^(3-d))``: below it the overlaps (~ p^(2/3) D) come within a
+#: few decades of round-off of the centres and the minimised state is not resolved.
+MIN_REDUCED_PRESSURE = 1e-9
+#: Largest number of cell scalings (outer iterations).
+_MAX_OUTER = 40
+#: Force residual at which a minimisation stops, relative to the mean contact force.
+_FORCE_RTOL = 1e-6
+
+
+class _Hertz:
+    """The periodic Hertz energy of spheres (disks) at a fixed orthogonal box (internal units)."""
+
+    def __init__(self, radii: NDArray[np.float64], box: NDArray[np.float64]) -> None:
+        self.r = radii
+        self.box = box
+        self.a = self.b = np.zeros(0, np.int64)
+        self.off = np.zeros((0, box.size))
+
+    def build(self, x: NDArray[np.float64]) -> None:
+        """Pairs within ``(R_a + R_b)(1 + skin)`` of ``x`` (centres inside the box)."""
+        H = np.diag(self.box)
+        cutoff = 2.0 * float(self.r.max()) * 1.1
+        a, b, s = candidate_pairs(x, H, cutoff)
+        dist = np.linalg.norm(x[b] + s * self.box - x[a], axis=1)
+        keep = dist < (self.r[a] + self.r[b]) * 1.1
+        self.a, self.b, self.s = a[keep], b[keep], s[keep]
+        self.off = self.s * self.box
+        self.rsum = self.r[self.a] + self.r[self.b]
+        self.sq = np.sqrt(reduced_radii(self.r[self.a], self.r[self.b]))
+
+    def overlaps(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        l_ = x[self.b] + self.off - x[self.a]
+        dist = np.linalg.norm(l_, axis=1)
+        return l_, dist, self.rsum - dist
+
+    def energy_and_gradient(self, flat: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        x = flat.reshape(-1, self.box.size)
+        l_, dist, delta = self.overlaps(x)
+        on = delta > 0
+        dl = np.where(on, delta, 0.0)
+        root = np.sqrt(dl)
+        energy = float(np.sum(8.0 / 15.0 * self.sq * dl * dl * root))
+        force = 4.0 / 3.0 * self.sq * dl * root  # compressive, along n from a to b
+        fn = (force / np.where(on, dist, 1.0))[:, None] * l_
+        n = x.shape[0]
+        g = np.stack(
+            [
+                np.bincount(self.a, fn[:, k], n) - np.bincount(self.b, fn[:, k], n)
+                for k in range(x.shape[1])
+            ],
+            axis=1,
+        )
+        return energy, g.ravel()
+
+    def pressure(self, x: NDArray[np.float64]) -> tuple[float, float]:
+        """(p, mean contact force) of ``x``: ``p = sum F |l| / (d V)``."""
+        _, dist, delta = self.overlaps(x)
+        dl = np.maximum(delta, 0.0)
+        force = 4.0 / 3.0 * self.sq * dl * np.sqrt(dl)
+        d = self.box.size
+        mean_f = float(force[delta > 0].mean()) if np.any(delta > 0) else 0.0
+        return float(np.sum(force * dist) / (d * np.prod(self.box))), mean_f
+
+
+def _relax(sys: _Hertz, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
+    """Minimise the Hertz energy from ``x``; the pair list is rebuilt until it holds."""
+    total = 0
+    for _ in range(5):
+        sys.build(x)
+        _, f_mean = sys.pressure(x)
+        if f_mean == 0.0:
+            return x, total
+        res = minimize(
+            sys.energy_and_gradient,
+            x.ravel(),
+            jac=True,
+            method="L-BFGS-B",
+            options={"maxiter": 20000, "gtol": _FORCE_RTOL * f_mean, "ftol": 0.0, "maxcor": 20},
+        )
+        total += int(res.nit)
+        moved = np.abs(res.x.reshape(x.shape) - x).max()
+        x = res.x.reshape(x.shape)
+        x = x - np.floor(x / sys.box) * sys.box
+        if moved < 0.04 * float(sys.r.min()):  # no pair beyond the list can have closed
+            sys.build(x)
+            return x, total
+    sys.build(x)
+    return x, total
+
+
+def compress_to_pressure(
+    sizes: SizeDistribution,
+    *,
+    pressure: float,
+    young: float,
+    poisson: float,
+    dim: int = 3,
+    seed: int = 0,
+    young_unit: str = "MPa",
+    progress: Callable[[float], None] | None = None,
+) -> Packing:
+    """A periodic packing of Hertzian grains at mean stress ``pressure``.
+
+    Parameters
+    ----------
+    sizes : SizeDistribution
+        Radii (length unit ``mm``).
+    pressure : float
+        Target mean stress ``P`` (> 0), in ``young_unit`` (3D) or ``young_unit*mm`` (2D,
+        a force per length).
+    young, poisson : float
+        The grains' material (:class:`granmod.laws.HertzMindlinLaw`).
+    dim : {2, 3}
+        Disks or spheres.
+    seed : int
+        Seed of the random start.
+    young_unit : str
+        Unit of ``young`` and ``pressure``.
+    progress : callable, optional
+        Called with the completed fraction.
+
+    Returns
+    -------
+    Packing
+        Contacts: the overlapping pairs. ``attrs``: the law (``contact_law``, ``young``,
+        ``poisson``, ``young_unit``), ``target_pressure``, ``pressure``, ``void_ratio``,
+        ``coordination``, ``n_rattlers``, ``coordination_without_rattlers``,
+        ``max_relative_overlap`` (``delta / R*``), ``generator``, ``generator_parameters``.
+
+    Raises
+    ------
+    GenerationError
+        A pressure out of reach: so high that overlaps exceed ``0.1 R*`` (outside Hertz
+        theory), so low that the overlaps are not resolved, or not met to
+        :data:`PRESSURE_RTOL` in the allowed iterations.
+    """
+    law = HertzMindlinLaw(young, poisson, unit=young_unit)
+    if isinstance(dim, bool) or dim not in (2, 3):
+        raise GenerationError(f"dim must be 2 or 3, got {dim!r}")
+    try:
+        target = float(pressure)
+    except (TypeError, ValueError):
+        raise GenerationError(f"pressure must be a number, got {pressure!r}") from None
+    if not (math.isfinite(target) and target > 0):
+        raise GenerationError(f"pressure must be positive and finite, got {pressure!r}")
+    rng = np.random.default_rng(int(seed))
+    radii = sizes.sample(rng)
+    n = radii.size
+    D = 2.0 * float(radii.mean())
+    p_red = target / (law.estar * D ** (3 - dim))
+    if p_red < MIN_REDUCED_PRESSURE:
+        raise GenerationError(
+            f"pressure {target!r} {young_unit} is P/E* = {p_red:.3g} (E* = {law.estar:.6g}), "
+            f"below {MIN_REDUCED_PRESSURE:g}: overlaps ~ (P/E*)^(2/3) D are not resolved"
+        )
+    # refuse before any work what is far beyond Hertz theory: the mean contact force of a
+    # packing at solid fraction ~phi_J with z ~ 2d contacts is F ~ p pi / (phi z) (D = 1),
+    # with overlap delta = (3 F / 2)^(2/3) for R* = 1/4
+    f_est = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
+    rel_est = 4.0 * (1.5 * f_est) ** (2.0 / 3.0)
+    if rel_est > 2.0 * MAX_HERTZ_OVERLAP:
+        raise GenerationError(
+            f"pressure {target!r} {young_unit} is out of reach: P/E* = {p_red:.3g} gives "
+            f"overlaps of ~{rel_est:.2g} R*, above {MAX_HERTZ_OVERLAP} R* (outside Hertz's "
+            "small-contact theory)"
+        )
+    r = radii / D
+    vs = float(np.sum(np.pi * r**2 if dim == 2 else 4.0 / 3.0 * np.pi * r**3))
+    phi = _START_PHI[dim]
+    L0 = (vs / phi) ** (1.0 / dim)
+    box0 = np.full(dim, L0)
+    x0 = rng.random((n, dim)) * box0
+    perm = _spatial_order(x0, box0)
+    soft = _System(x0[perm], r[perm], box0, _SKIN)
+    _fire_minimise(soft, 1e-7, 1e-12, 20000)
+    x = np.empty_like(soft.x)
+    x[perm] = soft.x
+    x -= np.floor(x / box0) * box0
+    report = progress or (lambda f: None)
+    report(0.1)
+
+    iters = 0
+
+    def state(lam: float, x_start: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        nonlocal iters
+        sys = _Hertz(r, box0 * lam)
+        xr, it = _relax(sys, x_start)
+        iters += it
+        return sys.pressure(xr)[0], xr
+
+    # bracket the root of f = p^(2/3) - target^(2/3) in lambda (f decreases with lambda)
+    g = p_red ** (2.0 / 3.0)
+    lam_a, (p_a, x_a) = 1.0, state(1.0, x)
+    lam_b, p_b, x_b = lam_a, p_a, x_a
+    step = 0.01
+    for _ in range(_MAX_OUTER):
+        if (p_a ** (2 / 3) - g) * (p_b ** (2 / 3) - g) < 0:
+            break
+        lam_b = lam_a * (1.0 + step) if p_a > p_red else lam_a * (1.0 - step)
+        p_b, x_b = state(lam_b, x_a * (lam_b / lam_a))
+        if (p_a ** (2 / 3) - g) * (p_b ** (2 / 3) - g) >= 0:
+            lam_a, p_a, x_a = lam_b, p_b, x_b
+            step = min(2 * step, 0.2)
+    else:
+        raise GenerationError(
+            f"pressure {target!r} {young_unit}: not bracketed in {_MAX_OUTER} cell scalings"
+        )
+    fa, fb = p_a ** (2 / 3) - g, p_b ** (2 / 3) - g
+    side = 0
+    lam, p_now, x_now = lam_b, p_b, x_b
+    for k in range(_MAX_OUTER):
+        if abs(p_now / p_red - 1.0) <= PRESSURE_RTOL:
+            break
+        lam = (lam_a * fb - lam_b * fa) / (fb - fa)
+        x_start = (x_a if abs(fa) < abs(fb) else x_b) * (
+            lam / (lam_a if abs(fa) < abs(fb) else lam_b)
+        )
+        p_now, x_now = state(lam, x_start)
+        f = p_now ** (2 / 3) - g
+        if f * fb > 0:
+            lam_b, fb, x_b = lam, f, x_now
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        else:
+            lam_a, fa, x_a = lam, f, x_now
+            if side == 1:
+                fb *= 0.5
+            side = 1
+        report(0.1 + 0.9 * min(1.0, (k + 1) / 10))
+    else:
+        raise GenerationError(
+            f"pressure {target!r} {young_unit}: reached {p_now * law.estar * D ** (3 - dim):.6g}"
+            f" after {_MAX_OUTER} cell scalings, not within {PRESSURE_RTOL:g}"
+        )
+
+    # the packing in the user's lengths: contacts are the overlapping pairs
+    sys = _Hertz(r, box0 * lam)
+    sys.build(x_now)
+    _, _, delta = sys.overlaps(x_now)
+    on = delta > 0
+    rstar = reduced_radii(r[sys.a], r[sys.b])
+    rel = float((delta[on] / rstar[on]).max()) if on.any() else 0.0
+    if rel > MAX_HERTZ_OVERLAP:
+        raise GenerationError(
+            f"pressure {target!r} {young_unit} is out of reach: overlaps up to {rel:.3g} R*, "
+            f"above {MAX_HERTZ_OVERLAP} R* (outside Hertz's small-contact theory)"
+        )
+    L = box0 * lam * D
+    con = np.stack([sys.a[on], sys.b[on]], axis=1)
+    shifts = sys.s[on]
+    order = np.lexsort((*shifts.T[::-1], con[:, 1], con[:, 0]))
+    achieved = p_now * law.estar * D ** (3 - dim)
+    params = {
+        "sizes": sizes.as_dict(),
+        "pressure": target,
+        "young": law.young,
+        "poisson": law.poisson,
+        "young_unit": young_unit,
+        "dim": dim,
+        "seed": int(seed),
+    }
+    attrs: dict[str, Any] = {
+        "generator": "granmod.pressure.compress_to_pressure",
+        "generator_parameters": json.dumps(params, sort_keys=True),
+        "seed": int(seed),
+        **law.as_attrs(),
+        "target_pressure": target,
+        "pressure": achieved,
+        "pressure_unit": young_unit if dim == 3 else f"{young_unit}*mm",
+        "max_relative_overlap": rel,
+        "minimiser_iterations": iters,
+    }
+    p = Packing(
+        x_now * D,
+        radii,
+        np.diag(L),
+        con[order],
+        shifts[order],
+        gap_tolerance=max(0.25, 2.0 * rel),
+        length_unit="mm",
+        attrs=attrs,
+    )
+    summary = p.summary()
+    for key in ("void_ratio", "coordination", "n_rattlers", "coordination_without_rattlers"):
+        p.attrs[key] = summary[key]
+    report(1.0)
+    return p

@@ -1,0 +1,91 @@
+"""Packings of Hertzian grains compressed to a target pressure."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from granmod import io as gio
+from granmod.calculators import compute_moduli
+from granmod.cli import main
+from granmod.errors import GenerationError, ParameterError
+from granmod.generate import SizeDistribution
+from granmod.laws import HertzMindlinLaw
+from granmod.pressure import PRESSURE_RTOL, compress_to_pressure
+
+SIZES = SizeDistribution.uniform(0.4, 0.6, 40)
+
+
+@pytest.fixture(scope="module")
+def pressed():
+    return compress_to_pressure(SIZES, pressure=0.01, young=1e3, poisson=0.2, dim=2, seed=1)
+
+
+def test_the_target_pressure_is_met_in_mechanical_equilibrium(pressed):
+    p = pressed
+    law = HertzMindlinLaw(1e3, 0.2)
+    # the recorded pressure is the virial of the Hertz forces of the stored contacts
+    assert law.mean_stress(p) == pytest.approx(p.attrs["pressure"], rel=1e-12)
+    assert abs(p.attrs["pressure"] / 0.01 - 1) <= PRESSURE_RTOL
+    assert np.all(p.gaps < 0)  # the contacts are the overlapping pairs
+    # force balance on every particle: the residual is small against the mean force
+    F = law.normal_forces(p)
+    fvec = -F[:, None] * p.normals  # force on b by a (compressive)
+    net = np.zeros((p.n_particles, 2))
+    np.add.at(net, p.contacts[:, 1], fvec)
+    np.add.at(net, p.contacts[:, 0], -fvec)
+    assert np.abs(net).max() < 1e-4 * F.mean()
+    for key in ("void_ratio", "coordination", "n_rattlers"):
+        assert p.attrs[key] == pytest.approx(p.summary()[key])
+    assert p.attrs["contact_law"] == "hertz-mindlin"
+
+
+def test_moduli_reuse_the_recorded_material(pressed, tmp_path):
+    path = gio.write_packing(pressed, tmp_path / "p.nc")
+    again = gio.read_packing(path)
+    a = compute_moduli(again, "uniform", law="hertz-mindlin")
+    b = compute_moduli(pressed, "uniform", law="hertz-mindlin", young=1e3, poisson=0.2)
+    np.testing.assert_array_equal(a["stiffness_voigt"].values, b["stiffness_voigt"].values)
+
+
+def test_pressure_scaling_of_the_overlaps():
+    """Eight times the pressure: overlaps ~ P^(2/3) grow about four times."""
+    lo = compress_to_pressure(SIZES, pressure=1e-3, young=1e3, poisson=0.2, dim=2, seed=2)
+    hi = compress_to_pressure(SIZES, pressure=8e-3, young=1e3, poisson=0.2, dim=2, seed=2)
+    ratio = np.median(-hi.gaps) / np.median(-lo.gaps)
+    assert 3.0 < ratio < 5.0
+    assert hi.void_ratio < lo.void_ratio
+
+
+@pytest.mark.parametrize(
+    ("kw", "exc", "match"),
+    [
+        ({"pressure": -1.0}, GenerationError, "pressure must be positive and finite, got -1.0"),
+        ({"pressure": 1e-12}, GenerationError, "below 1e-09: overlaps"),
+        ({"pressure": 50.0}, GenerationError, r"out of reach: P/E\* = .* above 0.1 R\*"),
+        ({"pressure": 1e-2, "young": 0.0}, ParameterError, "young must be a positive"),
+        ({"pressure": 1e-2, "poisson": 0.7}, ParameterError, r"poisson must lie in \(-1, 0.5\)"),
+    ],
+)
+def test_unreachable_or_bad_input_is_refused(kw, exc, match):
+    args = {"young": 1e3, "poisson": 0.2, "dim": 2} | kw
+    with pytest.raises(exc, match=match):
+        compress_to_pressure(SIZES, **args)
+
+
+def test_cli_pack_at_pressure(tmp_path, capsys):
+    out = tmp_path / "p.nc"
+    argv = ["pack", "--radii", "uniform:0.4,0.6,40", "--pressure", "0.01", "--young", "1000",
+            "--poisson", "0.2", "--seed", "1", "-o", str(out), "--json"]  # fmt: skip
+    assert main(argv) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert abs(data["attrs"]["pressure"] / 0.01 - 1) <= PRESSURE_RTOL
+    assert data["attrs"]["young"] == 1000.0
+    bad = tmp_path / "q.nc"
+    assert main([*argv[:-3], "--pressure", "500", "-o", str(bad)]) == 1
+    assert "out of reach" in capsys.readouterr().err
+    assert not bad.exists()
+    assert main(["pack", "--radii", "uniform:0.4,0.6,40", "--pressure", "1", "-o", str(bad)]) == 2
+    assert "pack --pressure needs --young, --poisson" in capsys.readouterr().err
