@@ -10,7 +10,8 @@ command    API call
 =========  ==================================================================
 pack       :func:`granmod.generate.preset` / :func:`~granmod.generate.generate_packing`,
            then :func:`granmod.io.write_packing`
-import     :func:`granmod.io.read_csv_packing`, then :func:`~granmod.io.write_packing`
+import     :func:`granmod.io.read_csv_packing` (or :mod:`granmod.dem` readers), then
+           :func:`~granmod.io.write_packing`
 export     :func:`granmod.io.read_packing`, then :func:`~granmod.io.write_csv_packing`
 info       :func:`granmod.io.read_packing` and :meth:`granmod.Packing.summary`
 moduli     :func:`granmod.calculators.compute_moduli` (``-o``: :func:`granmod.io.write_result`)
@@ -302,6 +303,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gap-tolerance", type=_finite, help="largest bonded gap / overlap, relative to Ra+Rb"
     )
+    p.add_argument(
+        "--pressure",
+        type=_finite,
+        help="compress Hertzian grains (--young, --poisson) to this mean stress instead of "
+        "a target void ratio and coordination (unit of --young; 2D: times mm)",
+    )
+    p.add_argument("--young", type=_finite, help="Young's modulus E of the grains (--pressure)")
+    p.add_argument("--poisson", type=_finite, help="Poisson's ratio of the grains (--pressure)")
+    p.add_argument("--young-unit", default="MPa", help="unit of --young (default MPa)")
     p.add_argument("-o", "--output", required=True, help="packing file to write (netCDF)")
     p.set_defaults(func=cmd_pack)
 
@@ -312,9 +322,21 @@ def build_parser() -> argparse.ArgumentParser:
         description="Import a packing made elsewhere from a particles CSV (x,y,radius or "
         "x,y,z,radius) and an optional contacts CSV (i,j,shift_x,shift_y[,shift_z]).",
     )
-    p.add_argument("particles", help="particles CSV file")
+    p.add_argument("particles", help="particles file (CSV, LAMMPS dump or YADE text)")
+    p.add_argument(
+        "--format",
+        choices=("csv", "lammps", "yade"),
+        default="csv",
+        help="particles file format: csv (default), lammps (LAMMPS/LIGGGHTS text dump, "
+        "periodic box from the file) or yade (yade.export.text)",
+    )
     p.add_argument("--contacts", help="contacts CSV file (default: found from the geometry)")
-    p.add_argument("--cell", type=_floats, required=True, help="cell lengths, e.g. 4.05,4.05")
+    p.add_argument(
+        "--cell", type=_floats, help="cell lengths, e.g. 4.05,4.05 (csv and yade; required)"
+    )
+    p.add_argument(
+        "--dim", type=int, choices=(2, 3), default=3, help="lammps: 2 for disks (default 3)"
+    )
     p.add_argument(
         "--gap-tolerance",
         type=_finite,
@@ -363,13 +385,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--method", choices=sorted(METHODS), default="discrete", help="method (default discrete)"
     )
-    p.add_argument("--kn", type=_finite, required=True, help="normal contact stiffness Kn")
-    p.add_argument("--ks-kn", type=_finite, required=True, help="ratio Ks/Kn")
+    p.add_argument(
+        "--law",
+        choices=("linear", "hertz-mindlin"),
+        default="linear",
+        help="contact law: linear springs --kn, --ks-kn (the paper's; default) or "
+        "hertz-mindlin: per-contact Kn, Ks from the overlaps and --young, --poisson",
+    )
+    p.add_argument("--kn", type=_finite, help="normal contact stiffness Kn (linear law)")
+    p.add_argument("--ks-kn", type=_finite, help="ratio Ks/Kn (linear law)")
+    p.add_argument(
+        "--young",
+        type=_finite,
+        help="Young's modulus E of the grains (hertz-mindlin; default: the packing's record)",
+    )
+    p.add_argument(
+        "--poisson",
+        type=_finite,
+        help="Poisson's ratio of the grains (hertz-mindlin; default: the packing's record)",
+    )
     p.add_argument(
         "--stiffness-unit",
-        default="N/m",
-        help="unit of Kn (attribute only; default N/m, printed with the result: the README's "
-        "examples use kN/m)",
+        help="unit of Kn (linear; default N/m) or of E (hertz-mindlin; default the "
+        "packing's record, else MPa); attribute only",
     )
     p.add_argument(
         "--option",
@@ -398,6 +436,64 @@ def cmd_pack(args: argparse.Namespace) -> None:
     from .io import check_output_path, write_packing
 
     check_output_path(args.output, what="-o")
+    if args.pressure is not None:
+        packing = _pack_at_pressure(args)
+    else:
+        if args.young is not None or args.poisson is not None:
+            raise UsageError("--young and --poisson go with --pressure")
+        packing = _pack_to_targets(args, generate)
+    path = write_packing(packing, args.output)
+    summary = packing.summary()
+    if args.json:
+        _print_json({"output": str(path), **summary, "attrs": packing.attrs})
+    else:
+        print(f"wrote {path}")
+        _print_packing(summary, packing.attrs)
+        if args.pressure is not None:
+            a = packing.attrs
+            print(
+                f"pressure  {a['pressure']:.6g} {a['pressure_unit']} "
+                f"(target {a['target_pressure']:.6g})"
+            )
+
+
+def _pack_at_pressure(args: argparse.Namespace) -> Any:
+    from . import generate
+    from .pressure import compress_to_pressure
+
+    wrong = [
+        o
+        for o, v in (
+            ("--preset", args.preset),
+            ("--void-ratio", args.void_ratio),
+            ("--coordination", args.coordination),
+            ("--gap-tolerance", args.gap_tolerance),
+        )
+        if v is not None
+    ]
+    if wrong:
+        raise UsageError(f"--pressure sets the density and the contacts; drop {', '.join(wrong)}")
+    missing = [
+        o for o, v in (("--radii", args.radii), ("--young", args.young),
+                       ("--poisson", args.poisson)) if v is None
+    ]  # fmt: skip
+    if missing:
+        raise UsageError(f"pack --pressure needs {', '.join(missing)}")
+    sizes = generate.parse_radii(args.radii)
+    with ProgressBar("compressing to pressure", quiet=args.quiet) as bar:
+        return compress_to_pressure(
+            sizes,
+            pressure=args.pressure,
+            young=args.young,
+            poisson=args.poisson,
+            dim=args.dim or 2,
+            seed=args.seed,
+            young_unit=args.young_unit,
+            progress=bar,
+        )
+
+
+def _pack_to_targets(args: argparse.Namespace, generate: Any) -> Any:
     overrides = {
         k: v
         for k, v in (
@@ -432,13 +528,7 @@ def cmd_pack(args: argparse.Namespace) -> None:
             packing = generate.generate_packing(
                 sizes, seed=args.seed, progress=bar, **({"dim": 2} | overrides)
             )
-    path = write_packing(packing, args.output)
-    summary = packing.summary()
-    if args.json:
-        _print_json({"output": str(path), **summary, "attrs": packing.attrs})
-    else:
-        print(f"wrote {path}")
-        _print_packing(summary, packing.attrs)
+    return packing
 
 
 def cmd_import(args: argparse.Namespace) -> None:
@@ -446,14 +536,28 @@ def cmd_import(args: argparse.Namespace) -> None:
     from .io import check_output_path, read_csv_packing, write_packing
 
     check_output_path(args.output, inputs=(args.particles, args.contacts), what="-o")
-    packing = read_csv_packing(
-        args.particles,
-        args.contacts,
-        cell=args.cell,
-        gap_tolerance=args.gap_tolerance,
-        length_unit=args.length_unit,
-        unbonded_overlaps="warn" if args.allow_unbonded_overlaps else "error",
-    )
+    common = {"gap_tolerance": args.gap_tolerance, "length_unit": args.length_unit}
+    if args.format == "lammps":
+        from .dem import read_lammps_dump
+
+        if args.cell is not None:
+            raise UsageError("--format lammps reads the cell from the dump; drop --cell")
+        packing = read_lammps_dump(args.particles, args.contacts, dim=args.dim, **common)
+    else:
+        if args.cell is None:
+            raise UsageError(f"--format {args.format} needs --cell")
+        if args.format == "yade":
+            from .dem import read_yade_text
+
+            packing = read_yade_text(args.particles, args.contacts, cell=args.cell, **common)
+        else:
+            packing = read_csv_packing(
+                args.particles,
+                args.contacts,
+                cell=args.cell,
+                unbonded_overlaps="warn" if args.allow_unbonded_overlaps else "error",
+                **common,
+            )
     path = write_packing(packing, args.output)
     summary = packing.summary()
     if args.json:
@@ -569,6 +673,21 @@ def cmd_moduli(args: argparse.Namespace) -> None:
 
     if args.output:
         check_output_path(args.output, inputs=(args.packing,), what="-o")
+    if args.law == "linear":
+        missing = [o for o, v in (("--kn", args.kn), ("--ks-kn", args.ks_kn)) if v is None]
+        if missing:
+            raise UsageError(f"law linear needs {' and '.join(missing)}")
+        if args.young is not None or args.poisson is not None:
+            raise UsageError("--young and --poisson are for --law hertz-mindlin")
+        law_kw: dict[str, Any] = {"kn": args.kn, "ks_kn": args.ks_kn}
+    else:
+        given = [o for o, v in (("--kn", args.kn), ("--ks-kn", args.ks_kn)) if v is not None]
+        if given:
+            raise UsageError(
+                f"{' and '.join(given)}: law hertz-mindlin takes the stiffness from the "
+                "overlaps and --young, --poisson"
+            )
+        law_kw = {"law": "hertz-mindlin", "young": args.young, "poisson": args.poisson}
     packing = read_packing(args.packing)
     options = dict(args.option)
     with ProgressBar(f"computing moduli ({args.method})", quiet=args.quiet):
@@ -581,9 +700,8 @@ def cmd_moduli(args: argparse.Namespace) -> None:
         ds = compute_moduli(
             packing,
             args.method,
-            kn=args.kn,
-            ks_kn=args.ks_kn,
             stiffness_unit=args.stiffness_unit,
+            **law_kw,
             fields=not args.no_fields,
             **options,
         )

@@ -202,6 +202,12 @@ def check_study(name: str, study: Mapping[str, Any]) -> None:
                 f"that the scene does not run ({scene['methods']})"
             )
         check_packing_source(f"{where}.scenes.{scene_name}.packing", scene["packing"])
+        if law_parameters(scene.get("law", {})):
+            raise ParameterError(
+                f"{where}.scenes.{scene_name}.law.type: 'hertz-mindlin' is not run by the "
+                "workflow's solve batches yet; compute such a packing with `granmod moduli "
+                "--law hertz-mindlin` (or compute_moduli(..., law='hertz-mindlin'))"
+            )
         kn = scene.get("law", {}).get("kn")
         if kn is not None and not (isinstance(kn, (int, float)) and math.isfinite(kn) and kn > 0):
             raise ParameterError(
@@ -327,3 +333,34 @@ def estimated_particles(source: Mapping[str, Any], default: int = 1000) -> int:
     if isinstance(sizes, str):
         sizes = generate.parse_radii(sizes)
     return int(sizes.n) if sizes is not None and sizes.n else default
+
+
+def law_parameters(law: Mapping[str, Any]) -> dict[str, Any]:
+    """The :func:`~granmod.calculators.compute_moduli` keywords of a scene's ``law``.
+
+    ``{}`` for the linear law (its ``kn`` and the grid's Ks/Kn are passed on their own);
+    for ``type: hertz-mindlin``: ``law``, ``young``, ``poisson`` and ``stiffness_unit`` (the
+    scene's ``young_unit``, default MPa).
+
+    Examples
+    --------
+    >>> law_parameters({"type": "hertz-mindlin", "young": 70e3, "poisson": 0.2})
+    {'law': 'hertz-mindlin', 'young': 70000.0, 'poisson': 0.2, 'stiffness_unit': 'MPa'}
+    """
+    kind = law.get("type", "linear")
+    if kind == "linear":
+        extra = sorted(set(law) & {"young", "poisson", "young_unit"})
+        if extra:
+            raise ParameterError(f"law: {extra} need type hertz-mindlin, got type {kind!r}")
+        return {}
+    if kind != "hertz-mindlin":
+        raise ParameterError(f"law.type must be 'linear' or 'hertz-mindlin', got {kind!r}")
+    missing = [k for k in ("young", "poisson") if k not in law]
+    if missing:
+        raise ParameterError(f"law: type hertz-mindlin needs {' and '.join(missing)}")
+    return {
+        "law": "hertz-mindlin",
+        "young": float(law["young"]),
+        "poisson": float(law["poisson"]),
+        "stiffness_unit": str(law.get("young_unit", "MPa")),
+    }
