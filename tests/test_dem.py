@@ -20,7 +20,8 @@ PROPS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCh
 _DIR = Path(tempfile.mkdtemp(prefix="granmod-dem-"))
 
 
-def lammps_text(pos, radii, lo, hi, *, columns=("id", "type", "x", "y", "z", "radius"),
+# PLR0913: waived: the dump builder takes every column as a keyword
+def lammps_text(pos, radii, lo, hi, *, columns=("id", "type", "x", "y", "z", "radius"),  # noqa: PLR0913
                 flags="pp pp pp", ids=None, timestep=100, tilt=None):  # fmt: skip
     """A LAMMPS dump snapshot of spheres, written by a plain formatter."""
     n = len(radii)

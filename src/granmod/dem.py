@@ -192,7 +192,8 @@ def _wrap(
     return frac @ H.T, shifts
 
 
-def _packing(
+# PLR0913: waived: the reader options as keywords
+def _packing(  # noqa: PLR0913
     path: Path,
     pos: NDArray[np.float64],
     radii: NDArray[np.float64],
@@ -256,7 +257,8 @@ def _packing(
         raise ReadError(f"{source}: {exc}") from None
 
 
-def read_lammps_dump(
+# C901, PLR0915: waived: the dump sections parsed in file order, each with its checks
+def read_lammps_dump(  # noqa: C901, PLR0915
     path: str | os.PathLike[str],
     contacts_path: str | os.PathLike[str] | None = None,
     *,

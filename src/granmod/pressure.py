@@ -132,7 +132,8 @@ def _relax(sys: _Hertz, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], in
     return x, total
 
 
-def compress_to_pressure(
+# C901, PLR0915: waived: the compression stages in order, each with its checks
+def compress_to_pressure(  # noqa: C901, PLR0915
     sizes: SizeDistribution,
     *,
     pressure: float,

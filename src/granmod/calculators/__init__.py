@@ -44,7 +44,8 @@ def get_calculator(method: str, law: LinearContactLaw, **parameters: Any) -> Cal
     return getattr(import_module(module), cls)(law, **parameters)
 
 
-def compute_moduli(
+# PLR0913: waived: the law and its options as keywords of one call
+def compute_moduli(  # noqa: PLR0913
     packing: Packing,
     method: str = "discrete",
     *,
