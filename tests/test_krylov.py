@@ -10,7 +10,12 @@ import pytest
 
 from granmod.calculators.discrete import DiscreteCalculator
 from granmod.calculators.estimates import UniformStrainCalculator
-from granmod.calculators.krylov import ERROR_WINDOW, KrylovCalculator, tail_estimate
+from granmod.calculators.krylov import (
+    ERROR_WINDOW,
+    ESTIMATE_SAFETY,
+    KrylovCalculator,
+    tail_estimate,
+)
 from granmod.errors import ConvergenceError, MechanismWarning, ParameterError
 from granmod.lattices import fcc, hexagonal, square
 from granmod.laws import LinearContactLaw
@@ -140,14 +145,14 @@ def test_tail_estimate_of_a_slow_geometric_sequence_is_its_tail(q):
     Cinf = np.eye(3)
     hist = [Cinf + q**k * np.diag([1.0, 2.0, 3.0]) for k in range(12)]
     true = np.linalg.norm(hist[-1] - Cinf)
-    assert tail_estimate(hist) == pytest.approx(true, rel=1e-10)
+    assert tail_estimate(hist) == pytest.approx(ESTIMATE_SAFETY * true, rel=1e-10)
 
 
 def test_tail_estimate_never_below_the_last_window_decrease():
     Cinf = np.eye(3)
     hist = [Cinf + 0.3**k * np.diag([1.0, 2.0, 3.0]) for k in range(12)]
     window = np.linalg.norm(hist[-1 - ERROR_WINDOW] - hist[-1])
-    assert tail_estimate(hist) == pytest.approx(window, rel=1e-12)
+    assert tail_estimate(hist) == pytest.approx(ESTIMATE_SAFETY * window, rel=1e-12)
     assert tail_estimate(hist) >= np.linalg.norm(hist[-1] - Cinf)
     assert np.isnan(tail_estimate(hist[: 2 * ERROR_WINDOW]))
 

@@ -28,11 +28,12 @@ equals the discrete stiffness at convergence.
   rho / (1 - rho)``, and at least ``Delta_k`` (the triangle inequality gives the first
   bound, every decrease being positive semi-definite; the second holds while the iteration
   keeps contracting at least as fast as over the last window). It is reported relative to
-  ``|C_k|_F - estimate``, a lower bound of ``|C|_F``, of the Voigt matrix, and is available
+  ``|C_k|_F - estimate``, a lower bound of ``|C|_F``, of the Voigt matrix; the tail is
+  multiplied by the safety factor :data:`ESTIMATE_SAFETY`, and the estimate is available
   from iteration ``2 w`` on. It extrapolates, so it is only as honest as the convergence is
   regular: with the multigrid preconditioner the error of the long-wavelength modes decays
-  with the others and the estimate held in every case measured, while block Jacobi leaves
-  plateaus that it can miss (docs/benchmarks.md, "Krylov error estimate").
+  with the others, while block Jacobi leaves plateaus that it can miss (measured:
+  docs/benchmarks.md, "Krylov error estimate").
 
 Options: ``rtol`` (stop when the estimated relative error is at most ``rtol``; default
 1e-2), ``iterations`` (a fixed number of iterations instead; 0 gives ``uniform``),
@@ -76,6 +77,10 @@ from .options import FRACTION, Option
 ERROR_WINDOW = 4
 #: Largest contraction per window taken at face value (a stagnating iteration).
 MAX_CONTRACTION = 0.999
+#: Factor on the extrapolated tail: the largest underestimate measured by the replay of the
+#: stopping rule with the multigrid preconditioner was 2.2x (docs/benchmarks.md, "Krylov
+#: error estimate"; ``python benchmarks/bench_krylov.py --honesty``).
+ESTIMATE_SAFETY = 3.0
 #: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
 PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
 
@@ -86,7 +91,8 @@ def tail_estimate(history: list[NDArray[np.float64]], window: int = ERROR_WINDOW
 
     With ``Delta_k = |C_{k-w} - C_k|_F`` the decrease over the last ``w = window`` iterations
     and ``rho = Delta_k / Delta_{k-w}`` its contraction, the tail ``Delta_k rho / (1 - rho)``
-    of a geometric sequence, and at least ``Delta_k``. ``nan`` until ``2 w`` iterations.
+    of a geometric sequence, and at least ``Delta_k``, times :data:`ESTIMATE_SAFETY`.
+    ``nan`` until ``2 w`` iterations.
     """
     k = len(history) - 1
     if k < 2 * window:
@@ -96,7 +102,7 @@ def tail_estimate(history: list[NDArray[np.float64]], window: int = ERROR_WINDOW
         return 0.0
     before = float(np.linalg.norm(history[k - 2 * window] - history[k - window]))
     rho = min(recent / before, MAX_CONTRACTION) if before > 0 else 0.0
-    return recent * max(1.0, rho / (1.0 - rho))
+    return ESTIMATE_SAFETY * recent * max(1.0, rho / (1.0 - rho))
 
 
 def relative_error_estimate(C_k: NDArray[np.float64], tail: float) -> float:
@@ -318,6 +324,7 @@ class KrylovCalculator(Calculator):
 
 __all__ = [
     "ERROR_WINDOW",
+    "ESTIMATE_SAFETY",
     "PRECONDITIONERS",
     "KrylovCalculator",
     "relative_error_estimate",
