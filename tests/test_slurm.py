@@ -29,7 +29,7 @@ START = ROOT / "tests" / "slurm" / "start.sh"
 PROFILE = ROOT / "workflow" / "profiles" / "slurm"
 TEST_CONFIG = ROOT / "config" / "test.yaml"
 # the rules that the profile submits with sbatch (the others are localrules)
-SUBMITTED = {"packing", "solve_discrete", "estimate", "vtk"}
+SUBMITTED = {"packing", "solve", "vtk"}
 
 
 def _snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
@@ -101,14 +101,13 @@ def test_resources_scale_with_the_scene_size_and_dimension(tmp_path):
             },
         },
     )
-    solve = res["solve_discrete"]
+    solve = res["solve"]
     assert solve["big"]["mem_mb"] >= 6.2 * 1024**3 / 1e6
     assert solve["small"]["mem_mb"] < solve["big"]["mem_mb"] / 10
     assert solve["big"]["runtime"] * 60 >= 76
     # a 3D sphere costs more than a 2D disk (denser factor): 10^5 spheres vs 10^6 disks
     assert solve["big3d"]["runtime"] > solve["big"]["runtime"]
-    for rule in ("packing", "estimate"):
-        assert res[rule]["small"]["mem_mb"] < res[rule]["big"]["mem_mb"], rule
+    assert res["packing"]["small"]["mem_mb"] < res["packing"]["big"]["mem_mb"]
 
 
 @pytest.fixture(scope="module")
@@ -194,9 +193,9 @@ def test_jobs_ran_as_slurm_jobs_with_the_declared_resources(runs):
     submitted = dict(re.findall(r"with SLURM jobid (\d+) \(log: \S*/slurm_logs/rule_(\w+)/", log))
     rows = _sacct(sorted(submitted))
     assert set(rows) == set(submitted), (rows, submitted)
-    # one SLURM job per submitted job: 1 packing, 2 discrete solves, 6 estimates, 1 VTK
+    # one SLURM job per submitted job: 1 packing, its 1 batch of solves, 1 VTK
     counts = {rule: list(submitted.values()).count(rule) for rule in set(submitted.values())}
-    assert counts == {"packing": 1, "solve_discrete": 2, "estimate": 6, "vtk": 1}, log
+    assert counts == {"packing": 1, "solve": 1, "vtk": 1}, log
     declared = _declared(dry)
     assert set(declared) == SUBMITTED, dry
     for job, rule in submitted.items():

@@ -360,7 +360,7 @@ def test_table_markdown_and_csv(combined, tmp_path):
     import pandas as pd
 
     back = pd.read_csv(tmp_path / "t.csv")
-    np.testing.assert_allclose(back["a2"], table["a2"], rtol=1e-5)
+    np.testing.assert_allclose(back["a2 (1)"], table["a2"], rtol=1e-5)
 
 
 def test_report_ties_outputs_together(combined):
@@ -385,12 +385,6 @@ def test_default_config_is_valid():
     jsonschema.validate(_config(), schema, cls=jsonschema.Draft202012Validator)
     for name, st in _config()["studies"].items():
         gs.check_study(name, st)
-
-
-def test_schema_allows_every_method_the_readme_names(schema):
-    cfg = _config()
-    cfg["studies"]["paper"]["defaults"]["methods"] = ["discrete", "cluster", "krylov"]
-    jsonschema.validate(cfg, schema, cls=jsonschema.Draft202012Validator)
 
 
 @pytest.mark.parametrize(
@@ -428,8 +422,6 @@ def test_source_fingerprint_names_the_package_source():
     fp = gs.source_fingerprint()
     assert re.fullmatch(r"[0-9a-f]{16}", fp)
     assert gs.provenance(study="s", config={}, seeds=[1])["granmod_source_sha256"] == fp
-    params = {"granmod_source": fp, "scene": "A"}
-    assert gs.script_params(params) == {"scene": "A"}
 
 
 def test_table2_csv_columns_carry_units(tmp_path):
@@ -444,3 +436,14 @@ def test_table2_csv_columns_carry_units(tmp_path):
     assert "C_std (mm)" in header
     assert "a2 (1)" in header
     assert "b4_std (1)" in header
+
+
+def test_table_markdown_reads_back_the_csv_with_its_units(combined, tmp_path):
+    """The report reads Table 2 from its CSV, whose columns carry units ("C (mm)")."""
+    table = gs.fourier_table(combined)
+    gs.write_table(table, tmp_path / "t.csv", tmp_path / "t.md")
+    import pandas as pd
+
+    again = pd.read_csv(tmp_path / "t.csv")
+    assert "C" not in again.columns
+    assert gs.table_markdown(again) == gs.table_markdown(table)

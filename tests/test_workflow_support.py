@@ -116,3 +116,9 @@ def test_fingerprints_follow_code_changes_of_the_rule_only(copy_of_granmod):
 def test_module_closure_names_a_missing_module(tmp_path):
     with pytest.raises(ValueError, match=r"granmod\.nothere"):
         module_closure(["granmod.nothere"])
+
+
+def test_schema_allows_every_method_the_readme_names(schema):
+    cfg = _config()
+    cfg["studies"]["paper"]["defaults"]["methods"] = ["discrete", "cluster", "krylov"]
+    jsonschema.validate(cfg, schema, cls=jsonschema.Draft202012Validator)

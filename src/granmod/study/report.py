@@ -58,6 +58,8 @@ def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:
 
     ``C`` is shown in a power of ten of the length unit chosen from its largest value.
     """
+    # the CSV's columns carry their units (write_table): "C (mm)" is "C"
+    table = table.rename(columns=lambda c: str(c).split(" (")[0])
     top = float(np.nanmax(np.abs(table["C"]))) if len(table) else 0.0
     power = int(np.floor(np.log10(top))) if top > 0 else 0
     c_scale = 10.0**-power
