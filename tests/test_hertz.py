@@ -218,9 +218,10 @@ def test_uniform_with_per_contact_stiffness_is_the_contact_sum(small_packing):
 def test_hertz_methods_agree_on_a_pressed_random_packing():
     """On a compressed random packing (every bonded pair overlaps) the Hertz stiffnesses go
     through the methods; discrete is below uniform strain as a quadratic form."""
-    pressed = generate_packing(
-        SizeDistribution.uniform(0.4, 0.6, 40), void_ratio=0.18, coordination=4.0, seed=3
-    )
+    with pytest.warns(GranmodWarning, match="left without a bond"):  # z below touching
+        pressed = generate_packing(
+            SizeDistribution.uniform(0.4, 0.6, 40), void_ratio=0.18, coordination=4.0, seed=3
+        )
     assert np.all(pressed.gaps < 0)
     hz = {"law": "hertz-mindlin", "young": 1e3, "poisson": 0.25}
     out = {m: compute_moduli(pressed, m, fields=False, **hz) for m in ("uniform", "discrete")}

@@ -45,7 +45,7 @@ def test_true_texts_are_true(text):
         ("sc", "acceleration", "fast", "one of 'anderson', 'none'"),
         ("sc", "semi_axes", "1,-2", "a list of positive numbers"),
         ("sc", "n_quad", "1", "an integer >= 2 or none"),
-        ("discrete", "solver", "cholmod", "one of 'auto', 'pardiso'"),
+        ("discrete", "solver", "cholmod", "one of 'auto', 'dense', 'pardiso'"),
         ("discrete", "tether", "1", "a number in (0, 1)"),
         ("cluster", "tether", "1e-3", "a number in (0, 0.0001]"),
         ("uniform", "cell_volume", "voronoi", "one of 'paper', 'laguerre'"),

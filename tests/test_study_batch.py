@@ -62,8 +62,9 @@ def test_batch_equals_one_solve_at_a_time(packing, tmp_path):
         assert ("cell_stress" in got) == it.fields
         if it.method == "sc":
             assert int(got["warm_start"]) == int(it.ks_kn != KS[0])
-        if it.method == "discrete" and not it.fields:
-            # one symbolic analysis across the Ks/Kn of the sweep
+        if it.method == "discrete" and not it.fields and str(got["solver"].values) == "pardiso":
+            # one symbolic analysis across the Ks/Kn of the sweep (PARDISO's; SuperLU, which
+            # small systems get, has none to keep)
             assert int(got["analysis_reused"]) == int(it.ks_kn != KS[0])
 
 

@@ -104,7 +104,7 @@ class ContactNetwork:
             head=b,
             branch=packing.branch_vectors[sel] / length_scale,
             radius_sum=(packing.radii[a] + packing.radii[b]) / length_scale,
-            shifts=packing.shifts[sel],
+            shifts=np.asarray(packing.shifts)[sel],
             rotations=bool(rotations),
         )
 
@@ -337,9 +337,8 @@ class ContactNetwork:
         val = np.concatenate([va, vb]).reshape(idx.size, va.shape[-1])
         ok = idx >= 0
         idx, val = idx[ok], val[ok]
-        return np.stack(
-            [np.bincount(idx, val[:, q], minlength=ndof) for q in range(val.shape[1])], axis=1
-        ).reshape(ndof, va.shape[-1])
+        sums = [np.bincount(idx, val[:, q], minlength=ndof) for q in range(val.shape[1])]
+        return np.asarray(np.stack(sums, axis=1), dtype=np.float64).reshape(ndof, va.shape[-1])
 
     @staticmethod
     def gather(

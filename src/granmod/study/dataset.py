@@ -156,7 +156,7 @@ class _Grid:
         methods = ordered_methods(k[3] for k in keys)
         pos = [{v: i for i, v in enumerate(axis)} for axis in (scenes, seeds, ks, methods)]
         index = {k: tuple(p[v] for p, v in zip(pos, k, strict=True)) for k in keys}
-        return cls(keys, scenes, seeds, ks, methods, index)  # type: ignore[arg-type]
+        return cls(keys, scenes, seeds, ks, methods, index)
 
 
 def _skeleton(g: _Grid, first: xr.Dataset) -> xr.Dataset:

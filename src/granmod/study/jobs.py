@@ -58,24 +58,21 @@ def run_job(  # noqa: PLR0913
     stiffness_unit: str,
     fields: bool,
     options: Mapping[str, Any] | None = None,
+    law: Mapping[str, Any] | None = None,
 ) -> xr.Dataset:
     """One solve of the grid: :func:`granmod.calculators.compute_moduli` plus its grid keys.
 
     The dataset is the method's result with attributes ``scene``, ``seed``, ``ks_kn`` and
     the packing measures (``void_ratio``, ``coordination``, ``n_rattlers``) that the study
-    dataset collects.
+    dataset collects. ``law`` (from :func:`granmod.study.grid.law_parameters`) selects the
+    Hertz-Mindlin law: then ``kn``, ``ks_kn`` and ``stiffness_unit`` do not apply.
     """
     from ..calculators import compute_moduli
 
-    ds = compute_moduli(
-        packing,
-        method,
-        kn=kn,
-        ks_kn=ks_kn,
-        stiffness_unit=stiffness_unit,
-        fields=fields,
-        **dict(options or {}),
-    )
+    law_kw = dict(law or {})
+    if law_kw.get("law", "linear") == "linear":
+        law_kw = {"kn": kn, "ks_kn": ks_kn, "stiffness_unit": stiffness_unit}
+    ds = compute_moduli(packing, method, fields=fields, **law_kw, **dict(options or {}))
     ds.attrs.update(job_attrs(packing, scene=scene, seed=seed, ks_kn=ks_kn, kn=kn, fields=fields))
     return ds
 
