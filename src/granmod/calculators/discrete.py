@@ -8,8 +8,36 @@ particle) and every rotation ``omega`` (1 in 2D, 3 in 3D); the spring energy
     delta_j = eps_kj l_k + u^b_j - u^a_j + (omega^b x r^b - omega^a x r^a)_j,
 
 ``l = x_b + H s - x_a`` and the arms ``r^a = l R_a/(R_a+R_b)``, ``r^b = -l R_b/(R_a+R_b)``,
-is minimised (eqns 8-9 with periodic boundary conditions instead of eqns 10-11). One sparse
-Cholesky factorisation serves all ``d**2`` unit load cases of the non-symmetric strain space.
+is minimised (eqns 8-9, with periodic boundary conditions by default). One sparse Cholesky
+factorisation serves all ``d**2`` unit load cases of the non-symmetric strain space.
+
+Boundary conditions (``boundary``)
+    ``"periodic"`` (default): the fluctuation is periodic, every contact across the cell's
+    walls is kept. ``"displacement"``: the paper's computer simulation, eqn 10 (``u = X eps``
+    at the centroid of every boundary particle). The reading taken: the boundary particles
+    are those whose centres lie within ``boundary_layer`` of a wall of the cell (default one
+    mean diameter ``2 R0``; :func:`boundary_particles`), not the convex-hull particles,
+    because eqn 10 prescribes centroid displacements of "the boundary particles" of a packed
+    assembly, and a layer one diameter thick is the set of particles that touch the walls:
+    the hull of a dense packing leaves particles just inside it free, with a layer whose
+    thickness then depends on the local packing. Their translations are held at the affine
+    motion (zero fluctuation) and their rotations are free (``boundary_rotation="free"``,
+    default: eqn 10 prescribes no rotation, "it is difficult to apply rotations and moments
+    on the boundary particles", so their moments are zero) or held at the spin of the mean
+    displacement gradient (``"affine"``: 0 for a symmetric strain). The interior is solved
+    exactly with the same reductions and solver; the held particles are never pruned, and a
+    piece holding one needs no pin. The walls open the packing: no fluctuation crosses them,
+    because every particle within the layer of a wall moves affinely. A contact across a wall
+    joins two particles that are both held (whenever ``|l| <= boundary_layer``) and is kept: it
+    is the held particle's contact with the affinely moving material beyond the wall.
+    Cutting it instead would remove a surface layer of springs from the mean stress, a bias
+    of order (wall contacts / all contacts) that no choice of volume cancels exactly (even a
+    lattice, where affine motion is exact, would then not reproduce its stiffness); kept, the
+    stiffness is the mean stress ``(1/V) sum_c l (x) f`` over the cell's volume ``V`` (the
+    volume the assembly tiles), which equals the work of the boundary forces
+    ``(1/V) sum_B X_B (x) F_B`` at equilibrium. Because the held translations are a constraint
+    on the periodic fluctuation, ``C_displacement - C_periodic`` is positive semi-definite,
+    and it tends to 0 as the assembly grows (docs/benchmarks.md, "Displacement boundary").
 
 Effective stiffness
     ``C = (1/V) D^T K D`` where ``D`` (``M d x d**2``) holds the relative displacements of the
@@ -96,6 +124,10 @@ from ..tensors import VOIGT_NAMES, symmetric_projector, voigt_to_full
 from .base import Calculator
 from .options import FRACTION, Option
 
+#: Boundary conditions of the discrete method (``boundary``).
+BOUNDARIES = ("periodic", "displacement")
+#: Rotations of the boundary layer under ``boundary="displacement"`` (``boundary_rotation``).
+BOUNDARY_ROTATIONS = ("free", "affine")
 #: Largest number of DOFs for which the floppy modes are counted exactly (dense eigenvalues).
 DENSE_FLOPPY_LIMIT = 1500
 #: Relative residual ``|K x - f| / |f_affine|`` the iterative solver iterates to (as the
@@ -104,8 +136,10 @@ ITERATIVE_RTOL = 1e-13
 
 
 # ------------------------------------------------------------------------------ pruning
-def _prune(n_particles: int, a, b, tangential, normals, dim: int):
+def _prune(n_particles: int, a, b, tangential, normals, dim: int, fixed=None):
     """Iterated removal of particles whose own DOFs can relax all their contacts.
+
+    ``fixed`` (N,) bool: particles whose translations are prescribed (never pruned).
 
     Returns ``stage_p`` (N,) and ``stage_c`` (M,): the pruning stage of every particle and
     contact (-1: kept), and the number of stages. Candidates adjacent to a candidate of
@@ -124,7 +158,7 @@ def _prune(n_particles: int, a, b, tangential, normals, dim: int):
         act = ac & tangential
         nst = np.bincount(a[act], minlength=N) + np.bincount(b[act], minlength=N)
         nself = np.bincount(a[ac & self_c], minlength=N)
-        alive_p = stage_p < 0
+        alive_p = stage_p < 0 if fixed is None else (stage_p < 0) & ~fixed
         cand = alive_p & ((cnt <= 1) | ((nst == 0) & (nself == 0) & (cnt <= dim)))
         few = cand & (cnt >= 2)
         if few.any():
@@ -256,6 +290,57 @@ def _clean_stiffness(R: NDArray[np.float64], d: int, rtol: float, s_ref: float):
     return C, mech
 
 
+# ------------------------------------------------------------------ boundary layer
+def wall_distances(packing: Packing) -> NDArray[np.float64]:
+    """(N,) distance of every particle centre from the nearest wall of the periodic cell.
+
+    The walls are the faces of the cell's parallelepiped ``{H s : 0 <= s < 1}``; a centre
+    at fractional coordinates ``s`` (wrapped into the cell) is ``min(s_i, 1 - s_i) /
+    |row i of H^-1|`` from the pair of faces ``i`` (packing length unit).
+    """
+    Hinv = np.linalg.inv(packing.cell)
+    frac = np.mod(packing.positions @ Hinv.T, 1.0)
+    gap = np.minimum(frac, 1.0 - frac) / np.linalg.norm(Hinv, axis=1)[None, :]
+    return gap.min(axis=1)
+
+
+def boundary_particles(packing: Packing, thickness: float) -> NDArray[np.bool_]:
+    """(N,) particles whose centres lie within ``thickness`` of a cell wall (eqn 10's layer).
+
+    Parameters
+    ----------
+    packing : Packing
+    thickness : float
+        Layer thickness, in the packing's length unit (> 0).
+
+    Examples
+    --------
+    >>> from granmod.lattices import square
+    >>> int(boundary_particles(square(4, 4), 1.0).sum())  # centres 0.5 and 1.5 from a wall
+    12
+    """
+    if not (np.isfinite(thickness) and thickness > 0):
+        raise ParameterError(f"boundary_layer must be a positive length, got {thickness!r}")
+    return wall_distances(packing) <= thickness
+
+
+def spin_rotations(radii: NDArray[np.float64], dim: int) -> NDArray[np.float64]:
+    """(N, r, d²) scaled rotations ``theta = R omega / R0`` of the unit displacement gradients.
+
+    ``omega`` is the spin of the mean displacement gradient ``eps_kl = d u_l / d x_k``: in 2D
+    ``(eps_xy - eps_yx) / 2``, in 3D ``omega_i = e_ijk eps_jk / 2`` (0 for a symmetric
+    strain). ``radii`` are in units of ``R0``.
+    """
+    r = rotation_components(dim)
+    spin = np.zeros((r, dim * dim))
+    if dim == 2:
+        spin[0, 1], spin[0, 2] = 0.5, -0.5
+    else:
+        for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            spin[i, j * 3 + k], spin[i, k * 3 + j] = 0.5, -0.5
+    return radii[:, None, None] * spin[None]
+
+
 # ------------------------------------------------------------------- reduced problem
 @dataclass(frozen=True)
 class NetworkReduction:
@@ -295,7 +380,12 @@ class NetworkReduction:
         return int((self.stage_p >= 0).sum())
 
 
-def reduce_network(net: ContactNetwork, tangential: NDArray[np.bool_]) -> NetworkReduction:
+def reduce_network(
+    net: ContactNetwork,
+    tangential: NDArray[np.bool_],
+    fixed: NDArray[np.bool_] | None = None,
+    fixed_rotation: bool = False,
+) -> NetworkReduction:
     """Prune danglers, find finite clusters and pin one particle of every periodic piece.
 
     Parameters
@@ -304,13 +394,22 @@ def reduce_network(net: ContactNetwork, tangential: NDArray[np.bool_]) -> Networ
         All the bonded contacts.
     tangential : (M,) bool array
         Contacts with ``Ks > 0``.
+    fixed : (N,) bool array, optional
+        Particles whose translations are prescribed (the boundary layer of the displacement
+        boundary): never pruned, without translation unknowns; a piece holding one is
+        anchored (neither a finite cluster nor pinned).
+    fixed_rotation : bool
+        The ``fixed`` particles' rotations are prescribed too (no rotation unknowns).
     """
     n, a, b = net.n_particles, net.tail, net.head
-    stage_p, stage_c, n_stages = _prune(n, a, b, tangential, net.normals, net.dim)
+    stage_p, stage_c, n_stages = _prune(n, a, b, tangential, net.normals, net.dim, fixed)
     keep_p, keep_c = stage_p < 0, stage_c < 0
     labels, images, _z, periodic = _periodic_components(n, a, b, net.shifts, keep_c, keep_p)
+    anchored = periodic.copy()
+    if fixed is not None and periodic.size:
+        anchored |= np.bincount(labels[keep_p & fixed], minlength=periodic.size) > 0
     if periodic.size:
-        finite_p = keep_p & ~periodic[np.maximum(labels, 0)]
+        finite_p = keep_p & ~anchored[np.maximum(labels, 0)]
     else:
         finite_p = np.zeros(n, bool)
     core_p = keep_p & ~finite_p
@@ -321,9 +420,18 @@ def reduce_network(net: ContactNetwork, tangential: NDArray[np.bool_]) -> Networ
         has_r[a[rc]] = True
         has_r[b[rc]] = True
     has_t = core_p.copy()
-    pieces = labels[core_p]
+    free_piece = core_p
+    if fixed is not None:
+        # a piece anchored by a held particle needs no pin; one wrapping the cell without
+        # touching the layer keeps one
+        held = np.bincount(labels[keep_p & fixed], minlength=periodic.size) > 0
+        free_piece = core_p & ~held[np.maximum(labels, 0)]
+        has_t &= ~fixed
+        if fixed_rotation:
+            has_r &= ~fixed
+    pieces = labels[free_piece]
     if pieces.size:
-        has_t[np.flatnonzero(core_p)[np.unique(pieces, return_index=True)[1]]] = False
+        has_t[np.flatnonzero(free_piece)[np.unique(pieces, return_index=True)[1]]] = False
     return NetworkReduction(
         stage_p, stage_c, n_stages, finite_p, images, periodic, core_c, has_t, has_r
     )
@@ -351,6 +459,9 @@ class FluctuationSystem:
         Affine forces ``f`` of the unit strains.
     force_scale : (d²,) array
         Norm of the contact forces of the affine field of each load case (residual scale).
+    prescribed : (N, p, d²) array or None
+        Prescribed part of the particle unknowns (nonzero only on components that are not
+        unknowns: the boundary rotations held at the mean spin), added to every solution.
     """
 
     network: ContactNetwork
@@ -362,6 +473,7 @@ class FluctuationSystem:
     dof: NDArray[np.int64]
     rhs: NDArray[np.float64]
     force_scale: NDArray[np.float64]
+    prescribed: NDArray[np.float64] | None = None
 
     @property
     def ndof(self) -> int:
@@ -369,8 +481,9 @@ class FluctuationSystem:
         return int(self.upper.shape[0])
 
     def particle_field(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(N, p, q) particle unknowns of the (ndof, q) solution ``x``."""
-        return self.network.gather(self.dof, x, x.shape[1:])
+        """(N, p, q) particle unknowns of the (ndof, q) solution ``x`` (plus the prescribed)."""
+        xp = self.network.gather(self.dof, x, x.shape[1:])
+        return xp if self.prescribed is None else xp + self.prescribed
 
     def core_relative_displacements(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """(Mc, d, q) relative displacements of the core contacts under ``x`` (eqn 1)."""
@@ -387,13 +500,23 @@ def assemble_system(
     reduction: NetworkReduction,
     kn: NDArray[np.float64],
     ks: NDArray[np.float64],
+    prescribed: NDArray[np.float64] | None = None,
 ) -> FluctuationSystem:
-    """Stiffness and affine forces of the core network for (M,) scaled ``kn``, ``ks``."""
+    """Stiffness and affine forces of the core network for (M,) scaled ``kn``, ``ks``.
+
+    ``prescribed`` (N, p, d²): values of the components that are not unknowns (zero where
+    they are); its contact forces join the affine ones on the right-hand side.
+    """
     ci = np.flatnonzero(reduction.core_c)
     core = net.subset(ci)
     K = contact_stiffness_tensors(core.normals, kn[ci], ks[ci])
     upper, dof = core.assemble_upper(K, reduction.has_translation, reduction.has_rotation)
-    fa, fb = core.affine_forces(K)
+    if prescribed is None:
+        fa, fb = core.affine_forces(K)
+    else:  # the forces of affine + prescribed, as in ContactNetwork.affine_forces
+        Sa, Sb = core.arm_maps()
+        f0 = K @ core.relative_displacements(prescribed)
+        fa, fb = np.swapaxes(Sa, 1, 2) @ f0, -(np.swapaxes(Sb, 1, 2) @ f0)
     rhs = core.scatter(dof, fa, fb)
     faff = K @ core.affine_map()
     return FluctuationSystem(
@@ -406,6 +529,7 @@ def assemble_system(
         dof=dof,
         rhs=rhs,
         force_scale=np.sqrt(np.einsum("ciq,ciq->q", faff, faff)),
+        prescribed=prescribed,
     )
 
 
@@ -455,11 +579,19 @@ def gram_stiffness(
         q, q
     )
     Psym = symmetric_projector(d)
+    if system.prescribed is not None:
+        # held boundary rotations carry moments: the mean stress l (x) f is not symmetric and
+        # its work equals the energy on symmetric strains only (the spin does no work there)
+        stress_form, raw_cmp = Psym @ stress_form @ Psym, Psym @ raw @ Psym
+    else:
+        raw_cmp = raw
     return GramStiffness(
         stiffness=unit * C,
         raw=raw,
         mechanisms=mech,
-        stress_energy_mismatch=float(np.abs(stress_form - raw).max() / cnorm) if cnorm else 0.0,
+        stress_energy_mismatch=(
+            float(np.abs(stress_form - raw_cmp).max() / cnorm) if cnorm else 0.0
+        ),
         antisymmetric_residual=(
             float(np.abs(raw - Psym @ raw @ Psym).max() / cnorm) if cnorm else 0.0
         ),
@@ -701,6 +833,17 @@ class DiscreteCalculator(Calculator):
         Largest number of conjugate-gradient refinement iterations.
     zero_modulus_rtol : float
         Eigenvalues of C below this fraction of the largest are mechanisms (exactly 0).
+    boundary : {"periodic", "displacement"}
+        Periodic fluctuation (default), or eqn 10: the translations of the particles within
+        ``boundary_layer`` of a cell wall held at the affine motion (module docstring).
+        Diagnostic ``n_boundary_particles`` counts the held particles.
+    boundary_layer : float or None
+        Thickness of the held layer, in the packing's length unit (default: one mean
+        diameter).
+    boundary_rotation : {"free", "affine"}
+        Rotations of the held particles: free (default; zero moments) or held at the spin of
+        the mean displacement gradient (the mean stress is then not symmetric: the boundary
+        moments; C is its symmetric part).
 
     Examples
     --------
@@ -735,6 +878,9 @@ class DiscreteCalculator(Calculator):
         "residual_tol": 1e-10,
         "max_iterations": 200,
         "zero_modulus_rtol": 1e-18,
+        "boundary": "periodic",
+        "boundary_layer": None,
+        "boundary_rotation": "free",
     }
     option_specs: ClassVar[dict[str, Option]] = {
         "solver": Option.choice(*solvers.SOLVERS, "iterative"),
@@ -759,6 +905,18 @@ class DiscreteCalculator(Calculator):
         for key in ("tether", "residual_tol", "zero_modulus_rtol"):
             if not (np.isfinite(prm[key]) and 0 < prm[key] < 1):
                 raise ParameterError(f"{key} must be in (0, 1), got {prm[key]!r}")
+        if prm["boundary"] not in BOUNDARIES:
+            raise ParameterError(f"boundary must be one of {BOUNDARIES}, got {prm['boundary']!r}")
+        if prm["boundary_rotation"] not in BOUNDARY_ROTATIONS:
+            raise ParameterError(
+                f"boundary_rotation must be one of {BOUNDARY_ROTATIONS}, "
+                f"got {prm['boundary_rotation']!r}"
+            )
+        layer = prm["boundary_layer"]
+        if layer is not None and not (
+            isinstance(layer, (int, float)) and np.isfinite(layer) and layer > 0
+        ):
+            raise ParameterError(f"boundary_layer must be a positive length, got {layer!r}")
 
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
@@ -777,7 +935,20 @@ class DiscreteCalculator(Calculator):
         kn_s, ks_s = kn / k0, ks / k0
         tang = ks > 0
         net = ContactNetwork.from_packing(packing, rotations=bool(tang.any()), length_scale=R0)
-        system = assemble_system(net, reduce_network(net, tang), kn_s, ks_s)
+        fixed, prescribed = None, None
+        if prm["boundary"] == "displacement":
+            layer = prm["boundary_layer"]
+            fixed = boundary_particles(packing, 2.0 * R0 if layer is None else float(layer))
+            hold_rot = prm["boundary_rotation"] == "affine" and net.rotations
+            if hold_rot:
+                prescribed = np.zeros((net.n_particles, net.dofs_per_particle, packing.dim**2))
+                prescribed[fixed, packing.dim :] = spin_rotations(
+                    packing.radii[fixed] / R0, packing.dim
+                )
+            reduction = reduce_network(net, tang, fixed, fixed_rotation=hold_rot)
+        else:
+            reduction = reduce_network(net, tang)
+        system = assemble_system(net, reduction, kn_s, ks_s, prescribed)
         t1 = time.perf_counter()
 
         if prm["solver"] == "iterative":
@@ -799,6 +970,7 @@ class DiscreteCalculator(Calculator):
         diag = network_diagnostics(packing, net, system.reduction, kn_s, ks_s, gram.mechanisms)
         diag.update(
             {
+                "n_boundary_particles": 0 if fixed is None else int(fixed.sum()),
                 "n_dof": system.ndof,
                 "max_residual": float(np.max(sol.residual)) if sol.residual.size else 0.0,
                 "refinement_iterations": sol.iterations,
