@@ -129,10 +129,10 @@ def test_same_fields_for_both_boundaries_and_boundary_held_affine():
 @pytest.mark.parametrize(
     ("params", "match"),
     [
-        ({"boundary": "fixed"}, "boundary must be one of"),
-        ({"boundary": "displacement", "boundary_layer": -1.0}, "boundary_layer"),
-        ({"boundary": "displacement", "boundary_layer": "thick"}, "boundary_layer"),
-        ({"boundary": "displacement", "boundary_rotation": "locked"}, "boundary_rotation"),
+        ({"boundary": "fixed"}, "option boundary='fixed' is not accepted"),
+        ({"boundary": "displacement", "boundary_layer": -1.0}, "option boundary_layer=-1.0"),
+        ({"boundary": "displacement", "boundary_layer": "thick"}, "boundary_layer='thick'"),
+        ({"boundary": "displacement", "boundary_rotation": "locked"}, "rotation='locked'"),
     ],
 )
 def test_bad_boundary_options_name_the_value(params, match):

@@ -11,33 +11,24 @@ particle) and every rotation ``omega`` (1 in 2D, 3 in 3D); the spring energy
 is minimised (eqns 8-9, with periodic boundary conditions by default). One sparse Cholesky
 factorisation serves all ``d**2`` unit load cases of the non-symmetric strain space.
 
-Boundary conditions (``boundary``)
+Boundary conditions (``boundary``; docs/theory.md §4.1, §4.5)
     ``"periodic"`` (default): the fluctuation is periodic, every contact across the cell's
     walls is kept. ``"displacement"``: the paper's computer simulation, eqn 10 (``u = X eps``
-    at the centroid of every boundary particle). The reading taken: the boundary particles
-    are those whose centres lie within ``boundary_layer`` of a wall of the cell (default one
-    mean diameter ``2 R0``; :func:`boundary_particles`), not the convex-hull particles,
-    because eqn 10 prescribes centroid displacements of "the boundary particles" of a packed
-    assembly, and a layer one diameter thick is the set of particles that touch the walls:
-    the hull of a dense packing leaves particles just inside it free, with a layer whose
-    thickness then depends on the local packing. Their translations are held at the affine
-    motion (zero fluctuation) and their rotations are free (``boundary_rotation="free"``,
-    default: eqn 10 prescribes no rotation, "it is difficult to apply rotations and moments
-    on the boundary particles", so their moments are zero) or held at the spin of the mean
-    displacement gradient (``"affine"``: 0 for a symmetric strain). The interior is solved
-    exactly with the same reductions and solver; the held particles are never pruned, and a
-    piece holding one needs no pin. The walls open the packing: no fluctuation crosses them,
-    because every particle within the layer of a wall moves affinely. A contact across a wall
-    joins two particles that are both held (whenever ``|l| <= boundary_layer``) and is kept: it
-    is the held particle's contact with the affinely moving material beyond the wall.
-    Cutting it instead would remove a surface layer of springs from the mean stress, a bias
-    of order (wall contacts / all contacts) that no choice of volume cancels exactly (even a
-    lattice, where affine motion is exact, would then not reproduce its stiffness); kept, the
-    stiffness is the mean stress ``(1/V) sum_c l (x) f`` over the cell's volume ``V`` (the
-    volume the assembly tiles), which equals the work of the boundary forces
-    ``(1/V) sum_B X_B (x) F_B`` at equilibrium. Because the held translations are a constraint
-    on the periodic fluctuation, ``C_displacement - C_periodic`` is positive semi-definite,
-    and it tends to 0 as the assembly grows (docs/benchmarks.md, "Displacement boundary").
+    at the centroid of every boundary particle). Reading taken: the boundary particles are
+    those whose centres lie within ``boundary_layer`` of a cell wall (default one mean
+    diameter ``2 R0``, the particles touching the walls; :func:`boundary_particles`), not the
+    convex-hull particles (in a dense packing the hull leaves particles just inside it free).
+    Their translations are held at the affine motion (no translation unknowns); their
+    rotations are free (``boundary_rotation="free"``, default: eqn 10 prescribes none, and
+    their moments are zero) or held at the spin of the mean displacement gradient
+    (``"affine"``). The interior is solved exactly by the same stages; held particles are
+    never pruned and pin their piece. No fluctuation crosses a wall (the layer moves
+    affinely); a contact across a wall joins two held particles and is kept as their contact
+    with the affinely moving material beyond the wall, so that ``C`` is the mean stress over
+    the cell's volume ``V`` and a lattice whose affine motion is exact reproduces its
+    stiffness (cutting those contacts would bias ``C`` by a surface term no volume cancels).
+    Holding translations constrains the periodic fluctuation: ``C_displacement -
+    C_periodic`` is positive semi-definite.
 
 Effective stiffness
     ``C = (1/V) D^T K D`` where ``D`` (``M d x d**2``) holds the relative displacements of the
@@ -889,6 +880,9 @@ class DiscreteCalculator(Calculator):
         "residual_tol": FRACTION,
         "max_iterations": Option.integer(low=0),
         "zero_modulus_rtol": FRACTION,
+        "boundary": Option.choice(*BOUNDARIES),
+        "boundary_layer": Option.number(low=0.0, low_open=True, nullable=True),
+        "boundary_rotation": Option.choice(*BOUNDARY_ROTATIONS),
     }
 
     def _check_parameters(self) -> None:
@@ -905,18 +899,6 @@ class DiscreteCalculator(Calculator):
         for key in ("tether", "residual_tol", "zero_modulus_rtol"):
             if not (np.isfinite(prm[key]) and 0 < prm[key] < 1):
                 raise ParameterError(f"{key} must be in (0, 1), got {prm[key]!r}")
-        if prm["boundary"] not in BOUNDARIES:
-            raise ParameterError(f"boundary must be one of {BOUNDARIES}, got {prm['boundary']!r}")
-        if prm["boundary_rotation"] not in BOUNDARY_ROTATIONS:
-            raise ParameterError(
-                f"boundary_rotation must be one of {BOUNDARY_ROTATIONS}, "
-                f"got {prm['boundary_rotation']!r}"
-            )
-        layer = prm["boundary_layer"]
-        if layer is not None and not (
-            isinstance(layer, (int, float)) and np.isfinite(layer) and layer > 0
-        ):
-            raise ParameterError(f"boundary_layer must be a positive length, got {layer!r}")
 
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
