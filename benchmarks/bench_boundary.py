@@ -49,6 +49,7 @@ def case(n: int, seed: int, ks_kn: float, dim: int, rotation: str) -> dict[str, 
 
 
 def main() -> None:
+    """Run the sizes and seeds; print one JSON line per case and the fitted exponent."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[200, 800, 3200])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])

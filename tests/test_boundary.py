@@ -168,3 +168,11 @@ def test_cli_option_boundary_displacement(capsys, tmp_path):
     assert disp["diagnostics"]["n_boundary_particles"] > 0
     assert per["diagnostics"]["n_boundary_particles"] == 0
     assert disp["diagnostics"] != per["diagnostics"]
+
+
+@pytest.mark.parametrize("rotation", ["free", "affine"])
+def test_factorised_and_iterative_solves_agree(rotation):
+    pk = lattice_network(400, seed=3)
+    direct = stiffness(run(pk, 0.1, boundary_rotation=rotation, **DISP))
+    iterative = stiffness(run(pk, 0.1, boundary_rotation=rotation, solver="iterative", **DISP))
+    assert np.abs(direct - iterative).max() <= 1e-9 * np.abs(direct).max()
