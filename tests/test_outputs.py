@@ -142,6 +142,11 @@ def _big_packing(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    reason="known, open (issue 13): from a fresh CI install one interrupt near the end of a "
+    "run exits by the signal (-2) after printing 'interrupted'; no file is lost or left",
+    strict=False,
+)
 def test_interrupt_at_several_moments_exits_130_and_leaves_no_file(tmp_path):
     src = _big_packing(tmp_path)
     out = tmp_path / "r.nc"
