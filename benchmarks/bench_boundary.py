@@ -32,9 +32,11 @@ def case(n: int, seed: int, ks_kn: float, dim: int, rotation: str) -> dict[str, 
     t0 = time.perf_counter()
     per = DiscreteCalculator(law).compute(pk).result
     t1 = time.perf_counter()
-    disp = DiscreteCalculator(
-        law, boundary="displacement", boundary_rotation=rotation
-    ).compute(pk).result
+    disp = (
+        DiscreteCalculator(law, boundary="displacement", boundary_rotation=rotation)
+        .compute(pk)
+        .result
+    )
     t2 = time.perf_counter()
     Cp, Cd = per["stiffness"].values, disp["stiffness"].values
     return {

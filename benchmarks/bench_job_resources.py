@@ -52,8 +52,13 @@ def child(kind: str, dim: int, n: int, folder: str) -> None:
         return
     result = study.run_job(
         io.read_packing(packing_file),
-        scene="bench", seed=1, ks_kn=0.1, method=kind, kn=1750.0,
-        stiffness_unit="kN/m", fields=True,
+        scene="bench",
+        seed=1,
+        ks_kn=0.1,
+        method=kind,
+        kn=1750.0,
+        stiffness_unit="kN/m",
+        fields=True,
     )
     io.write_result(result, Path(folder) / f"{kind}_{dim}d_{n}.nc")
 
@@ -64,8 +69,7 @@ def measure(kind: str, dim: int, n: int, folder: str, threads: int) -> dict:
     On a loaded machine the CPU time is the better measure of what the job needs alone.
     """
     env = {**os.environ}
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
-                "OPENBLAS_NUM_THREADS"):
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         env[var] = str(threads)
     here = str(Path(__file__).parent)
     code = (
@@ -85,8 +89,15 @@ def measure(kind: str, dim: int, n: int, folder: str, threads: int) -> dict:
         from granmod import io
 
         n_real = io.read_packing(Path(folder) / f"packing_{dim}d_{n}.nc").n_particles
-    return {"kind": kind, "dim": dim, "n": n_real, "threads": threads,
-            "wall_s": round(wall, 2), "cpu_s": round(cpu, 2), "peak_mib": round(rss_kib / 1024, 1)}
+    return {
+        "kind": kind,
+        "dim": dim,
+        "n": n_real,
+        "threads": threads,
+        "wall_s": round(wall, 2),
+        "cpu_s": round(cpu, 2),
+        "peak_mib": round(rss_kib / 1024, 1),
+    }
 
 
 def fit_power(n: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:

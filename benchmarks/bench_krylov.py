@@ -11,6 +11,7 @@ Examples
 --------
 python benchmarks/bench_krylov.py --dim 2 --n 10000 100000
 python benchmarks/bench_krylov.py --dim 3 --n 10000 --ks-kn 0.01 0.1
+python benchmarks/bench_krylov.py --dim 3 --n 10000 --generated   # a generated jammed packing
 python benchmarks/bench_krylov.py --honesty    # the error estimate against the true error
 
 ``--honesty`` runs every preconditioner to ``rtol = 1e-9`` on 2D and 3D networks over
@@ -30,13 +31,37 @@ import warnings
 import numpy as np
 
 
-def run(n: int, dim: int, ks_kn: float, rtols: list[float], preconditioners: list[str]) -> list:
+def make_packing(n: int, dim: int, generated: bool):
+    """A synthetic network (default) or a generated jammed packing (``--generated``)."""
+    if not generated:
+        from granmod.synthetic import lattice_network
+
+        return lattice_network(n, dim, seed=0)
+    from granmod.generate import SizeDistribution, generate_packing
+
+    sizes = SizeDistribution.discrete({1.0: n // 2, 1.4: n - n // 2})  # bidisperse, 1 : 1.4
+    z = 4.5 if dim == 2 else 6.5
+    return generate_packing(sizes, void_ratio=0.25 if dim == 2 else 0.6, coordination=z,
+                            dim=dim, seed=0)  # fmt: skip
+
+
+def run(
+    n: int,
+    dim: int,
+    ks_kn: float,
+    rtols: list[float],
+    preconditioners: list[str],
+    generated: bool = False,
+) -> list:
     from granmod.calculators.discrete import DiscreteCalculator
     from granmod.calculators.krylov import KrylovCalculator
+    from granmod.calculators.selfconsistent import SelfConsistentCalculator
     from granmod.laws import LinearContactLaw
-    from granmod.synthetic import lattice_network
 
-    packing = lattice_network(n, dim, seed=0)
+    t = time.perf_counter()
+    packing = make_packing(n, dim, generated)
+    print(json.dumps({"packing": packing.n_particles, "generated": generated,
+                      "time": time.perf_counter() - t}), flush=True)  # fmt: skip
     law = LinearContactLaw.from_ratio(1.0, ks_kn)
     rows = []
     with warnings.catch_warnings():
@@ -45,6 +70,10 @@ def run(n: int, dim: int, ks_kn: float, rtols: list[float], preconditioners: lis
         ref = DiscreteCalculator(law).compute(packing, fields=False).result
         t_discrete = time.perf_counter() - t
         C = ref["stiffness_voigt"].values
+        t = time.perf_counter()
+        sc = SelfConsistentCalculator(law).compute(packing, fields=False).result
+        t_sc = time.perf_counter() - t
+        sc_error = float(np.linalg.norm(sc["stiffness_voigt"].values - C) / np.linalg.norm(C))
         for pc in preconditioners:
             for rtol in rtols:
                 t = time.perf_counter()
@@ -69,6 +98,9 @@ def run(n: int, dim: int, ks_kn: float, rtols: list[float], preconditioners: lis
                         "time_iterations": float(ds["time_iterations"]),
                         "time_discrete": t_discrete,
                         "speedup": t_discrete / wall,
+                        "time_sc": t_sc,
+                        "sc_error": sc_error,
+                        "generated": generated,
                     }
                 )
                 print(json.dumps(rows[-1]), flush=True)
@@ -133,7 +165,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, nargs="+", default=[10000])
     ap.add_argument("--ks-kn", type=float, nargs="+", default=[0.01, 0.1])
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-1, 1e-2, 1e-3])
-    ap.add_argument("--preconditioner", nargs="+", default=["amg", "jacobi"])
+    ap.add_argument("--preconditioner", nargs="+", default=["amg", "two-level", "jacobi"])
+    ap.add_argument("--generated", action="store_true", help="generated jammed packings")
     ap.add_argument("--honesty", action="store_true", help="replay the stopping rule")
     args = ap.parse_args()
     if args.honesty:
@@ -141,7 +174,7 @@ def main() -> None:
         return
     for n in args.n:
         for r in args.ks_kn:
-            run(n, args.dim, r, args.rtol, args.preconditioner)
+            run(n, args.dim, r, args.rtol, args.preconditioner, args.generated)
 
 
 if __name__ == "__main__":

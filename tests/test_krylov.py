@@ -59,7 +59,7 @@ def test_iteration_zero_is_uniform_strain(name, ks_kn):
 
 
 @pytest.mark.parametrize("name", sorted(PACKINGS))
-@pytest.mark.parametrize("preconditioner", ["jacobi", "amg", "none"])
+@pytest.mark.parametrize("preconditioner", ["jacobi", "two-level", "amg", "none"])
 def test_iterates_are_decreasing_upper_bounds(name, preconditioner):
     p = PACKINGS[name]()
     C = voigt(discrete(p))
@@ -77,21 +77,24 @@ def test_iterates_are_decreasing_upper_bounds(name, preconditioner):
     np.testing.assert_allclose(history[-1], voigt(calc.result), rtol=0, atol=1e-12 * scale)
 
 
+@pytest.mark.parametrize("preconditioner", ["auto", "two-level", "jacobi"])
 @pytest.mark.parametrize("name", sorted(PACKINGS))
 @pytest.mark.parametrize("ks_kn", [0.0, 1e-6, 0.3])
-def test_converges_to_discrete(name, ks_kn):
+def test_converges_to_discrete(name, ks_kn, preconditioner):
     p = PACKINGS[name]()
     C = voigt(discrete(p, ks_kn))
-    ds = krylov(p, ks_kn, rtol=1e-10)
+    ds = krylov(p, ks_kn, rtol=1e-10, preconditioner=preconditioner)
     np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
     assert bool(ds["upper_bound"])
     assert int(ds["iterations"]) >= 1
 
 
-def test_mechanisms_are_zero_modes_as_in_discrete():
+@pytest.mark.parametrize("preconditioner", ["auto", "two-level"])
+def test_mechanisms_are_zero_modes_as_in_discrete(preconditioner):
     p = random_packing(seed=16, remove=0.25)  # frictionless and floppy
+    calc = KrylovCalculator(law(0.0), rtol=1e-10, preconditioner=preconditioner)
     with pytest.warns(MechanismWarning):
-        ds = KrylovCalculator(law(0.0), rtol=1e-10).compute(p, fields=False).result
+        ds = calc.compute(p, fields=False).result
     ref = discrete(p, 0.0)
     assert int(ds["n_zero_modes"]) == int(ref["n_zero_modes"]) >= 1
     C = voigt(ref)
@@ -106,12 +109,13 @@ def test_lattices_affine_is_exact(lattice):
     np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-12 * np.abs(C).max())
 
 
-@pytest.mark.parametrize(("name", "ks_kn"), [("2d", 0.01), ("3d", 0.3)])
+@pytest.mark.parametrize("preconditioner", ["auto", "amg", "two-level"])
+@pytest.mark.parametrize(("name", "ks_kn"), [("2d", 0.01), ("2d-extras", 0.1), ("3d", 0.3)])
 @pytest.mark.parametrize("rtol", [1e-1, 1e-2, 1e-3])
-def test_rtol_is_honoured(name, ks_kn, rtol):
+def test_rtol_is_honoured(name, ks_kn, rtol, preconditioner):
     p = PACKINGS[name]()
     C = voigt(discrete(p, ks_kn))
-    ds = krylov(p, ks_kn, rtol=rtol)
+    ds = krylov(p, ks_kn, rtol=rtol, preconditioner=preconditioner)
     err = np.linalg.norm(voigt(ds) - C) / np.linalg.norm(C)
     assert err <= rtol
     assert float(ds["error_estimate"]) <= rtol
@@ -187,3 +191,46 @@ def test_discrete_iterative_solver_equals_the_factorised_one(name, ks_kn):
     np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-9 * np.abs(C).max())
     f, g = ds["contact_force"].values, ref["contact_force"].values
     np.testing.assert_allclose(f, g, rtol=0, atol=1e-8 * np.abs(g).max())
+
+
+def test_progress_reports_iteration_and_estimate():
+    from granmod.progress import reporting
+
+    lines: list[str] = []
+    with reporting(lines.append):
+        ds = krylov(PACKINGS["2d"](), 0.3, rtol=1e-3)
+    assert len(lines) == int(ds["iterations"]) >= 1
+    assert lines[-1].startswith(f"iteration {int(ds['iterations'])}, estimated error ")
+    assert "(rtol 0.001)" in lines[-1]
+
+
+def test_two_level_coarse_space_holds_the_aggregates_rigid_motions():
+    """Every aggregate's rigid motion costs no energy inside it: only the contacts between
+    aggregates (and to the pin) are strained by a coarse column."""
+    from granmod.calculators.discrete import assemble_system, reduce_network
+    from granmod.iterative import box_aggregates, rigid_body_modes
+    from granmod.network import ContactNetwork
+
+    p = PACKINGS["2d"]()
+    kn, ks = law(0.3).per_contact(p)
+    net = ContactNetwork.from_packing(p, rotations=True)
+    system = assemble_system(net, reduce_network(net, ks > 0), kn, ks)
+    frac = (p.positions @ np.linalg.inv(p.cell).T) % 1.0
+    agg = box_aggregates(frac, 16.0)
+    assert 1 < np.unique(agg).size < p.n_particles
+    y = frac @ p.cell.T
+    for label in np.unique(agg)[:4]:
+        inside = agg == label
+        dof = np.where(inside[:, None], system.dof, -1)
+        if (dof >= 0).sum() == 0:
+            continue
+        modes = np.zeros((system.ndof, 3))
+        modes[: rigid_body_modes(dof, y, p.radii, True).shape[0]] = rigid_body_modes(
+            dof, y, p.radii, True
+        )
+        strained = np.abs(system.energy_operator @ modes).reshape(-1, 2, 3).max(axis=(1, 2))
+        core = system.core
+        free = (system.dof >= 0).all(axis=1)  # not the pin
+        within = inside[core.tail] & inside[core.head] & free[core.tail] & free[core.head]
+        assert within.any()
+        assert strained[within].max() <= 1e-12 * max(strained.max(), 1.0)

@@ -83,6 +83,7 @@ class ProgressBar:
         self.enabled = not quiet and bool(isatty and isatty())
         self.delay, self.interval, self.width = delay, interval, width
         self.fraction: float | None = None
+        self.status_line: str | None = None
         self.drawn = False
         self._start = time.perf_counter()
         self._stop = threading.Event()
@@ -94,11 +95,16 @@ class ProgressBar:
         with contextlib.suppress(TypeError, ValueError):
             self.fraction = min(max(float(fraction), 0.0), 1.0)
 
+    def status(self, text: str) -> None:
+        """Record a status line (e.g. an iteration and its estimated error) to show."""
+        self.status_line = str(text)
+
     def render(self) -> str:
         """The current line (without the carriage return)."""
         elapsed = time.perf_counter() - self._start
         if self.fraction is None:
-            return f"granmod: {self.label} ... {elapsed:.0f} s"
+            note = f": {self.status_line}" if self.status_line else " ..."
+            return f"granmod: {self.label}{note} {elapsed:.0f} s"
         done = round(self.fraction * self.width)
         bar = "#" * done + "." * (self.width - done)
         return f"granmod: {self.label} [{bar}] {100 * self.fraction:3.0f}% {elapsed:.0f} s"
@@ -669,6 +675,7 @@ def cmd_moduli(args: argparse.Namespace) -> None:
     """``granmod moduli``: effective stiffness by one method (one compute_moduli call)."""
     from .calculators import compute_moduli
     from .io import check_output_path, read_packing, write_result
+    from .progress import reporting
     from .results import summary as result_summary
 
     if args.output:
@@ -690,7 +697,8 @@ def cmd_moduli(args: argparse.Namespace) -> None:
         law_kw = {"law": "hertz-mindlin", "young": args.young, "poisson": args.poisson}
     packing = read_packing(args.packing)
     options = dict(args.option)
-    with ProgressBar(f"computing moduli ({args.method})", quiet=args.quiet):
+    bar = ProgressBar(f"computing moduli ({args.method})", quiet=args.quiet)
+    with bar, reporting(bar.status):
         try:
             calculator_ready(args.method)
         except ImportError as exc:

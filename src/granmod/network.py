@@ -309,6 +309,65 @@ class ContactNetwork:
         upper.sort_indices()
         return upper, dof
 
+    def end_maps(
+        self, sqrt_stiffness: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(M, d, p) ``W_a = -K^1/2 S_a``, ``W_b = K^1/2 S_b``: each end's part of ``W``."""
+        Sa, Sb = self.arm_maps()
+        return -(sqrt_stiffness @ Sa), sqrt_stiffness @ Sb
+
+    def energy_operator(
+        self, sqrt_stiffness: NDArray[np.float64], dof: NDArray[np.int64]
+    ) -> sp.csr_matrix:
+        """(M d, ndof) ``W``: ``W x = K^1/2 (S_b x_b - S_a x_a)`` of the unknowns ``x``.
+
+        The energy factor of a fluctuation field: ``G = G_aff + W x`` with ``G^T G / 2`` its
+        energy, ``W^T W`` the stiffness and ``-W^T G_aff`` the affine forces. Built row by row
+        in CSR order (each contact component touches the ``2 p`` unknowns of its two ends;
+        held components, ``dof < 0``, are left out; a bond to a particle's own image keeps
+        both entries of a column, which every product sums).
+
+        Parameters
+        ----------
+        sqrt_stiffness : (M, d, d) array
+            Square roots of the contact stiffnesses.
+        dof : (N, p) int array
+            :meth:`dof_numbering`.
+        """
+        m, d, p = self.n_contacts, self.dim, self.dofs_per_particle
+        ndof = int(dof.max()) + 1 if dof.size else 0
+        vals = np.concatenate(self.end_maps(sqrt_stiffness), axis=2)
+        cols = np.concatenate([dof[self.tail], dof[self.head]], axis=1)  # (M, 2p)
+        held = cols < 0
+        per_row = np.repeat(2 * p - held.sum(axis=1), d)
+        indptr = np.concatenate([[0], np.cumsum(per_row)])
+        keep = np.broadcast_to(~held[:, None, :], (m, d, 2 * p))
+        indices = np.broadcast_to(cols[:, None, :], (m, d, 2 * p))[keep]
+        itype = np.int32 if max(ndof, indptr[-1]) < 2**31 - 1 else np.int64
+        return sp.csr_matrix(
+            (vals[keep], indices.astype(itype), indptr.astype(itype)), shape=(m * d, ndof)
+        )
+
+    def diagonal_blocks(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, p, p) diagonal blocks of the stiffness: every particle's own ``p x p`` block.
+
+        ``sum W_a^T W_a`` over the contacts at ``a``, ``W_b^T W_b`` at ``b`` (and the cross
+        terms of a bond to the particle's own image), summed with one ``bincount``.
+        """
+        n, p = self.n_particles, self.dofs_per_particle
+        Wa, Wb = self.end_maps(sqrt_stiffness)
+        Kaa = np.einsum("cia,cib->cab", Wa, Wa, optimize=True).reshape(-1, p * p)
+        Kbb = np.einsum("cia,cib->cab", Wb, Wb, optimize=True).reshape(-1, p * p)
+        ends = [(self.tail, Kaa), (self.head, Kbb)]
+        own = np.flatnonzero(self.tail == self.head)
+        if own.size:
+            cross = np.einsum("cia,cib->cab", Wa[own], Wb[own])
+            ends.append((self.tail[own], (cross + np.swapaxes(cross, 1, 2)).reshape(-1, p * p)))
+        idx = np.concatenate([(i[:, None] * p * p + np.arange(p * p)).ravel() for i, _ in ends])
+        val = np.concatenate([v.ravel() for _, v in ends])
+        blocks = np.bincount(idx, val, minlength=n * p * p)
+        return np.asarray(blocks, dtype=np.float64).reshape(n, p, p)
+
     def particle_blocks_upper(
         self, K: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

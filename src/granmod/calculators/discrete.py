@@ -442,14 +442,21 @@ class FluctuationSystem:
     stiffness, sqrt_stiffness : (Mc, d, d) arrays
         Contact stiffnesses of the core contacts (divided by the mean ``Kn``) and their
         square roots.
-    upper : scipy.sparse.csr_matrix
-        Upper triangle of ``K`` (sorted, diagonal stored).
+    upper : scipy.sparse.csr_matrix or None
+        Upper triangle of ``K`` (sorted, diagonal stored); None when the system was
+        assembled for matrix-free products only (:attr:`energy_operator`).
     dof : (N, p) int array
         Unknown of every particle component (-1: none).
     rhs : (ndof, d²) array
         Affine forces ``f`` of the unit strains.
     force_scale : (d²,) array
         Norm of the contact forces of the affine field of each load case (residual scale).
+    energy_operator : scipy.sparse.csr_matrix
+        (Mc d, ndof) ``W`` of the core (:meth:`ContactNetwork.energy_operator`): ``K = W^T
+        W``, and ``G_0 + W x`` is the energy factor of the unknowns ``x``.
+    fixed_energy_factor : (Mc d, d²) array
+        ``G_0 = K^1/2 D_0`` of the affine (plus prescribed) part of the field; ``f = -W^T
+        G_0``.
     prescribed : (N, p, d²) array or None
         Prescribed part of the particle unknowns (nonzero only on components that are not
         unknowns: the boundary rotations held at the mean spin), added to every solution.
@@ -460,16 +467,18 @@ class FluctuationSystem:
     core: ContactNetwork
     stiffness: NDArray[np.float64]
     sqrt_stiffness: NDArray[np.float64]
-    upper: sp.csr_matrix
+    upper: sp.csr_matrix | None
     dof: NDArray[np.int64]
     rhs: NDArray[np.float64]
     force_scale: NDArray[np.float64]
+    energy_operator: sp.csr_matrix
+    fixed_energy_factor: NDArray[np.float64]
     prescribed: NDArray[np.float64] | None = None
 
     @property
     def ndof(self) -> int:
         """Number of unknowns."""
-        return int(self.upper.shape[0])
+        return int(self.dof.max()) + 1 if self.dof.size else 0
 
     def particle_field(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N, p, q) particle unknowns of the (ndof, q) solution ``x`` (plus the prescribed)."""
@@ -480,10 +489,27 @@ class FluctuationSystem:
         """(Mc, d, q) relative displacements of the core contacts under ``x`` (eqn 1)."""
         return self.core.relative_displacements(self.particle_field(x))
 
-    def energy_factor(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``G = K^1/2 D`` (Mc d, q): the energy of the trial field ``x`` is ``G^T G / 2``."""
-        delta = self.core_relative_displacements(x)
-        return (self.sqrt_stiffness @ delta).reshape(-1, delta.shape[-1])
+    def energy_factor(
+        self, x: NDArray[np.float64], load: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
+        """``G = K^1/2 D = G_0 B + W x`` (Mc d, q): the energy of the trial field is ``G^T G / 2``.
+
+        ``x`` (ndof, q) holds the unknowns of the ``q`` load cases ``load`` (d², q): the unit
+        strains each is made of (default: the ``d²`` unit strains themselves).
+        """
+        g0 = self.fixed_energy_factor if load is None else self.fixed_energy_factor @ load
+        return np.asarray(g0 + self.energy_operator @ x)
+
+    def stiffness_matrix(self) -> sp.csr_matrix:
+        """The full symmetric ``K`` (from :attr:`upper`, or ``W^T W`` if not assembled)."""
+        if self.upper is not None:
+            return solvers.full_from_upper(self.upper)
+        W = self.energy_operator
+        return (W.T @ W).tocsr()
+
+    def diagonal_blocks(self) -> NDArray[np.float64]:
+        """(N, p, p) every particle's diagonal block of ``K`` (held components included)."""
+        return self.core.diagonal_blocks(self.sqrt_stiffness)
 
 
 def assemble_system(
@@ -492,34 +518,43 @@ def assemble_system(
     kn: NDArray[np.float64],
     ks: NDArray[np.float64],
     prescribed: NDArray[np.float64] | None = None,
+    *,
+    assemble: bool = True,
 ) -> FluctuationSystem:
     """Stiffness and affine forces of the core network for (M,) scaled ``kn``, ``ks``.
 
     ``prescribed`` (N, p, d²): values of the components that are not unknowns (zero where
-    they are); its contact forces join the affine ones on the right-hand side.
+    they are); its contact forces join the affine ones on the right-hand side. With
+    ``assemble=False`` the sparse matrix is not built (matrix-free products through
+    :attr:`FluctuationSystem.energy_operator`).
     """
     ci = np.flatnonzero(reduction.core_c)
     core = net.subset(ci)
     K = contact_stiffness_tensors(core.normals, kn[ci], ks[ci])
-    upper, dof = core.assemble_upper(K, reduction.has_translation, reduction.has_rotation)
-    if prescribed is None:
-        fa, fb = core.affine_forces(K)
-    else:  # the forces of affine + prescribed, as in ContactNetwork.affine_forces
-        Sa, Sb = core.arm_maps()
-        f0 = K @ core.relative_displacements(prescribed)
-        fa, fb = np.swapaxes(Sa, 1, 2) @ f0, -(np.swapaxes(Sb, 1, 2) @ f0)
-    rhs = core.scatter(dof, fa, fb)
-    faff = K @ core.affine_map()
+    if assemble:
+        upper, dof = core.assemble_upper(K, reduction.has_translation, reduction.has_rotation)
+    else:
+        upper = None
+        dof = core.dof_numbering(reduction.has_translation, reduction.has_rotation)
+    sqrt_k = contact_stiffness_tensors(core.normals, np.sqrt(kn[ci]), np.sqrt(ks[ci]))
+    W = core.energy_operator(sqrt_k, dof)
+    # the forces of the affine (plus prescribed) field: f = -S^T K D_0 = -W^T G_0
+    affine = core.affine_map()
+    fixed = affine if prescribed is None else core.relative_displacements(prescribed)
+    G0 = (sqrt_k @ fixed).reshape(-1, fixed.shape[-1])
+    faff = K @ affine
     return FluctuationSystem(
         network=net,
         reduction=reduction,
         core=core,
         stiffness=K,
-        sqrt_stiffness=contact_stiffness_tensors(core.normals, np.sqrt(kn[ci]), np.sqrt(ks[ci])),
+        sqrt_stiffness=sqrt_k,
         upper=upper,
         dof=dof,
-        rhs=rhs,
+        rhs=np.asarray(-(W.T @ G0)),
         force_scale=np.sqrt(np.einsum("ciq,ciq->q", faff, faff)),
+        energy_operator=W,
+        fixed_energy_factor=G0,
         prescribed=prescribed,
     )
 
@@ -885,21 +920,6 @@ class DiscreteCalculator(Calculator):
         "boundary_rotation": Option.choice(*BOUNDARY_ROTATIONS),
     }
 
-    def _check_parameters(self) -> None:
-        prm = self.parameters
-        if prm["solver"] not in (*solvers.SOLVERS, "iterative"):
-            raise ParameterError(
-                f"solver must be one of {(*solvers.SOLVERS, 'iterative')}, got {prm['solver']!r}"
-            )
-        if prm["precision"] not in ("auto", *solvers.PRECISIONS):
-            raise ParameterError(
-                f"precision must be one of {('auto', *solvers.PRECISIONS)}, "
-                f"got {prm['precision']!r}"
-            )
-        for key in ("tether", "residual_tol", "zero_modulus_rtol"):
-            if not (np.isfinite(prm[key]) and 0 < prm[key] < 1):
-                raise ParameterError(f"{key} must be in (0, 1), got {prm[key]!r}")
-
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
     ) -> CalculationOutput:
@@ -908,7 +928,6 @@ class DiscreteCalculator(Calculator):
         Stages: reduce the network (exact null-space reductions), assemble, factorise with
         the tether ladder and solve, Gram stiffness, fields, diagnostics.
         """
-        self._check_parameters()
         prm = self.parameters
         t0 = time.perf_counter()
         kn, ks = self.law.per_contact(packing)
@@ -985,16 +1004,17 @@ class DiscreteCalculator(Calculator):
         if ndof:
             t0 = time.perf_counter()
             K = solvers.full_from_upper(system.upper)
-            M = iterative.preconditioner(
-                "amg", K, system.dof, positions, radii, system.network.rotations
+            ops = iterative.NetworkOperators(
+                system.dof, positions, radii, system.network.rotations, K=K
             )
+            M = iterative.preconditioner("amg", ops)
             t_setup = time.perf_counter() - t0
             scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
             residual = np.linalg.norm(system.rhs, axis=0) / scale
             iterates = iterative.block_conjugate_gradients(
                 lambda v: K @ v, M, system.rhs, int(prm["max_iterations"])
             )
-            for k, (x, r) in enumerate(iterates, start=1):  # noqa: B007 - used after
+            for k, (x, r, _) in enumerate(iterates, start=1):  # noqa: B007 - used after
                 residual = np.linalg.norm(r, axis=0) / scale
                 if residual.max() <= ITERATIVE_RTOL:
                     break

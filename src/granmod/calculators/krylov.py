@@ -53,8 +53,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .. import iterative, solvers
-from ..errors import ConvergenceError, ParameterError
+from .. import iterative, progress
+from ..errors import ConvergenceError
 from ..laws import contact_stiffness_tensors
 from ..network import ContactNetwork
 from ..packing import Packing
@@ -81,6 +81,8 @@ MAX_CONTRACTION = 0.999
 #: stopping rule with the multigrid preconditioner was 2.2x (docs/benchmarks.md, "Krylov
 #: error estimate"; ``python benchmarks/bench_krylov.py --honesty``).
 ESTIMATE_SAFETY = 3.0
+#: Particles per aggregate of the ``"two-level"`` coarse space, by dimension.
+AGGREGATE_SIZE: dict[int, float] = {2: 32.0, 3: 64.0}
 #: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
 PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
 
@@ -170,30 +172,10 @@ class KrylovCalculator(Calculator):
         "zero_modulus_rtol": FRACTION,
     }
 
-    def _check_parameters(self) -> None:
-        prm = self.parameters
-        rtol = prm["rtol"]
-        if isinstance(rtol, bool) or not isinstance(rtol, int | float) or not 0 < rtol < 1:
-            raise ParameterError(f"rtol must be a number in (0, 1), got {rtol!r}")
-        it = prm["iterations"]
-        if it is not None and (isinstance(it, bool) or not isinstance(it, int) or it < 0):
-            raise ParameterError(f"iterations must be an integer >= 0 or None, got {it!r}")
-        mi = prm["max_iter"]
-        if isinstance(mi, bool) or not isinstance(mi, int) or mi < 1:
-            raise ParameterError(f"max_iter must be an integer >= 1, got {mi!r}")
-        if prm["preconditioner"] not in PRECONDITIONERS:
-            raise ParameterError(
-                f"preconditioner must be one of {PRECONDITIONERS}, got {prm['preconditioner']!r}"
-            )
-        z = prm["zero_modulus_rtol"]
-        if not (isinstance(z, int | float) and 0 < z < 1):
-            raise ParameterError(f"zero_modulus_rtol must be in (0, 1), got {z!r}")
-
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
     ) -> CalculationOutput:
         """Stiffness (upper bound), and the fields of the trial field for ``strains``."""
-        self._check_parameters()
         prm = self.parameters
         t0 = time.perf_counter()
         d = packing.dim
@@ -207,14 +189,15 @@ class KrylovCalculator(Calculator):
         unit = k0 * R0**2 / packing.volume
         net = ContactNetwork.from_packing(packing, rotations=bool(tang.any()), length_scale=R0)
         reduction = reduce_network(net, tang)
-        system = assemble_system(net, reduction, kn_s, ks_s)
+        name = self._preconditioner_name(d)
+        # only multigrid needs the assembled matrix; the others run on K = W^T W
+        system = assemble_system(net, reduction, kn_s, ks_s, assemble=name == "amg")
 
         # iteration 0: the affine field of the whole network (the uniform-strain estimate)
         sqK_all = contact_stiffness_tensors(net.normals, np.sqrt(kn_s), np.sqrt(ks_s))
         G0 = (sqK_all @ net.affine_map() @ P).reshape(-1, P.shape[1])
         s_ref = float(np.linalg.norm(G0, 2))
         C0 = unit * (G0.T @ G0)
-        name = self._preconditioner_name(d)
         t1 = time.perf_counter()
         it = self._iterate(system, packing, C0, P, unit, name, R0)
         self.history = it.history
@@ -224,7 +207,7 @@ class KrylovCalculator(Calculator):
             R = np.linalg.qr(G0, mode="r")
             loaded = np.ones(net.n_contacts, bool)
         else:
-            R = np.linalg.qr(self._energy_factor(system, it.x, P), mode="r")
+            R = np.linalg.qr(system.energy_factor(it.x, P), mode="r")
             loaded = reduction.core_c
         C, mech = _clean_stiffness(R @ Q, d, prm["zero_modulus_rtol"], s_ref)
         fields: dict[str, NDArray[np.float64]] = {}
@@ -257,15 +240,6 @@ class KrylovCalculator(Calculator):
         name = str(self.parameters["preconditioner"])
         return self.auto[dim] if name == "auto" else name
 
-    @staticmethod
-    def _energy_factor(
-        system: FluctuationSystem, x: NDArray[np.float64], P: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        """``K^1/2 D`` (Mc d, n_voigt) of the Voigt trial field ``x`` on the core contacts."""
-        core = system.core
-        delta = core.relative_displacements(system.particle_field(x), core.affine_map() @ P)
-        return (system.sqrt_stiffness @ delta).reshape(-1, P.shape[1])
-
     def _iterate(
         self,
         system: FluctuationSystem,
@@ -284,18 +258,22 @@ class KrylovCalculator(Calculator):
         history = [C0]
         if fixed == 0 or system.ndof == 0:
             return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
-        K = solvers.full_from_upper(system.upper)
+        K = system.stiffness_matrix() if system.upper is not None else None
         M = self._preconditioner(system, K, packing, preconditioner, length_scale)
-        # iterate 0 of the core: its affine field (the reductions act from here on)
-        G = self._energy_factor(system, x, P)
-        history = [C0, unit * (G.T @ G)]
+        # products with K = W^T W through W, which also updates the energy factor W x
+        G0 = system.energy_factor(x, P)
+        history = [C0, unit * (G0.T @ G0)]
         limit = int(fixed) if fixed is not None else int(prm["max_iter"])
         k, est = 0, float("nan")
-        iterates = iterative.block_conjugate_gradients(lambda v: K @ v, M, system.rhs @ P, limit)
-        for k, (x, _residual) in enumerate(iterates, start=1):  # noqa: B007 - used after
-            G = self._energy_factor(system, x, P)
+        iterates = iterative.block_conjugate_gradients(
+            None, M, system.rhs @ P, limit, factor=system.energy_operator
+        )
+        for k, (x, _residual, Wx) in enumerate(iterates, start=1):  # noqa: B007 - used after
+            assert Wx is not None  # the iteration runs on the factor W
+            G = G0 + Wx
             history.append(unit * (G.T @ G))
             est = relative_error_estimate(history[-1], tail_estimate(history[1:]))
+            progress.report(f"iteration {k}, estimated error {est:.2g} (rtol {prm['rtol']:g})")
             if fixed is None and est <= prm["rtol"]:
                 break
         else:
@@ -311,15 +289,30 @@ class KrylovCalculator(Calculator):
     @staticmethod
     def _preconditioner(
         system: FluctuationSystem,
-        K: sp.csr_matrix,
+        K: sp.csr_matrix | None,
         packing: Packing,
         name: str,
         length_scale: float,
     ) -> iterative.Operator:
-        y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
-        return iterative.preconditioner(
-            name, K, system.dof, y, packing.radii / length_scale, system.network.rotations
+        blocks = system.diagonal_blocks() if name in ("jacobi", "two-level") else None
+        if name == "two-level":
+            frac = (packing.positions @ np.linalg.inv(packing.cell).T) % 1.0
+            y = frac @ packing.cell.T / length_scale  # wrapped: consistent within a box
+            aggregates = iterative.box_aggregates(frac, AGGREGATE_SIZE[packing.dim])
+        else:
+            y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
+            aggregates = None
+        ops = iterative.NetworkOperators(
+            dof=system.dof,
+            positions=y,
+            radii=packing.radii / length_scale,
+            rotations=system.network.rotations,
+            K=K,
+            W=system.energy_operator,
+            blocks=blocks,
+            aggregates=aggregates,
         )
+        return iterative.preconditioner(name, ops)
 
 
 __all__ = [
