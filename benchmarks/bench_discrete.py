@@ -76,19 +76,24 @@ def one_case(
         "n_rattlers": int(ds["n_rattlers"]),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
-    if sweep:  # Ks/Kn sweep on the same network: fresh analysis, then numeric refactor only
+    if sweep:  # 7 Ks/Kn values 1e-3 ... 1 on the same network, by each reuse of sweep_stiffness
         from granmod.calculators.discrete import sweep_stiffness
 
         del ds
-        t0 = time.perf_counter()
-        laws = [LinearContactLaw.from_ratio(1.0, r) for r in (ks_kn, ks_kn / 10, ks_kn / 100)]
-        res = sweep_stiffness(p, laws)
-        out["sweep"] = {
-            "wall": time.perf_counter() - t0,
-            "factorisation": [float(r["time_factorisation"]) for r in res],
-            "reused": [int(r["analysis_reused"]) for r in res],
-            "max_residual": max(float(r["max_residual"]) for r in res),
-        }
+        laws = [LinearContactLaw.from_ratio(1.0, 10.0 ** (-3 + 0.5 * i)) for i in range(7)]
+        out["sweep"] = {"ks_kn": [10.0 ** (-3 + 0.5 * i) for i in range(7)]}
+        for reuse in ("analysis", "auto", "factor"):
+            t0 = time.perf_counter()
+            res = sweep_stiffness(p, laws, reuse=reuse)
+            out["sweep"][reuse] = {
+                "wall": time.perf_counter() - t0,
+                "factorisation": [float(r["time_factorisation"]) for r in res],
+                "solve": [float(r["time_solve"]) for r in res],
+                "factor_reused": [int(r["factor_reused"]) for r in res],
+                "iterations": [int(r["refinement_iterations"]) for r in res],
+                "max_residual": max(float(r["max_residual"]) for r in res),
+            }
+            del res
     if compare:
         import scipy.sparse as sp
 
@@ -133,7 +138,7 @@ def main() -> None:
         type=int,
         nargs="*",
         default=[],
-        help="sizes at which a 3-law Ks/Kn sweep (sweep_stiffness) is timed: fresh vs refactor",
+        help="sizes at which a 7-law Ks/Kn sweep (sweep_stiffness) is timed, by each reuse",
     )
     ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()

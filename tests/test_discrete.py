@@ -12,7 +12,7 @@ import pytest
 from conftest import network
 from granmod import solvers
 from granmod.calculators.discrete import DiscreteCalculator
-from granmod.errors import GranmodWarning, MechanismWarning, PhysicalRangeWarning
+from granmod.errors import GranmodWarning, MechanismWarning, ParameterError, PhysicalRangeWarning
 from granmod.lattices import fcc, hexagonal, simple_cubic, square
 from granmod.laws import LinearContactLaw
 from granmod.packing import Packing
@@ -394,6 +394,40 @@ def test_stiffness_sweep_reuses_analysis_and_matches_fresh_solves(monkeypatch):
     # a law that changes the pattern (Ks = 0: no rotations) falls back to a fresh analysis
     out2 = sweep_stiffness(p, [laws[1], LinearContactLaw(1.0, 0.0)])
     assert [int(ds.analysis_reused) for ds in out2] == [0, 0]
+
+
+def test_sweep_preconditioned_by_the_neighbours_factor_matches_fresh_solves():
+    """reuse="factor": the later laws are solved by CG on their own K preconditioned by the
+    first law's factor (condition number <= s'/s), to the same residual and stiffness as
+    fresh solves, in about sqrt(s'/s) ln(2/1e-13) / 2 iterations at most."""
+    from granmod.calculators.discrete import (
+        _neighbour_condition,
+        _pcg_iterations,
+        sweep_stiffness,
+    )
+
+    p = random_packing(seed=5)
+    ratios = (0.1, 0.3, 1.0)
+    laws = [LinearContactLaw.from_ratio(1.0, r) for r in ratios]
+    out = sweep_stiffness(p, laws, fields=True, reuse="factor")
+    fresh = [DiscreteCalculator(law).compute(p).result for law in laws]
+    assert [bool(ds.factor_reused) for ds in out] == [False, True, True]
+    for r, ds, ref in zip(ratios, out, fresh, strict=True):
+        c0 = ref.stiffness.values
+        assert np.abs(ds.stiffness.values - c0).max() <= 1e-12 * np.abs(c0).max()
+        f0 = ref.contact_force.values
+        assert np.abs(ds.contact_force.values - f0).max() <= 1e-10 * np.abs(f0).max()
+        assert ds.max_residual <= 1e-10
+        kappa = _neighbour_condition(p, laws[0], LinearContactLaw.from_ratio(1.0, r))
+        assert kappa == pytest.approx(r / ratios[0])
+        if bool(ds.factor_reused):
+            assert int(ds.refinement_iterations) <= _pcg_iterations(kappa) + 2
+    refactored = sweep_stiffness(p, laws, reuse="analysis")
+    assert not any(bool(ds.factor_reused) for ds in refactored)
+    # Ks = 0 on one side changes the unknowns: never preconditioned across it
+    assert _neighbour_condition(p, laws[0], LinearContactLaw(1.0, 0.0)) == np.inf
+    with pytest.raises(ParameterError, match="reuse"):
+        sweep_stiffness(p, laws, reuse="always")
 
 
 def test_cell_strain_is_the_best_fit_of_the_relative_displacements():

@@ -826,6 +826,7 @@ class _Solution:
     precision: str
     reused: bool
     time_factorisation: float
+    factor_reused: bool = False
 
 
 # --------------------------------------------------------------------------- calculator
@@ -885,6 +886,9 @@ class DiscreteCalculator(Calculator):
     #: network refactors numerically only (set by :func:`sweep_stiffness`).
     _keep_analysis: bool = False
     _kept_factor: solvers.Factorization | None = None
+    #: Solve with the kept factor (of a neighbouring law) as the conjugate-gradient
+    #: preconditioner instead of refactorising (set by :func:`sweep_stiffness`).
+    _precondition_with_kept: bool = False
     #: Unknowns from which ``precision="auto"`` factorises in single precision, by dimension
     #: (None: never). Measured (docs/benchmarks.md): in 3D single is faster from 6.6e4
     #: unknowns on (1.4x there, 1.7x at 5.8e5); in 2D the factorisation is the smaller part
@@ -957,7 +961,11 @@ class DiscreteCalculator(Calculator):
             sol = self._iterate(system, y, packing.radii / R0)
         else:
             softest = float(np.min(ks_s[tang] / kn_s[tang])) if net.rotations else 0.0
-            sol = self._factorise_and_solve(system, softest)
+            sol = None
+            if self._precondition_with_kept and self._kept_factor is not None:
+                sol = self._solve_with_neighbour(system, self._kept_factor)
+            if sol is None:
+                sol = self._factorise_and_solve(system, softest)
         t3 = time.perf_counter()
 
         gram = gram_stiffness(system, sol.x, k0 * R0**2 / packing.volume, prm["zero_modulus_rtol"])
@@ -982,6 +990,7 @@ class DiscreteCalculator(Calculator):
                 "factor_precision": sol.precision,
                 "factor_nnz": sol.factor_nnz,
                 "analysis_reused": sol.reused,
+                "factor_reused": sol.factor_reused,
                 "time_assembly": t1 - t0,
                 "time_factorisation": sol.time_factorisation,
                 "time_solve": t3 - t1 - sol.time_factorisation,
@@ -1028,6 +1037,28 @@ class DiscreteCalculator(Calculator):
         else:
             t_setup = 0.0
         return _Solution(x, residual, k, 0.0, "iterative", 0, "double", False, t_setup)
+
+    def _solve_with_neighbour(
+        self, system: FluctuationSystem, kept: solvers.Factorization
+    ) -> _Solution | None:
+        """Conjugate gradients on ``K`` preconditioned by the ``kept`` factor of another law.
+
+        None (and the factor left to be refactorised) if the residual does not reach
+        ``residual_tol`` within ``max_iterations``.
+        """
+        prm = self.parameters
+        if kept.n != system.ndof or system.upper is None:
+            return None
+        rep = solvers.solve_consistent(
+            system.upper, kept, system.rhs, scale=system.force_scale,
+            maxiter=int(prm["max_iterations"]),
+        )  # fmt: skip
+        if rep.residual.size and np.max(rep.residual) > prm["residual_tol"]:
+            return None
+        self._kept_factor = kept
+        return _Solution(rep.x, rep.residual, int(rep.iterations), float(prm["tether"]),
+                         kept.name, int(kept.info.get("factor_nnz", 0)), kept.precision,
+                         True, 0.0, factor_reused=True)  # fmt: skip
 
     def _first_precision(self, system: FluctuationSystem, softest: float) -> str:
         """The precision of the first factorisation (``precision="auto"``: by size and Ks/Kn)."""
@@ -1153,21 +1184,55 @@ class DiscreteCalculator(Calculator):
         return sol
 
 
+#: ``reuse`` choices of :func:`sweep_stiffness`.
+SWEEP_REUSE = ("auto", "analysis", "factor")
+
+
+def _neighbour_condition(
+    packing: Packing, law_a: LinearContactLaw, law_b: LinearContactLaw
+) -> float:
+    """Bound of the condition number of ``K_a^-1 K_b`` from the contact stiffness ratios.
+
+    With every contact's ``Kn`` and ``Ks`` scaled by ratios in ``[r_min, r_max]``,
+    ``r_min K_a <= K_b <= r_max K_a`` as quadratic forms; ``inf`` where the pattern of the
+    tangential stiffness changes (a ``Ks = 0`` on one side only).
+    """
+    kn_a, ks_a = law_a.per_contact(packing)
+    kn_b, ks_b = law_b.per_contact(packing)
+    if np.any((ks_a > 0) != (ks_b > 0)) or np.any(kn_a <= 0) or np.any(kn_b <= 0):
+        return float("inf")
+    t = ks_a > 0
+    ratios = np.concatenate([kn_b / kn_a, ks_b[t] / ks_a[t]])
+    return float(ratios.max() / ratios.min()) if ratios.size else 1.0
+
+
+def _pcg_iterations(condition: float, rtol: float = 1e-13) -> float:
+    """Conjugate-gradient iterations to ``rtol`` at a condition number ``condition``."""
+    return 0.5 * np.sqrt(condition) * np.log(2.0 / rtol)
+
+
 def sweep_stiffness(
     packing: Packing,
     laws: Sequence[LinearContactLaw],
     fields: bool = False,
     loads: tuple[list[str], NDArray[np.float64]] | None = None,
+    reuse: str = "auto",
     **parameters: Any,
 ) -> list[xr.Dataset]:
     """Discrete results of one network for several contact laws (e.g. a Ks/Kn sweep).
 
-    The sparsity pattern of the stiffness depends only on the network and on which contacts
-    have ``Ks > 0``; when consecutive laws keep it, the symbolic analysis (ordering,
-    elimination tree) of the factorisation is reused and only the numerical factorisation is
-    redone (PARDISO ``phase 22``; diagnostic ``analysis_reused``). Every result is the same,
-    to round-off, as a fresh :class:`DiscreteCalculator` computation, with the same residual
-    checks.
+    Two reuses across laws, each with the same residual checks as a fresh
+    :class:`DiscreteCalculator` computation (so every result is the same to round-off):
+
+    * the **analysis**: the sparsity pattern of the stiffness depends only on the network and
+      on which contacts have ``Ks > 0``; when consecutive laws keep it, the ordering and
+      elimination tree are reused and only the numerical factorisation is redone (PARDISO
+      ``phase 22``; diagnostic ``analysis_reused``);
+    * the **factor**: with every contact's stiffnesses scaled by ratios in ``[r, r']``,
+      ``r K <= K' <= r' K``, so the factor of ``K`` preconditions conjugate gradients on
+      ``K'`` at a condition number of at most ``r'/r`` (``s'/s`` for Ks/Kn ratios ``s <=
+      s'``); the solve then takes about ``sqrt(r'/r) ln(2/1e-13) / 2`` block solves
+      (diagnostic ``factor_reused``, ``refinement_iterations``) instead of a factorisation.
 
     Parameters
     ----------
@@ -1179,6 +1244,11 @@ def sweep_stiffness(
         Also compute the fields of ``loads`` (default: stiffness and diagnostics only).
     loads : (names, (L, d, d) array), optional
         Load cases of the fields (default: the standard load cases).
+    reuse : {"auto", "analysis", "factor"}
+        ``"analysis"``: refactorise every law (analysis reused); ``"factor"``: precondition
+        by the last factor whenever the pattern allows; ``"auto"``: the factor where the
+        predicted iterations, at the block-solve time measured on the first law, cost less
+        than the factorisation measured there.
     **parameters
         :class:`DiscreteCalculator` parameters.
 
@@ -1192,18 +1262,32 @@ def sweep_stiffness(
     >>> from granmod.lattices import hexagonal
     >>> out = sweep_stiffness(  # PARDISO keeps its analysis (SuperLU, "auto" here, does not)
     ...     hexagonal(3, 3), [LinearContactLaw.from_ratio(1.0, r) for r in (0.1, 0.5)],
-    ...     solver="pardiso",
+    ...     solver="pardiso", reuse="analysis",
     ... )
     >>> [int(ds["analysis_reused"]) for ds in out]
     [0, 1]
     """
-    results = []
-    kept = None
+    if reuse not in SWEEP_REUSE:
+        raise ParameterError(f"reuse must be one of {SWEEP_REUSE}, got {reuse!r}")
+    results: list[xr.Dataset] = []
+    kept, factor_law = None, None
+    t_factor, t_iteration = 0.0, float("inf")
     try:
         for law in laws:
             calc = DiscreteCalculator(law, **parameters)
             calc._keep_analysis, calc._kept_factor = True, kept
-            results.append(calc.compute(packing, fields=fields, loads=loads).result)
+            if kept is not None and factor_law is not None and reuse != "analysis":
+                kappa = _neighbour_condition(packing, factor_law, law)
+                cheaper = _pcg_iterations(kappa) * t_iteration < t_factor
+                calc._precondition_with_kept = np.isfinite(kappa) and (
+                    reuse == "factor" or cheaper
+                )
+            ds = calc.compute(packing, fields=fields, loads=loads).result
+            results.append(ds)
+            if not bool(ds["factor_reused"]):
+                factor_law = law
+                t_factor = float(ds["time_factorisation"])
+                t_iteration = float(ds["time_solve"]) / (int(ds["refinement_iterations"]) + 1)
             kept, calc._kept_factor = calc._kept_factor, None
     finally:
         if kept is not None:
