@@ -52,6 +52,7 @@ def run(
     rtols: list[float],
     preconditioners: list[str],
     generated: bool = False,
+    reference: str = "discrete",
 ) -> list:
     from granmod.calculators.discrete import DiscreteCalculator
     from granmod.calculators.krylov import KrylovCalculator
@@ -67,7 +68,11 @@ def run(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         t = time.perf_counter()
-        ref = DiscreteCalculator(law).compute(packing, fields=False).result
+        if reference == "discrete":
+            ref = DiscreteCalculator(law).compute(packing, fields=False).result
+        else:  # a tight krylov solve: its own estimate (<= 1e-6) bounds the reference error
+            ref = KrylovCalculator(law, rtol=1e-6, max_iter=20000)
+            ref = ref.compute(packing, fields=False).result
         t_discrete = time.perf_counter() - t
         C = ref["stiffness_voigt"].values
         t = time.perf_counter()
@@ -101,6 +106,7 @@ def run(
                         "time_sc": t_sc,
                         "sc_error": sc_error,
                         "generated": generated,
+                        "reference": reference,
                     }
                 )
                 print(json.dumps(rows[-1]), flush=True)
@@ -114,7 +120,10 @@ def honesty(sizes: dict[int, list[int]], preconditioners: list[str]) -> None:
     from granmod.synthetic import lattice_network
 
     rtols = [1e-1, 1e-2, 1e-3, 1e-4, 1e-6]
-    stats = {pc: {"stops": 0, "above": 0, "worst": 1.0, "overhead": []} for pc in preconditioners}
+    stats = {
+        pc: {"stops": 0, "above": 0, "worst": 1.0, "overhead": [], "by_rtol": {}}
+        for pc in preconditioners
+    }
     for dim, ns in sizes.items():
         for n in ns:
             packing = lattice_network(n, dim, seed=1)
@@ -140,9 +149,13 @@ def honesty(sizes: dict[int, list[int]], preconditioners: list[str]) -> None:
                             if stop is None or need is None:
                                 continue
                             s["stops"] += 1
+                            per = s["by_rtol"].setdefault(str(rtol), [0, 0, 1.0])
+                            per[0] += 1
                             if true[stop] > rtol:
                                 s["above"] += 1
                                 s["worst"] = max(s["worst"], true[stop] / rtol)
+                                per[1] += 1
+                                per[2] = max(per[2], round(true[stop] / rtol, 2))
                             s["overhead"].append(stop / max(need, 1))
     for pc, s in stats.items():
         print(
@@ -154,6 +167,7 @@ def honesty(sizes: dict[int, list[int]], preconditioners: list[str]) -> None:
                     "worst_true_over_rtol": round(s["worst"], 2),
                     "mean_iterations_over_needed": round(float(np.mean(s["overhead"])), 2),
                     "max_iterations_over_needed": round(float(np.max(s["overhead"])), 2),
+                    "by_rtol (stops, above, worst ratio)": s["by_rtol"],
                 }
             )
         )
@@ -167,6 +181,10 @@ def main() -> None:
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-1, 1e-2, 1e-3])
     ap.add_argument("--preconditioner", nargs="+", default=["amg", "two-level", "jacobi"])
     ap.add_argument("--generated", action="store_true", help="generated jammed packings")
+    ap.add_argument(
+        "--reference", choices=["discrete", "krylov"], default="discrete",
+        help="the exact solve, or krylov at rtol 1e-6 where the exact solve is too costly",
+    )  # fmt: skip
     ap.add_argument("--honesty", action="store_true", help="replay the stopping rule")
     args = ap.parse_args()
     if args.honesty:
@@ -174,7 +192,7 @@ def main() -> None:
         return
     for n in args.n:
         for r in args.ks_kn:
-            run(n, args.dim, r, args.rtol, args.preconditioner, args.generated)
+            run(n, args.dim, r, args.rtol, args.preconditioner, args.generated, args.reference)
 
 
 if __name__ == "__main__":

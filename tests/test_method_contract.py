@@ -32,6 +32,10 @@ NOT_AN_ENERGY = {"cluster"}
 BOUNDED = [m for m in ("discrete", "krylov") if m in METHODS]
 LAW = LinearContactLaw(2.0, 0.6)
 RTOL = 1e-9
+#: Options under which a method's tensor is a property of the packing alone: an iterative
+#: estimate stopped at ``rtol`` depends on its preconditioner (whose aggregates, for
+#: ``krylov``, are boxes of the cell) within that ``rtol``; converged, it is discrete's.
+CONVERGED = {"krylov": {"rtol": 1e-11}}
 
 
 def voigt(method, packing, law=LAW, **kw):
@@ -130,9 +134,10 @@ def _rotated(p: Packing, Q):
 def test_rotating_the_packing_rotates_the_stiffness(request, method, dim):
     p = _net(request, dim)
     Q = rotation_matrix(dim, 0.7 if dim == 2 else [0.3, -0.5, 0.9])
-    calc = get_calculator(method, LAW)
+    opts = CONVERGED.get(method, {})
+    calc = get_calculator(method, LAW, **opts)
     C = calc.compute(p, fields=False).stiffness
-    C_rot = get_calculator(method, LAW).compute(_rotated(p, Q), fields=False).stiffness
+    C_rot = get_calculator(method, LAW, **opts).compute(_rotated(p, Q), fields=False).stiffness
     np.testing.assert_allclose(C_rot, rotate_stiffness(C, Q), atol=RTOL * _scale(C))
 
 
@@ -159,8 +164,13 @@ def test_own_images_and_relabelling_change_nothing(net2, method):
         gap_tolerance=p.gap_tolerance,
         length_unit=p.length_unit,
     )
-    C = voigt(method, p)
-    np.testing.assert_allclose(voigt(method, q), C, atol=RTOL * _scale(C))
+    opts = CONVERGED.get(method, {})
+    C = voigt(method, p, **opts)
+    np.testing.assert_allclose(voigt(method, q, **opts), C, atol=RTOL * _scale(C))
+    if opts:  # stopped early, the moved copy's tensor is within the estimate's error
+        ds = get_calculator(method, LAW).compute(q, fields=False).result
+        err = np.linalg.norm(ds["stiffness_voigt"].values - C) / np.linalg.norm(C)
+        assert err <= float(ds["error_estimate"]) <= 1e-2  # the default rtol
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -24,9 +24,11 @@ from .errors import ParameterError
 PRECONDITIONERS = ("jacobi", "two-level", "amg", "none")
 
 Operator = Callable[[NDArray[np.float64]], NDArray[np.float64]]
-#: Directions of a search block below this fraction of its largest singular value are
-#: dropped as dependent (the resolution of singular values from the Gram matrix).
-GRAM_RTOL = 1e-7
+#: Offset of the aggregation grid, in boxes (the golden section: irrational).
+GRID_SHIFT = (np.sqrt(5.0) - 1.0) / 2.0
+#: A search block of at most this condition number is orthonormalised by one Cholesky-QR
+#: pass (loss of orthogonality ~ 1e-16 x 1e2² = 1e-12); a worse one by the SVD.
+ONE_PASS_CONDITION = 1e2
 
 
 # -------------------------------------------------------------------- preconditioners
@@ -114,12 +116,16 @@ def box_aggregates(fractional: NDArray[np.float64], per_box: float) -> NDArray[n
 
     ``fractional`` (N, d) are positions in cell coordinates (wrapped into [0, 1)); the grid
     has about ``N / per_box`` boxes, the same number along every cell vector. Boxes do not
-    wrap, so the positions of an aggregate's particles are consistent (no image jump).
+    wrap, so the positions of an aggregate's particles are consistent (no image jump). The
+    grid is shifted by an irrational fraction of a box (:data:`GRID_SHIFT`), so that the
+    sites of a lattice (rational cell coordinates, e.g. a particle at the origin) never lie
+    on a grid line, where round-off (a rotated copy of the packing) would decide the box.
     """
     n, d = fractional.shape
     g = max(1, round((n / per_box) ** (1.0 / d)))
-    box = np.clip(np.floor((fractional % 1.0) * g).astype(np.int64), 0, g - 1)
-    return np.ravel_multi_index(box.T, (g,) * d)
+    cell = (fractional % 1.0) * g + GRID_SHIFT  # in [GRID_SHIFT, g + GRID_SHIFT)
+    box = np.clip(np.floor(cell).astype(np.int64), 0, g)  # g + 1 boxes: two partial ends
+    return np.ravel_multi_index(box.T, (g + 1,) * d)
 
 
 def two_level(
@@ -171,7 +177,8 @@ def two_level(
     WP = (W @ P).tocsr()
     coarse = (WP.T @ WP).tocsr()
     coarse = coarse + sp.diags(1e-10 * coarse.diagonal() + np.finfo(float).tiny)
-    factor = solvers.factorize(sp.triu(coarse, format="csr"))
+    # small and solved every iteration: SuperLU, without PARDISO's per-call overhead
+    factor = solvers.factorize(sp.triu(coarse, format="csr"), "superlu")
     PT = P.T.tocsr()
     return lambda r: jacobi(r) + P @ factor.solve(PT @ r)
 
@@ -243,20 +250,20 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
 def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
     """Orthonormal basis of the columns of ``W`` whose singular values exceed ``floor``.
 
-    Singular values from the eigenvalues of the Gram matrix ``W^T W`` (``n q²`` flops instead
-    of an SVD's QR); directions below ``floor`` or below :data:`GRAM_RTOL` times the largest
-    (dependent to the Gram matrix's resolution) are dropped, and the basis is orthonormalised
-    a second time (Cholesky QR twice), which makes it orthonormal to round-off.
+    A well-conditioned block (singular values within a factor :data:`ONE_PASS_CONDITION`,
+    all above ``floor``) takes one Cholesky-QR pass through the Gram matrix ``W^T W`` (``n
+    q²`` flops, orthonormal to about ``1e-16 x`` the condition squared); any other goes
+    through the SVD, which resolves the small singular values that decide which directions
+    are dependent (a load case nearly converged keeps its direction until it is).
     """
-    for _ in range(2):
-        if W.shape[1] == 0:
-            return W
-        s2, V = np.linalg.eigh(W.T @ W)
-        s = np.sqrt(np.maximum(s2, 0.0))
-        keep = s > max(floor, GRAM_RTOL * float(s.max()))
-        W = (W @ V[:, keep]) / s[keep]
-        floor = 0.0
-    return W
+    if W.shape[1] == 0:
+        return W
+    s2, V = np.linalg.eigh(W.T @ W)
+    s = np.sqrt(np.maximum(s2, 0.0))
+    if s.min() > floor and s.max() <= ONE_PASS_CONDITION * s.min():
+        return W @ (V / s)
+    U, sv, _ = np.linalg.svd(W, full_matrices=False)
+    return U[:, sv > floor]
 
 
 def block_conjugate_gradients(
@@ -279,7 +286,8 @@ def block_conjugate_gradients(
     ``deflation_rtol`` times the norm of the first block are dropped, and so are directions
     of the block whose energy ``p^T K p`` is at most ``energy_rtol`` times the largest: zero
     modes of a singular consistent ``K``); it ends when none is left (the Krylov space is
-    invariant: ``X`` solves the system) or after ``max_iter``.
+    invariant: ``X`` solves the system) or after ``max_iter``. The yielded arrays are
+    updated in place by the next iteration (copy what is to be kept).
     """
     if K is None and factor is None:
         raise ParameterError("block_conjugate_gradients needs K or its factor W")
@@ -308,17 +316,17 @@ def block_conjugate_gradients(
         V, w = V[:, keep], w[keep]
         P, Q = P @ V, Q @ V
         alpha = (P.T @ R) / w[:, None]
-        X = X + P @ alpha
-        R = R - Q @ alpha
+        X += P @ alpha
+        R -= Q @ alpha
         if WX is not None and WP is not None:
-            WX = WX + WP @ (V @ alpha)
+            WX += WP @ (V @ alpha)
         yield X, R, WX
         Z = M(R)
         P = _orthonormal_block(Z - P @ ((Q.T @ Z) / w[:, None]), floor)
 
 
 __all__ = [
-    "GRAM_RTOL",
+    "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
     "NetworkOperators",
     "block_conjugate_gradients",

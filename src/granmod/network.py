@@ -312,9 +312,18 @@ class ContactNetwork:
     def end_maps(
         self, sqrt_stiffness: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(M, d, p) ``W_a = -K^1/2 S_a``, ``W_b = K^1/2 S_b``: each end's part of ``W``."""
-        Sa, Sb = self.arm_maps()
-        return -(sqrt_stiffness @ Sa), sqrt_stiffness @ Sb
+        """(M, d, p) ``W_a = -K^1/2 S_a``, ``W_b = K^1/2 S_b``: each end's part of ``W``.
+
+        With ``S_a = [I, j]`` and ``S_b = [I, -j]`` (:meth:`arm_maps`): ``W_a = -[K^1/2,
+        K^1/2 j]``, ``W_b = [K^1/2, -K^1/2 j]`` (one product for both ends).
+        """
+        if not self.rotations:
+            return -sqrt_stiffness, sqrt_stiffness.copy()
+        kj = sqrt_stiffness @ self.rotation_arm
+        return (
+            -np.concatenate([sqrt_stiffness, kj], axis=2),
+            np.concatenate([sqrt_stiffness, -kj], axis=2),
+        )
 
     def energy_operator(
         self, sqrt_stiffness: NDArray[np.float64], dof: NDArray[np.int64]
@@ -356,8 +365,8 @@ class ContactNetwork:
         """
         n, p = self.n_particles, self.dofs_per_particle
         Wa, Wb = self.end_maps(sqrt_stiffness)
-        Kaa = np.einsum("cia,cib->cab", Wa, Wa, optimize=True).reshape(-1, p * p)
-        Kbb = np.einsum("cia,cib->cab", Wb, Wb, optimize=True).reshape(-1, p * p)
+        Kaa = (np.swapaxes(Wa, 1, 2) @ Wa).reshape(-1, p * p)
+        Kbb = (np.swapaxes(Wb, 1, 2) @ Wb).reshape(-1, p * p)
         ends = [(self.tail, Kaa), (self.head, Kbb)]
         own = np.flatnonzero(self.tail == self.head)
         if own.size:

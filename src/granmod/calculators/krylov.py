@@ -37,10 +37,15 @@ equals the discrete stiffness at convergence.
 
 Options: ``rtol`` (stop when the estimated relative error is at most ``rtol``; default
 1e-2), ``iterations`` (a fixed number of iterations instead; 0 gives ``uniform``),
-``preconditioner`` (``"jacobi"``: the inverse of every particle's diagonal block; ``"amg"``:
-one V-cycle of pyamg's smoothed aggregation with the rigid-body motions as near-null space;
-``"none"``; ``"auto"``: what was measured fastest for the dimension, docs/benchmarks.md),
-``max_iter``.
+``preconditioner`` (``"jacobi"``: the inverse of every particle's diagonal block;
+``"two-level"``: block Jacobi plus an exact coarse solve on the rigid motions of aggregates
+of particles; ``"amg"``: one V-cycle of pyamg's smoothed aggregation with the rigid-body
+motions as near-null space; ``"none"``; ``"auto"``: what was measured fastest at an honest
+error estimate, docs/benchmarks.md), ``max_iter``. Products with the stiffness go through
+the energy operator ``W`` (``K = W^T W``, :attr:`FluctuationSystem.energy_operator`), which
+also updates the Gram form of every iterate; the matrix is assembled only for ``"amg"``.
+With :func:`granmod.progress.reporting` installed (the CLI's progress bar), every iteration
+reports its number and estimated error.
 """
 
 from __future__ import annotations
@@ -134,7 +139,7 @@ class KrylovCalculator(Calculator):
     iterations : int or None
         A fixed number of iterations (0: the uniform-strain estimate); ``rtol`` then only
         labels the result.
-    preconditioner : {"auto", "jacobi", "amg", "none"}
+    preconditioner : {"auto", "jacobi", "two-level", "amg", "none"}
     max_iter : int
         Largest number of iterations before :class:`ConvergenceError`.
     zero_modulus_rtol : float
@@ -155,7 +160,7 @@ class KrylovCalculator(Calculator):
     #: before the zero modes are cleaned): ``[C_0 (uniform), C_0 of the core, C_1, ...]``.
     history: list[NDArray[np.float64]]
     #: ``preconditioner="auto"`` by dimension (measured: docs/benchmarks.md).
-    auto: ClassVar[dict[int, str]] = {2: "amg", 3: "amg"}
+    auto: ClassVar[dict[int, str]] = {2: "two-level", 3: "two-level"}
     default_parameters: ClassVar[dict[str, Any]] = {
         "rtol": 1e-2,
         "iterations": None,
