@@ -219,7 +219,8 @@ def test_two_level_coarse_space_holds_the_aggregates_rigid_motions():
     agg = box_aggregates(frac, 16.0)
     assert 1 < np.unique(agg).size < p.n_particles
     y = frac @ p.cell.T
-    for label in np.unique(agg)[:4]:
+    labels, counts = np.unique(agg, return_counts=True)
+    for label in labels[np.argsort(counts)[::-1][:4]]:  # the four largest aggregates
         inside = agg == label
         dof = np.where(inside[:, None], system.dof, -1)
         if (dof >= 0).sum() == 0:
