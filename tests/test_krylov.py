@@ -235,3 +235,13 @@ def test_two_level_coarse_space_holds_the_aggregates_rigid_motions():
         within = inside[core.tail] & inside[core.head] & free[core.tail] & free[core.head]
         assert within.any()
         assert strained[within].max() <= 1e-12 * max(strained.max(), 1.0)
+
+
+@pytest.mark.parametrize(
+    ("rtol", "expected"), [(1e-1, "two-level"), (1e-3, "two-level"), (1e-4, "amg")]
+)
+def test_auto_preconditioner_by_tolerance(rtol, expected):
+    """auto: two-level where its estimate was measured honest (rtol >= 1e-3), multigrid
+    below (docs/benchmarks.md, "Krylov error estimate")."""
+    ds = krylov(PACKINGS["2d"](), 0.3, rtol=rtol)
+    assert str(ds["preconditioner"].values) == expected

@@ -159,8 +159,13 @@ class KrylovCalculator(Calculator):
     #: Voigt stiffness ``C_k`` of every iterate of the last :meth:`compute` (raw Gram form,
     #: before the zero modes are cleaned): ``[C_0 (uniform), C_0 of the core, C_1, ...]``.
     history: list[NDArray[np.float64]]
-    #: ``preconditioner="auto"`` by dimension (measured: docs/benchmarks.md).
+    #: ``preconditioner="auto"``: ``two-level`` (the fastest measured at rtol 1e-3 to 1e-1,
+    #: where its error estimate held in all but one of 60 replayed stops, 1.35x), and below
+    #: :attr:`auto_tight_rtol` ``amg``, whose error decays regularly enough for the estimate
+    #: at tight tolerances (docs/benchmarks.md, "Krylov error estimate").
     auto: ClassVar[dict[int, str]] = {2: "two-level", 3: "two-level"}
+    auto_tight: ClassVar[str] = "amg"
+    auto_tight_rtol: ClassVar[float] = 1e-3
     default_parameters: ClassVar[dict[str, Any]] = {
         "rtol": 1e-2,
         "iterations": None,
@@ -243,7 +248,13 @@ class KrylovCalculator(Calculator):
     # ------------------------------------------------------------------- stages
     def _preconditioner_name(self, dim: int) -> str:
         name = str(self.parameters["preconditioner"])
-        return self.auto[dim] if name == "auto" else name
+        if name != "auto":
+            return name
+        tight = (
+            self.parameters["iterations"] is None
+            and self.parameters["rtol"] < self.auto_tight_rtol
+        )
+        return self.auto_tight if tight else self.auto[dim]
 
     def _iterate(
         self,
