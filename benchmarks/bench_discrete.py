@@ -191,13 +191,18 @@ def main() -> None:
             flush=True,
         )
         if "sweep" in r:
-            w = r["sweep"]
-            print(
-                "    Ks/Kn sweep (3 laws): factorisation "
-                + ", ".join(f"{t:.2f}" for t in w["factorisation"])
-                + f" s (analysis reused: {w['reused']}), wall {w['wall']:.1f} s, "
-                f"max residual {w['max_residual']:.1e}"
-            )
+            for reuse in ("analysis", "auto", "factor"):
+                w = r["sweep"][reuse]
+                print(
+                    f"    Ks/Kn sweep (7 laws), reuse={reuse}: wall {w['wall']:.1f} s, "
+                    "factorisation "
+                    + ", ".join(f"{t:.2f}" for t in w["factorisation"])
+                    + " s, solve "
+                    + ", ".join(f"{t:.2f}" for t in w["solve"])
+                    + f" s, factor reused {w['factor_reused']}, CG {w['iterations']}, "
+                    f"max residual {w['max_residual']:.1e}",
+                    flush=True,
+                )
         for name in ("pardiso", "superlu", "splu_default"):
             c = r.get(f"cmp_{name}")
             if c:

@@ -70,8 +70,8 @@ def run(
         t = time.perf_counter()
         if reference == "discrete":
             ref = DiscreteCalculator(law).compute(packing, fields=False).result
-        else:  # a tight krylov solve: its own estimate (<= 1e-6) bounds the reference error
-            ref = KrylovCalculator(law, rtol=1e-6, max_iter=20000)
+        else:  # a tight krylov solve (estimated error <= 1e-4) as the reference
+            ref = KrylovCalculator(law, rtol=1e-4, preconditioner="two-level", max_iter=20000)
             ref = ref.compute(packing, fields=False).result
         t_discrete = time.perf_counter() - t
         C = ref["stiffness_voigt"].values
@@ -183,7 +183,7 @@ def main() -> None:
     ap.add_argument("--generated", action="store_true", help="generated jammed packings")
     ap.add_argument(
         "--reference", choices=["discrete", "krylov"], default="discrete",
-        help="the exact solve, or krylov at rtol 1e-6 where the exact solve is too costly",
+        help="the exact solve, or krylov at rtol 1e-4 where the exact solve is too costly",
     )  # fmt: skip
     ap.add_argument("--honesty", action="store_true", help="replay the stopping rule")
     args = ap.parse_args()

@@ -177,8 +177,9 @@ def two_level(
     WP = (W @ P).tocsr()
     coarse = (WP.T @ WP).tocsr()
     coarse = coarse + sp.diags(1e-10 * coarse.diagonal() + np.finfo(float).tiny)
-    # small and solved every iteration: SuperLU, without PARDISO's per-call overhead
-    factor = solvers.factorize(sp.triu(coarse, format="csr"), "superlu")
+    # SuperLU while small, PARDISO above (a 3D coarse problem fills in: measured,
+    # docs/benchmarks.md "Krylov estimate")
+    factor = solvers.factorize(sp.triu(coarse, format="csr"))
     PT = P.T.tocsr()
     return lambda r: jacobi(r) + P @ factor.solve(PT @ r)
 
