@@ -131,6 +131,28 @@ def test_interrupt_while_writing_removes_the_temporary_and_keeps_the_old_file(
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+def test_interrupt_through_exec_of_a_string_still_exits_130(tmp_path):
+    """``python -m`` exits 130, not by the signal, after an interrupt that left an ``exec``.
+
+    CPython marks the process for an exit by SIGINT once a KeyboardInterrupt propagates out
+    of ``exec``/``eval`` of a string (scipy's ``exec("from numpy import *")`` during an
+    import, hit by a real Ctrl-C at one moment of the run), although granmod catches it.
+    """
+    pkg = tmp_path / "interrupted_in_exec"
+    pkg.mkdir()
+    (pkg / "__main__.py").write_text(
+        "import granmod.cli as cli\n"
+        "def parser():\n"
+        "    exec('raise KeyboardInterrupt')  # the user's Ctrl-C, inside an exec'd string\n"
+        "cli.build_parser = parser\n"
+        "cli.run()\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), str(tmp_path)])}
+    proc = subprocess.run([sys.executable, "-m", pkg.name], env=env, capture_output=True)
+    assert proc.returncode == 130, (proc.returncode, proc.stderr)
+    assert proc.stderr.decode().strip() == "granmod: error: interrupted"
+
+
 def _big_packing(tmp_path):
     """A packing whose discrete result file takes a measurable time to write."""
     from granmod.generate import SizeDistribution, generate_packing
@@ -142,11 +164,6 @@ def _big_packing(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="known, open (issue 13): from a fresh CI install one interrupt near the end of a "
-    "run exits by the signal (-2) after printing 'interrupted'; no file is lost or left",
-    strict=False,
-)
 def test_interrupt_at_several_moments_exits_130_and_leaves_no_file(tmp_path):
     src = _big_packing(tmp_path)
     out = tmp_path / "r.nc"
@@ -154,7 +171,9 @@ def test_interrupt_at_several_moments_exits_130_and_leaves_no_file(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(SRC)}
     cmd = [sys.executable, "-m", "granmod", "moduli", str(src), "--kn", "1", "--ks-kn", "0.5",
            "-o", str(out), "-q"]  # fmt: skip
-    # how long a whole run takes here: interrupt at fractions of it, writing included
+    # how long a whole run takes here: interrupt at fractions of it, writing included (timed
+    # on a second run: the first one of a fresh clone also compiles the bytecode)
+    subprocess.run(cmd, env=env, check=True, capture_output=True)
     t0 = time.perf_counter()
     subprocess.run(cmd, env=env, check=True, capture_output=True)
     total = time.perf_counter() - t0

@@ -807,14 +807,37 @@ def run() -> None:
 
     Once :func:`main` has returned, SIGINT is ignored: an interrupt while the interpreter
     shuts down (numpy and the solver libraries take a moment to unload) would otherwise kill
-    the process by the signal after the work is complete.
+    the process by the signal after the work is complete. An interrupted run leaves through
+    :func:`exit_interrupted`.
     """
     import signal
 
-    code = main()
+    try:
+        code = main()
+    except KeyboardInterrupt:  # a second Ctrl-C while the first one was reported
+        code = EXIT_INTERRUPTED
     with contextlib.suppress(ValueError):  # not the main thread
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if code == EXIT_INTERRUPTED:
+        exit_interrupted()
     sys.exit(code)
+
+
+def exit_interrupted() -> None:
+    """Leave the process at once with code 130 (stdout and stderr flushed first).
+
+    Not through :func:`sys.exit`: CPython marks the process for an exit by SIGINT once a
+    KeyboardInterrupt has propagated out of any ``exec``/``eval`` of a string (libraries do
+    that while they import, e.g. scipy's ``exec("from numpy import *")``), even when the
+    interrupt was then caught, and ``python -m granmod`` would die by the signal after
+    printing "interrupted". The interrupted work is abandoned and the writers of
+    :mod:`granmod.io` have already removed their temporary files, so nothing is left to
+    finalise.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed or broken pipe
+            stream.flush()
+    os._exit(EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":  # pragma: no cover
