@@ -17,7 +17,7 @@ def reference_cell_tensors(packing: Packing, kn: float, ks: float, relax: str):
     d = packing.dim
     l_all = packing.branch_vectors
     R = packing.radii
-    vol = packing.particle_volumes * packing.volume / packing.solid_volume
+    vol = packing.particle_volumes * packing.volume / packing.particle_volumes.sum()
     Cs, Gs = [], []
     for p in range(packing.n_particles):
         ends = []

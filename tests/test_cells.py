@@ -192,7 +192,8 @@ def test_cell_volumes(p2, p3):
     for p in (p2, p3):
         v = cell_volumes(p)
         assert v.sum() == pytest.approx(p.volume, rel=1e-13)
-        np.testing.assert_allclose(v / p.particle_volumes, 1 + p.void_ratio, rtol=1e-13)
+        share = p.volume / p.particle_volumes.sum()  # 1 + e, the overlaps counted twice
+        np.testing.assert_allclose(v / p.particle_volumes, share, rtol=1e-13)
     with pytest.raises(ParameterError, match="cell_volume"):
         cell_volumes(p2, "voronoi")  # type: ignore[arg-type]
 

@@ -97,6 +97,46 @@ def test_info_json_has_the_packing_measures(capsys, packing_file):
     assert data["attrs"] == {"seed": 2, "note": "test"}
 
 
+def _braced_by_two():
+    """Hexagonal disks in which particle 0 keeps two of its six contacts (at 60 degrees)."""
+    p = hexagonal(3, 3)
+    a, b = p.contacts[:, 0], p.contacts[:, 1]
+    of0 = np.flatnonzero((a == 0) | (b == 0))
+    n = p.normals[of0] * np.where(a[of0] == 0, 1.0, -1.0)[:, None]
+    first = of0[0]
+    second = of0[np.argmin(np.abs(n @ n[0] - 0.5))]  # a neighbour 60 degrees from the first
+    keep = np.ones(p.n_contacts, bool)
+    keep[of0] = False
+    keep[[first, second]] = True
+    return p.with_contacts(p.contacts[keep], p.shifts[keep])
+
+
+def test_the_two_rattler_counts_have_their_own_names(capsys, tmp_path):
+    """info's count is geometric (< d + 1 contacts), discrete's depends on the law (Ks)."""
+    p = _braced_by_two()
+    assert p.contacts_per_particle[0] == 2
+    path = gio.write_packing(p, tmp_path / "p.nc")
+    code, out, _ = run(capsys, "info", path, "--json")
+    info = json.loads(out)
+    assert code == 0
+    assert info["n_rattlers_geometric"] == info["n_rattlers"] == 1  # two contacts < d + 1
+    counts = {}
+    for ks_kn in ("0.5", "0"):
+        code, out, _ = run(capsys, "moduli", path, "--kn", "1", "--ks-kn", ks_kn, "--json",
+                           "--no-fields")  # fmt: skip
+        assert code == 0
+        diag = json.loads(out)["diagnostics"]
+        assert diag["n_rattlers_mechanical"] == diag["n_rattlers"]  # the old key, kept
+        counts[ks_kn] = diag["n_rattlers_mechanical"]
+    # with Ks > 0 two contacts at 60 degrees hold the particle; frictionless, d = 2 do not
+    assert counts == {"0.5": 0, "0": 1}
+    # the result file says what its count is
+    res = tmp_path / "r.nc"
+    assert run(capsys, "moduli", path, "--kn", "1", "--ks-kn", "0.5", "-o", res)[0] == 0
+    ds = gio.read_result(res)
+    assert "depends on the contact law" in ds["n_rattlers_mechanical"].attrs["long_name"]
+
+
 def test_info_text(capsys, packing_file):
     path, p = packing_file
     code, out, _ = run(capsys, "info", path)

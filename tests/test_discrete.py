@@ -371,6 +371,46 @@ def test_summary_is_json_with_diagnostics():
     np.testing.assert_allclose(P @ C @ P, C, atol=1e-15 * np.abs(C).max())
 
 
+def test_solver_startup_is_timed_apart_from_the_factorisation():
+    """A fresh process: PARDISO's start-up is ``time_solver_startup``, not factorisation.
+
+    The timed stages add up to the wall time of the solve; a second solve in the same
+    process pays no start-up.
+    """
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import json\n"
+        "from conftest import network\n"
+        "from granmod.calculators import compute_moduli\n"
+        "p = network(2)\n"
+        "out = []\n"
+        "for _ in range(2):\n"
+        "    ds = compute_moduli(p, 'discrete', kn=1.0, ks_kn=0.5, fields=False,\n"
+        "                        solver='pardiso')\n"
+        "    out.append({k: float(ds[k]) for k in ('time_assembly', 'time_factorisation',\n"
+        "                'time_solver_startup', 'time_solve', 'time_fields', 'wall_time')})\n"
+        "print(json.dumps(out))\n"
+    )
+    here = Path(__file__).resolve().parent
+    env = {"PYTHONPATH": f"{here.parent / 'src'}:{here}", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**__import__("os").environ, **env}, check=True)  # fmt: skip
+    first, second = json.loads(proc.stdout.splitlines()[-1])
+    assert first["time_solver_startup"] > 0  # the library was loaded by this solve
+    assert second["time_solver_startup"] == 0.0
+    # loading MKL (~0.2 s) is neither in the factorisation nor in the solve of 175 DOFs
+    assert first["time_factorisation"] < first["time_solver_startup"]
+    assert first["time_solve"] < first["time_solver_startup"]
+    for t in (first, second):
+        names = ("time_assembly", "time_factorisation", "time_solver_startup", "time_solve",
+                 "time_fields")  # fmt: skip
+        assert min(t.values()) >= 0
+        assert sum(t[k] for k in names) <= t["wall_time"]  # disjoint stages of the call
+
+
 def test_stiffness_sweep_reuses_analysis_and_matches_fresh_solves(monkeypatch):
     """A Ks/Kn sweep on one network refactors only; results equal fresh solves."""
     from granmod.calculators.discrete import sweep_stiffness

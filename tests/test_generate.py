@@ -53,7 +53,11 @@ def test_preset_reproduces_table1(table1):
     counts, e, z, area, _ = TABLE1[name]
     radii, n = np.unique(p.radii, return_counts=True)
     assert dict(zip(radii.tolist(), n.tolist(), strict=True)) == counts  # exact counts
-    assert p.void_ratio == pytest.approx(e, rel=0.01)
+    # Table 1's e is nominal (the particle volumes summed, see test_table1_sizes_are_radii);
+    # the packing's counts the overlaps of its contacts once, which only adds void
+    assert p.attrs["nominal_void_ratio"] == pytest.approx(e, rel=0.01)
+    assert p.volume / p.particle_volumes.sum() - 1.0 == pytest.approx(e, rel=0.01)
+    assert p.void_ratio >= p.attrs["nominal_void_ratio"]
     assert p.coordination == pytest.approx(z, rel=0.02)
     assert p.volume == pytest.approx(area, rel=0.01)
     assert p.length_unit == "mm"
@@ -142,7 +146,8 @@ def test_lognormal_packing():
         SizeDistribution.lognormal(0.5, 0.2, 150), void_ratio=0.17, coordination=4.6, seed=1
     )
     assert p.n_particles == 150
-    assert p.void_ratio == pytest.approx(0.17, rel=1e-12)
+    assert p.attrs["nominal_void_ratio"] == pytest.approx(0.17, rel=1e-12)  # set by the cell
+    assert p.void_ratio > 0.17  # overlaps counted once
     assert p.coordination == pytest.approx(4.6, rel=0.02)
     assert json.loads(p.attrs["generator_parameters"])["sizes"]["kind"] == "lognormal"
 
@@ -160,7 +165,8 @@ def test_spheres():
         )
     assert p.attrs["n_unbonded_overlaps"] > 0
     assert p.dim == 3
-    assert p.void_ratio == pytest.approx(0.5, rel=1e-12)
+    assert p.attrs["nominal_void_ratio"] == pytest.approx(0.5, rel=1e-12)  # set by the cell
+    assert p.void_ratio > 0.5  # overlaps counted once
     assert p.coordination == pytest.approx(6.5, rel=0.02)
     assert p.n_rattlers <= 0.1 * p.n_particles
     assert np.trace(p.fabric) == pytest.approx(1.0)

@@ -62,6 +62,21 @@ def test_unbonded_overlap_warns_with_count_where_asked(tmp_path):
     assert q.n_particles == p.n_particles + 1
 
 
+def test_allowed_duplicate_leaves_the_void_ratio_of_the_packing_without_it(tmp_path, packing_b):
+    """Preset B (bonded overlaps of ~5e-4) with a duplicated row: its void ratio, not 0.0186."""
+    p = packing_b
+    parts, cons = _with_duplicate(tmp_path, p, row=5)
+    with pytest.warns(GranmodWarning, match="counted once in the void ratio"):
+        q = gio.read_csv_packing(parts, cons, cell=np.diag(p.cell), unbonded_overlaps="warn")
+    assert q.n_particles == p.n_particles + 1
+    assert q.void_ratio == pytest.approx(p.void_ratio, rel=1e-12)
+    assert q.summary()["void_ratio"] == pytest.approx(p.void_ratio, rel=1e-12)
+    # the sum of the particle volumes would count the copy (and the bonded overlaps) twice
+    naive = q.volume / q.particle_volumes.sum() - 1.0
+    assert naive < p.void_ratio - 0.5 * (1.0 + p.void_ratio) / q.n_particles
+    assert p.overlap_volume > 0  # preset B's bonded contacts overlap by up to 4 %
+
+
 def test_unbonded_overlap_on_the_command_line(capsys, tmp_path):
     p = hexagonal(3, 3)
     parts, cons = _with_duplicate(tmp_path, p)

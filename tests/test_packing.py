@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from granmod.contacts import find_contacts
 from granmod.errors import GranmodWarning, PackingError
-from granmod.lattices import hexagonal, square
+from granmod.lattices import hexagonal, simple_cubic, square
 from granmod.packing import Packing
 
 
@@ -96,6 +96,69 @@ def test_gap_within_tolerance_is_accepted_and_measured():
 
 
 # ------------------------------------------------------------ derived quantities
+# ---------------------------------------------------- union volume of overlapping particles
+def _lens_by_quadrature(r1: float, r2: float, d: float, dim: int) -> float:
+    """Intersection of two disks/spheres by 1D quadrature of its chords (2D) or slices (3D)."""
+    from scipy.integrate import quad
+
+    def width(x: float) -> float:  # squared half-width of the intersection at abscissa x
+        return max(0.0, min(r1**2 - x**2, r2**2 - (x - d) ** 2))
+
+    f = (lambda x: 2.0 * np.sqrt(width(x))) if dim == 2 else (lambda x: np.pi * width(x))
+    lo, hi = max(-r1, d - r2), min(r1, d + r2)
+    kink = (d**2 + r1**2 - r2**2) / (2 * d)  # where the two circles cross
+    return quad(f, lo, hi, points=[kink] if lo < kink < hi else None, limit=200, epsabs=0)[0]
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize(("r1", "r2", "d"), [(1.0, 1.0, 1.9), (1.0, 0.7, 1.2), (0.5, 1.0, 0.6)])
+def test_lens_volumes_against_quadrature(dim, r1, r2, d):
+    from granmod.packing import lens_volumes
+
+    got = lens_volumes(np.array([r1]), np.array([r2]), np.array([d]), dim)[0]
+    assert got == pytest.approx(_lens_by_quadrature(r1, r2, d, dim), rel=1e-10)
+    # apart: nothing; one inside the other: the smaller one's volume
+    far, inside = lens_volumes(np.array([r1, r1]), np.array([r2, r2 / 4]),
+                               np.array([r1 + r2, 0.5 * r1]), dim)  # fmt: skip
+    assert far == 0.0
+    assert inside == pytest.approx((np.pi if dim == 2 else 4 / 3 * np.pi) * (r2 / 4) ** dim)
+
+
+def test_void_ratio_counts_the_lens_of_two_overlapping_disks_once():
+    """Two unit disks 1.5 apart in a 10 x 10 cell: V_s = 2 pi - lens(1.5)."""
+    p = Packing([[2.0, 5.0], [3.5, 5.0]], [1.0, 1.0], [10.0, 10.0], [[0, 1]], [[0, 0]])
+    lens = 2.0 * np.arccos(0.75) - 0.75 * np.sqrt(4.0 - 1.5**2)  # equal disks, closed form
+    assert p.overlap_volume == pytest.approx(lens, rel=1e-12)
+    assert p.solid_volume == pytest.approx(2.0 * np.pi - lens, rel=1e-12)
+    assert p.void_ratio == pytest.approx(100.0 / (2.0 * np.pi - lens) - 1.0, rel=1e-12)
+
+
+def test_void_ratio_of_a_sphere_overlapping_its_own_periodic_images():
+    """One sphere of radius 1 in a cube of side 1.8: six caps shared with its images."""
+    p = Packing([[0.9, 0.9, 0.9]], [1.0], [1.8, 1.8, 1.8], np.zeros((0, 2), int))
+    d = 1.8  # three pairs (+-e_x, +-e_y, +-e_z each once); the diagonal images are 2.55 away
+    lens = np.pi * (4.0 + d) * (2.0 - d) ** 2 / 12.0  # equal spheres, closed form
+    assert p.solid_volume == pytest.approx(4 / 3 * np.pi - 3 * lens, rel=1e-12)
+    # the union on the torus by counting a grid (a cross-check of the image bookkeeping)
+    g = (np.arange(90) + 0.5) * (1.8 / 90)
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    dx = np.abs(x - 0.9)
+    covered = np.linalg.norm(np.minimum(dx, 1.8 - dx), axis=1) < 1.0
+    assert covered.mean() * 1.8**3 == pytest.approx(p.solid_volume, rel=2e-3)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_duplicated_particle_leaves_the_void_ratio_unchanged(dim):
+    """A copy of a particle (same centre and radius, no bond) adds no solid volume."""
+    base = hexagonal(3, 3) if dim == 2 else simple_cubic(2)
+    dup = base.replace(positions=np.vstack([base.positions, base.positions[:1]]),
+                       radii=np.append(base.radii, base.radii[0]))  # fmt: skip
+    assert dup.void_ratio == pytest.approx(base.void_ratio, rel=1e-12)
+    # the sum of the particle volumes counts it: e would drop by (1 + e) / (N + 1)
+    naive = dup.volume / dup.particle_volumes.sum() - 1.0
+    assert base.void_ratio - naive == pytest.approx((1 + base.void_ratio) / dup.n_particles)
+
+
 def test_two_disk_geometry():
     p = two_disks(gap=0.04, gap_tolerance=0.1)
     l = np.array([0.84, 0.0])

@@ -376,6 +376,28 @@ def test_report_ties_outputs_together(combined):
     assert f"{1 / 0.7:.3f}" in text  # M of the uniform-strain estimate
 
 
+def test_report_cost_gives_the_solver_startup_apart_from_the_factorisation(combined):
+    from granmod.study.report import cost_text
+
+    ds = combined.copy()
+    disc = {"method": "discrete"}
+    n = int(ds["wall_time"].sel(disc).size)
+    fact = xr.full_like(ds["wall_time"], np.nan)
+    fact.loc[disc] = 0.25
+    startup = xr.full_like(ds["wall_time"], np.nan)
+    startup.loc[disc] = 0.0
+    startup.loc[{**disc, "scene": "A", "seed": 1, "ks_kn": ds["ks_kn"].values[0]}] = 1.5
+    ds["time_factorisation"], ds["time_solver_startup"] = fact, startup
+    text = cost_text(ds)
+    discrete = text.split("discrete ")[1].split("), ")[0]
+    assert f"factorisation {0.25 * n:.2f} s" in discrete  # the factorisations only
+    assert "solver library start-up 1.50 s (once per process, not factorisation)" in discrete
+    for m in ("uniform", "local", "sc"):  # no factorisation, nothing said of it
+        part = text.split(f"{m} ")[1].split(",")[0]
+        assert "factorisation" not in part
+    assert cost_text(ds) in gs.report_markdown(ds)
+
+
 def _config():
     return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
 

@@ -32,7 +32,7 @@ def affine_result(packing, method, ks_kn, *, fields=True, kn=1750.0, scale=None)
         delta = f * np.einsum("ck,Lkm->Lcm", l, eps)
         n = packing.normals
         t = np.stack([-n[:, 1], n[:, 0]], 1)
-        vol = packing.particle_volumes * (1 + packing.void_ratio)
+        vol = packing.particle_volumes * (packing.volume / packing.particle_volumes.sum())
         sig = (eps.reshape(len(names), d * d) @ C.T).reshape(len(names), d, d)
         wobble = 1.0 + 0.1 * np.sin(np.arange(packing.n_particles))
         cs = sig[:, None] * wobble[None, :, None, None]

@@ -160,8 +160,10 @@ def cell_volumes(
     packing : Packing
     method : {"paper", "laguerre"}
         ``"paper"``: ``V^n = V_s^n (1 + e)`` with ``e`` the void ratio of the packing, so
-        that ``sum V^n = V`` (the paper's choice, default). ``"laguerre"``: the volume of the
-        particle's Laguerre (radical Voronoi) cell (:func:`granmod.tessellation.laguerre_volumes`).
+        that ``sum V^n = V`` (the paper's choice, default); with overlapping particles
+        ``1 + e`` is taken as ``V / sum V_s^n``, so that the cells still fill the cell.
+        ``"laguerre"``: the volume of the particle's Laguerre (radical Voronoi) cell
+        (:func:`granmod.tessellation.laguerre_volumes`).
 
     Returns
     -------
@@ -169,7 +171,7 @@ def cell_volumes(
         Cell volumes in ``length_unit**d``.
     """
     if method == "paper":
-        return packing.particle_volumes * (packing.volume / packing.solid_volume)
+        return packing.particle_volumes * (packing.volume / packing.particle_volumes.sum())
     if method == "laguerre":
         try:
             from .tessellation import laguerre_volumes

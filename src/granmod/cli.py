@@ -222,6 +222,7 @@ def _print_packing(summary: dict[str, Any], attrs: dict[str, Any] | None = None)
                 rows[key] = f"{rows[key]:.6g} (target {_fmt(target)})"
         # what the targets cost: overlaps, and overlapping pairs without a bond
         for key, label in (
+            ("nominal_void_ratio", "nominal_void_ratio (overlaps counted twice)"),
             ("max_overlap", "max_overlap (x (Ra + Rb))"),
             ("max_bonded_gap", "max_bonded_gap (x (Ra + Rb))"),
             ("n_unbonded_overlaps", "n_unbonded_overlaps"),

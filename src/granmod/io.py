@@ -869,7 +869,8 @@ def _check_unbonded_overlaps(packing: Packing, ppath: Path, cpath: Path, mode: s
         )
     p.attrs["n_unbonded_overlaps"] = int(pairs.shape[0])
     warnings.warn(
-        f"{text}; they are kept without a bond (the void ratio counts their shared volume twice)",
+        f"{text}; they are kept without a bond (their shared volume is counted once in the "
+        "void ratio)",
         GranmodWarning,
         stacklevel=3,
     )

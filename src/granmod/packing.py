@@ -344,19 +344,42 @@ class Packing:
             return np.pi * self.radii**2
         return 4.0 / 3.0 * np.pi * self.radii**3
 
+    @cached_property
+    def overlap_volume(self) -> float:
+        """Volume (area in 2D) that the sum of :attr:`particle_volumes` counts more than once.
+
+        Every pair of overlapping particles (bonded or not, any periodic image, a particle
+        and its own image included), found by a neighbour search, adds its lens: the
+        intersection of the two disks or spheres, exact for a pair. A particle inside
+        another one (a duplicate included: the one of higher index) adds its whole volume
+        and takes no part in the other pairs. Volume shared by three or more of the
+        remaining particles is subtracted too often, so that :attr:`solid_volume` is then a
+        lower bound of the union (too small by the volume common to three): for equal
+        sizes this needs one of their pairs to overlap by ``1 - sqrt(3)/2 = 0.134
+        (R_a + R_b)`` or more, far beyond the overlaps of contacts.
+        """
+        return _overlap_volume(self.positions, self.radii, self.cell)
+
     @property
     def solid_volume(self) -> float:
-        """Total solid volume (area in 2D)."""
-        return float(self.particle_volumes.sum())
+        """Solid volume (area in 2D): the union of the particles, overlaps counted once.
+
+        ``sum(particle_volumes) - overlap_volume`` (see :attr:`overlap_volume`).
+        """
+        return float(self.particle_volumes.sum()) - self.overlap_volume
 
     @property
     def solid_fraction(self) -> float:
-        """Solid volume over cell volume."""
+        """Solid volume over cell volume (overlaps counted once)."""
         return self.solid_volume / self.volume
 
     @property
     def void_ratio(self) -> float:
-        """Void ratio ``e = (V - V_s) / V_s``."""
+        """Void ratio ``e = (V - V_s) / V_s``, ``V_s`` the :attr:`solid_volume`.
+
+        A volume shared by overlapping particles is counted once (see
+        :attr:`overlap_volume`): a duplicated particle leaves the void ratio unchanged.
+        """
         return (self.volume - self.solid_volume) / self.solid_volume
 
     @cached_property
@@ -467,7 +490,16 @@ class Packing:
         )
 
     def summary(self) -> dict[str, Any]:
-        """The measures ``granmod info`` prints (JSON-ready)."""
+        """The measures ``granmod info`` prints (JSON-ready).
+
+        ``n_rattlers_geometric`` and, the same count under its older name, ``n_rattlers``:
+        particles with fewer than ``d + 1`` contacts, pruned iteratively
+        (:meth:`rattlers`), from the contact list alone. The discrete method's
+        ``n_rattlers_mechanical`` counts the particles its solve prunes, which depends on
+        the contact law (with ``Ks > 0`` two contacts can hold a particle), so the two
+        differ on the same packing.
+        """
+        n_rattlers = self.n_rattlers
         return {
             "n_particles": self.n_particles,
             "n_contacts": self.n_contacts,
@@ -477,7 +509,8 @@ class Packing:
             "void_ratio": self.void_ratio,
             "solid_fraction": self.solid_fraction,
             "coordination": self.coordination,
-            "n_rattlers": self.n_rattlers,
+            "n_rattlers": n_rattlers,
+            "n_rattlers_geometric": n_rattlers,
             "coordination_without_rattlers": _z_without_rattlers(self),
             "fabric": self.fabric.tolist(),
             "length_unit": self.length_unit,
@@ -486,12 +519,87 @@ class Packing:
 
 #: Cached properties derived from the arrays (dropped by :meth:`Packing.fingerprint` when the
 #: arrays were changed in place).
-_DERIVED = ("branch_vectors", "distances", "contacts_per_particle")
+_DERIVED = ("branch_vectors", "distances", "contacts_per_particle", "overlap_volume")
 
 
 def _attrs_key(attrs: dict[str, Any]) -> str:
     """A stable text form of free metadata (sorted keys; repr of what JSON cannot hold)."""
     return json.dumps(attrs, sort_keys=True, default=repr)
+
+
+def lens_volumes(
+    ra: NDArray[np.float64], rb: NDArray[np.float64], dist: NDArray[np.float64], dim: int
+) -> NDArray[np.float64]:
+    """Volumes (areas in 2D) of the intersection of two disks or spheres.
+
+    Parameters
+    ----------
+    ra, rb : (P,) arrays
+        Radii (length).
+    dist : (P,) array
+        Centre distances (length).
+    dim : {2, 3}
+
+    Returns
+    -------
+    (P,) array
+        Intersection volume (length**dim): 0 apart, the smaller particle's volume when one
+        lies inside the other.
+
+    Examples
+    --------
+    >>> v = lens_volumes(np.array([1.0, 1.0, 1.0]), np.array([1.0, 0.5, 1.0]),
+    ...                  np.array([1.0, 0.2, 3.0]), 2)
+    >>> np.round(v / np.pi, 6).tolist()  # two unit disks one radius apart; inside; apart
+    [0.391002, 0.25, 0.0]
+    """
+    ra, rb, d = (np.asarray(v, dtype=float) for v in (ra, rb, dist))
+    out = np.zeros(d.shape)
+    small = np.minimum(ra, rb)
+    inside = d <= np.abs(ra - rb)
+    part = ~inside & (d < ra + rb)
+    if dim == 2:
+        out[inside] = np.pi * small[inside] ** 2
+        r1, r2, x = ra[part], rb[part], d[part]
+        c1 = np.clip((x**2 + r1**2 - r2**2) / (2 * x * r1), -1.0, 1.0)
+        c2 = np.clip((x**2 + r2**2 - r1**2) / (2 * x * r2), -1.0, 1.0)
+        kite = (-x + r1 + r2) * (x + r1 - r2) * (x - r1 + r2) * (x + r1 + r2)
+        kite = np.maximum(kite, 0.0)  # round-off at tangency
+        out[part] = r1**2 * np.arccos(c1) + r2**2 * np.arccos(c2) - 0.5 * np.sqrt(kite)
+    else:
+        out[inside] = 4.0 / 3.0 * np.pi * small[inside] ** 3
+        r1, r2, x = ra[part], rb[part], d[part]
+        out[part] = (
+            np.pi * (r1 + r2 - x) ** 2 * (x**2 + 2 * x * (r1 + r2) - 3 * (r1 - r2) ** 2) / (12 * x)
+        )
+    return out
+
+
+def _overlap_volume(
+    positions: NDArray[np.float64], radii: NDArray[np.float64], cell: NDArray[np.float64]
+) -> float:
+    """Sum of the particle volumes minus the pairwise union (see Packing.overlap_volume)."""
+    from .contacts import candidate_pairs  # scipy.spatial: only when a volume is asked for
+
+    n, d = positions.shape
+    if n == 0:
+        return 0.0
+    a, b, s = candidate_pairs(positions, cell, 2.0 * float(radii.max()))
+    dist = np.linalg.norm(positions[b] + s @ cell.T - positions[a], axis=1)
+    ra, rb = radii[a], radii[b]
+    touch = dist < ra + rb
+    a, b, dist, ra, rb = a[touch], b[touch], dist[touch], ra[touch], rb[touch]
+    # a particle inside another adds nothing to the union: drop it (of equal ones, the
+    # later index), with every pair it is part of
+    inside = (dist <= np.abs(ra - rb)) & (a != b)
+    drop = np.zeros(n, bool)
+    equal = inside & (ra == rb)
+    drop[np.maximum(a, b)[equal]] = True
+    drop[np.where(ra < rb, a, b)[inside & ~equal]] = True
+    vol = (np.pi * radii**2) if d == 2 else (4.0 / 3.0 * np.pi * radii**3)
+    keep = ~(drop[a] | drop[b])
+    lens = lens_volumes(ra[keep], rb[keep], dist[keep], d)
+    return float(vol[drop].sum() + lens.sum())
 
 
 def _z_without_rattlers(p: Packing) -> float:

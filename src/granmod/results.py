@@ -193,6 +193,21 @@ class CalculationOutput:
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
+#: Long names (``long_name`` attributes) of diagnostics whose name alone could mislead; the
+#: others take their name with spaces.
+DIAGNOSTIC_LONG_NAMES: dict[str, str] = {
+    "n_rattlers": (
+        "particles the discrete solve prunes as carrying no load (the same count as "
+        "n_rattlers_mechanical)"
+    ),
+    "n_rattlers_mechanical": (
+        "particles the discrete solve prunes as carrying no load: without contacts, with one "
+        "contact, or (Ks = 0) with at most d independent normals, iteratively; depends on "
+        "the contact law, unlike the packing's n_rattlers_geometric"
+    ),
+}
+
+
 def build_result(
     out: CalculationOutput,
     packing: Packing,
@@ -231,7 +246,8 @@ def build_result(
         attrs = {"long_name": long_name, "units": unit_of(kind, law.unit, packing.length_unit, d)}
         variables[name] = (dims, value, attrs)
     for name, value in out.diagnostics.items():
-        attrs = {"long_name": name.replace("_", " "), "role": "diagnostic"}
+        long_name = DIAGNOSTIC_LONG_NAMES.get(name, name.replace("_", " "))
+        attrs = {"long_name": long_name, "role": "diagnostic"}
         if isinstance(value, bool):  # netCDF has no booleans: 0/1, marked as a flag
             value, attrs["flag"] = int(value), 1
         variables[name] = ((), np.asarray(value), attrs)

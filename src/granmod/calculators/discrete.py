@@ -79,14 +79,20 @@ Null spaces (docs/theory.md §4.3), each handled exactly
     of ``K^1/2 D``, which are accurate to ``eps * s_max``) are projected out, entries of C
     below that threshold are set to exactly 0, and a :class:`MechanismWarning` names them.
 
-Diagnostics: ``n_rattlers`` (pruned particles, including those without contacts),
+Diagnostics: ``n_rattlers_mechanical`` and, the same count under its older name,
+``n_rattlers`` (pruned particles, including those without contacts: they depend on the
+contact law, and differ from the packing's ``n_rattlers_geometric``, which counts particles
+with fewer than d + 1 contacts),
 ``n_cluster_particles`` (in finite clusters), ``n_floppy_modes`` (zero-energy modes of the
 fluctuation system beyond the global translation: exact, from the rank of a pivoted
 Cholesky factorisation (LAPACK ``dpstrf``, tolerance 1e-12) of the Jacobi-scaled dense
 stiffness, when the system has at most 1500 DOFs, else the lower bound ``max(0, maxwell_count)``;
 ``floppy_modes_exact`` tells which), ``maxwell_count`` (``d N_eff + n_rot - sum_c rank K_c -
 d``: floppy modes minus states of self-stress), ``n_zero_modes`` (strain modes not carried),
-``carries_compression``, ``carries_shear``, ``max_residual``, ``solver``, timings.
+``carries_compression``, ``carries_shear``, ``max_residual``, ``solver``, timings (s):
+``time_assembly``, ``time_factorisation`` (the factorisation itself), ``time_solver_startup``
+(loading the PARDISO library, paid by the first factorisation of a process; 0 after),
+``time_solve`` (refinement and back-substitution), ``time_fields``.
 """
 
 from __future__ import annotations
@@ -778,6 +784,7 @@ def network_diagnostics(
     floppy, exact = _floppy_modes(net, kn, ks, active, has_r_all, ndof_all, maxwell)
     return {
         "n_rattlers": reduction.n_rattlers,
+        "n_rattlers_mechanical": reduction.n_rattlers,
         "n_cluster_particles": int(reduction.finite_p.sum()),
         "n_load_bearing_contacts": int(reduction.core_c.sum()),
         "n_periodic_pieces": int(reduction.periodic.sum()),
@@ -955,6 +962,7 @@ class DiscreteCalculator(Calculator):
             reduction = reduce_network(net, tang)
         system = assemble_system(net, reduction, kn_s, ks_s, prescribed)
         t1 = time.perf_counter()
+        startup0 = solvers.startup_time()  # PARDISO's library start-up, if paid in this call
 
         if prm["solver"] == "iterative":
             y = (packing.positions + system.reduction.images @ packing.cell.T) / R0
@@ -967,6 +975,7 @@ class DiscreteCalculator(Calculator):
             if sol is None:
                 sol = self._factorise_and_solve(system, softest)
         t3 = time.perf_counter()
+        startup = solvers.startup_time() - startup0
 
         gram = gram_stiffness(system, sol.x, k0 * R0**2 / packing.volume, prm["zero_modulus_rtol"])
         fields: dict[str, NDArray[np.float64]] = {}
@@ -993,7 +1002,8 @@ class DiscreteCalculator(Calculator):
                 "factor_reused": sol.factor_reused,
                 "time_assembly": t1 - t0,
                 "time_factorisation": sol.time_factorisation,
-                "time_solve": t3 - t1 - sol.time_factorisation,
+                "time_solver_startup": startup,
+                "time_solve": t3 - t1 - sol.time_factorisation - startup,
                 "time_fields": t4 - t3,
             }
         )

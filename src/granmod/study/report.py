@@ -139,6 +139,38 @@ def modulus_ratio_summary(ds: xr.Dataset) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def cost_text(ds: xr.Dataset) -> str:
+    """The report's Cost paragraph: the wall time of every method over the grid.
+
+    For a method that factorises (``time_factorisation`` recorded), the factorisation time
+    is given as the factorisation alone; the solver library's start-up
+    (``time_solver_startup``: loading PARDISO, paid once by a process's first
+    factorisation) is given apart, never counted as factorisation.
+    """
+
+    def total(name: str, method: Any) -> float:
+        da = ds[name].sel({"method": method})
+        return float(da.sum(skipna=True))
+
+    parts = []
+    for m in ds["method"].values:
+        text = f"{m} {total('wall_time', m):.2f} s"
+        inner = []
+        has = {
+            name: name in ds and bool(np.isfinite(ds[name].sel({"method": m}).values).any())
+            for name in ("time_factorisation", "time_solver_startup")
+        }
+        if has["time_factorisation"]:
+            inner.append(f"factorisation {total('time_factorisation', m):.2f} s")
+        if has["time_solver_startup"]:
+            inner.append(
+                f"solver library start-up {total('time_solver_startup', m):.2f} s "
+                "(once per process, not factorisation)"
+            )
+        parts.append(text + (f" ({'; '.join(inner)})" if inner else ""))
+    return "Total wall time of the methods over the grid: " + ", ".join(parts) + "."
+
+
 def report_markdown(
     ds: xr.Dataset,
     *,
@@ -194,15 +226,7 @@ def report_markdown(
             )
         lines.append("")
     if "wall_time" in ds:
-        wt = ds["wall_time"].sum(["scene", "seed", "ks_kn"], skipna=True)
-        lines += [
-            "## Cost",
-            "",
-            "Total wall time of the methods over the grid: "
-            + ", ".join(f"{m} {float(wt.sel({'method': m})):.2f} s" for m in ds["method"].values)
-            + ".",
-            "",
-        ]
+        lines += ["## Cost", "", cost_text(ds), ""]
     if table is not None and len(table):
         lines += [
             "## Table 2: Fourier coefficients of the relative-displacement distributions (eqn 75)",
