@@ -396,6 +396,9 @@ def test_report_cost_gives_the_solver_startup_apart_from_the_factorisation(combi
         part = text.split(f"{m} ")[1].split(",")[0]
         assert "factorisation" not in part
     assert cost_text(ds) in gs.report_markdown(ds)
+    ds["time_solver_startup"] = startup.where(startup == 0)  # SuperLU only: nothing paid
+    assert "start-up" not in cost_text(ds)
+    assert f"factorisation {0.25 * n:.2f} s" in cost_text(ds)
 
 
 def _config():

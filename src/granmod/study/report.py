@@ -145,7 +145,8 @@ def cost_text(ds: xr.Dataset) -> str:
     For a method that factorises (``time_factorisation`` recorded), the factorisation time
     is given as the factorisation alone; the solver library's start-up
     (``time_solver_startup``: loading PARDISO, paid once by a process's first
-    factorisation) is given apart, never counted as factorisation.
+    factorisation; not said where none was paid, e.g. SuperLU only) is given apart, never
+    counted as factorisation.
     """
 
     def total(name: str, method: Any) -> float:
@@ -162,7 +163,7 @@ def cost_text(ds: xr.Dataset) -> str:
         }
         if has["time_factorisation"]:
             inner.append(f"factorisation {total('time_factorisation', m):.2f} s")
-        if has["time_solver_startup"]:
+        if has["time_solver_startup"] and total("time_solver_startup", m) > 0:
             inner.append(
                 f"solver library start-up {total('time_solver_startup', m):.2f} s "
                 "(once per process, not factorisation)"
