@@ -89,3 +89,20 @@ def test_cli_pack_at_pressure(tmp_path, capsys):
     assert not bad.exists()
     assert main(["pack", "--radii", "uniform:0.4,0.6,40", "--pressure", "1", "-o", str(bad)]) == 2
     assert "pack --pressure needs --young, --poisson" in capsys.readouterr().err
+
+
+def test_cli_moduli_with_prestress(pressed, tmp_path, capsys):
+    """`--option prestress=true` reaches the discrete assembly through the CLI and the API
+    alike; prestress off (the default) is the unprestressed result."""
+    path = gio.write_packing(pressed, tmp_path / "p.nc")
+    base = ["moduli", str(path), "--law", "hertz-mindlin", "--method", "discrete", "--json"]
+    results = {}
+    for flag in ("false", "true"):
+        assert main([*base, "--option", f"prestress={flag}"]) == 0
+        results[flag] = json.loads(capsys.readouterr().out)
+    api = compute_moduli(pressed, "discrete", law="hertz-mindlin", prestress=True, fields=False)
+    off = compute_moduli(pressed, "discrete", law="hertz-mindlin", fields=False)
+    for flag, ds in (("true", api), ("false", off)):
+        got = results[flag]["moduli"]["bulk_modulus"]
+        assert got == pytest.approx(float(ds["bulk_modulus"]), rel=1e-9)
+    assert float(api["bulk_modulus"]) < float(off["bulk_modulus"])

@@ -5,8 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from granmod.laws import HertzMindlinLaw, hertz_energy, hertz_normal_force
+from granmod.calculators.discrete import DiscreteCalculator
+from granmod.errors import ParameterError
+from granmod.generate import SizeDistribution
+from granmod.laws import HertzMindlinLaw, LinearContactLaw, hertz_energy, hertz_normal_force
+from granmod.pressure import compress_to_pressure
 from granmod.prestress import pair_hessian
+from granmod.tensors import voigt_to_full
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -43,3 +48,135 @@ def test_pair_hessian_is_the_hessian_of_the_hertz_pair_energy(dim):
         # the softening is there: transverse eigenvalues are -f/|l| < 0
         t = np.linalg.eigvalsh(H)
         np.testing.assert_allclose(np.sort(t)[: dim - 1], -force / np.linalg.norm(l0))
+
+
+# ------------------------------------------------------------------ the discrete assembly
+def _frictionless_hertz(packing, law):
+    """The Hertzian contacts of ``packing`` with Ks = 0 and their Hertz forces recorded."""
+    contacts, linear = law.apply(packing)
+    return contacts, LinearContactLaw(kn=linear.kn, ks=0.0, unit=linear.unit, force=linear.force)
+
+
+def _fd_athermal_moduli(packing, law, step=0.1):
+    """C = (1/V)(H_ee - H_eu H_uu^+ H_ue) in Voigt form, from central differences of the
+    total Hertz energy U(eps, u) = sum_c V(R_a + R_b - |(I + eps) l_c + u_b - u_a|) over the
+    packing's contacts (symmetric strain eps from its Voigt vector, engineering shears):
+    the athermal moduli of jax-md's ``elasticity.athermal_moduli``, independently of
+    granmod's kinematics and assembly."""
+    d, n = packing.dim, packing.n_particles
+    a, b = packing.contacts[:, 0], packing.contacts[:, 1]
+    l0 = packing.branch_vectors
+    rsum = packing.radii[a] + packing.radii[b]
+    rstar = law.rstar(packing)
+    P = voigt_to_full(d)
+    nv = P.shape[1]
+
+    def energies(z):  # (k, m) states -> (k, M) contact energies
+        eps = (z[:, :nv] @ P.T).reshape(-1, d, d)  # eps_kl = d u_l / d x_k
+        u = z[:, nv:].reshape(-1, n, d)
+        l_ = l0 + np.einsum("ck,zkl->zcl", l0, eps) + u[:, b] - u[:, a]
+        return hertz_energy(rsum - np.linalg.norm(l_, axis=2), rstar, law.estar)
+
+    def hessian(h):
+        # second differences contact by contact (then summed), which keeps the round-off of
+        # each at the size of its own energy
+        m = nv + n * d
+        eye = np.eye(m)
+        i, j = np.tril_indices(m)
+        e0 = energies(np.zeros((1, m)))
+        s = np.zeros(i.size)
+        for lo in range(0, i.size, 2000):
+            ii, jj = i[lo : lo + 2000], j[lo : lo + 2000]
+            ei, ej = eye[ii], eye[jj]
+            pp, pm = energies(h * (ei + ej)), energies(h * (ei - ej))
+            mp, mm = energies(h * (ej - ei)), energies(-h * (ei + ej))
+            s[lo : lo + 2000] = np.sum((pp - pm) - (mp - mm), axis=1)
+        H = np.zeros((m, m))
+        H[i, j] = s / (4 * h * h)
+        diag = i == j  # (e(2h) - 2 e(0) + e(-2h)) / (2h)^2 there: the same stencil
+        H[i[diag], j[diag]] = np.sum(
+            energies(2 * h * eye) - 2 * e0 + energies(-2 * h * eye), axis=1
+        ) / (4 * h * h)
+        return H + np.tril(H, -1).T
+
+    # steps well inside the smallest overlap (V is smooth there); Richardson extrapolation
+    # of the two removes the O(h^2) error of the stencils
+    h = step * float(np.min(rsum - packing.distances))
+    H = (4.0 * hessian(h / 2) - hessian(h)) / 3.0
+    Hee, Heu, Huu = H[:nv, :nv], H[:nv, nv:], H[nv:, nv:]
+    return (Hee - Heu @ np.linalg.pinv(Huu, rcond=1e-10, hermitian=True) @ Heu.T) / packing.volume
+
+
+@pytest.fixture(scope="module", params=[2, 3])
+def small_pressed(request):
+    dim = request.param
+    sizes = SizeDistribution.uniform(0.4, 0.6, 40 if dim == 2 else 24)
+    p = compress_to_pressure(sizes, pressure=0.1, young=1e3, poisson=0.2, dim=dim, seed=3)
+    return p, HertzMindlinLaw(1e3, 0.2)
+
+
+def test_prestressed_discrete_stiffness_is_the_relaxed_hessian_of_the_hertz_energy(small_pressed):
+    """With Ks = 0 and prestress the discrete stiffness is the Schur complement of the
+    finite-difference Hessian of the Hertz energy (affine part H_ee relaxed by the
+    centres); without prestress it is not (the geometric softening is measurable)."""
+    packing, law = small_pressed
+    contacts, linear = _frictionless_hertz(packing, law)
+    ref = _fd_athermal_moduli(contacts, law)
+    on = DiscreteCalculator(linear, prestress=True).compute(contacts, fields=False)
+    off = DiscreteCalculator(linear).compute(contacts, fields=False)
+    scale = np.abs(ref).max()
+    gap_on = np.abs(on.stiffness_voigt - ref).max() / scale
+    gap_off = np.abs(off.stiffness_voigt - ref).max() / scale
+    assert gap_on < 1e-6, gap_on
+    assert gap_off > 100 * gap_on  # the test sees the prestress term
+    assert on.result["stress_energy_mismatch"] < 1e-8
+
+
+def test_prestress_off_is_the_default_and_zero_forces_change_nothing(small_pressed):
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    default = DiscreteCalculator(linear).compute(contacts, fields=False).stiffness
+    off = DiscreteCalculator(linear, prestress=False).compute(contacts, fields=False).stiffness
+    np.testing.assert_array_equal(default, off)
+    unloaded = LinearContactLaw(kn=linear.kn, ks=linear.ks, force=np.zeros(contacts.n_contacts))
+    zero = DiscreteCalculator(unloaded, prestress=True).compute(contacts, fields=False).stiffness
+    np.testing.assert_allclose(zero, default, rtol=1e-12, atol=1e-12 * np.abs(default).max())
+
+
+def test_prestress_with_friction_softens_and_stays_in_equilibrium(small_pressed):
+    """With Ks > 0 and rotations, prestress lowers the moduli by the order of the force
+    over the stiffness (f / (Kn |l|) ~ delta / D) and the stress and energy forms agree."""
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    on = DiscreteCalculator(linear, prestress=True).compute(contacts, fields=False)
+    off = DiscreteCalculator(linear).compute(contacts, fields=False)
+    rel = (off.result["bulk_modulus"] - on.result["bulk_modulus"]) / off.result["bulk_modulus"]
+    strain_scale = float(np.mean(-contacts.gaps / contacts.distances))
+    assert 0 < float(rel) < 10 * strain_scale
+    assert on.result["stress_energy_mismatch"] < 1e-8
+    # the fields carry the geometric forces: the mean stress of a load case is C eps on
+    # symmetric strains, its energy 1/2 eps:C:eps V, and the cells average to it
+    ds = DiscreteCalculator(linear, prestress=True).compute(contacts).result
+    d = contacts.dim
+    eps = ds.applied_strain.values.reshape(-1, d * d)
+    C = ds.stiffness.values
+    sig = ds.mean_stress.values
+    sym = 0.5 * (sig + sig.transpose(0, 2, 1))
+    scale = np.abs(sig).max()
+    np.testing.assert_allclose(sym.reshape(-1, d * d), eps @ C.T, atol=1e-8 * scale)
+    energy = 0.5 * np.einsum("Li,ij,Lj->L", eps, C, eps) * contacts.volume
+    np.testing.assert_allclose(ds.energy.values, energy, rtol=1e-8)
+    avg = np.einsum("n,Lnij->Lij", ds.cell_volume.values, ds.cell_stress.values)
+    np.testing.assert_allclose(avg / contacts.volume, sig, atol=1e-12 * scale)
+    fn = np.einsum("Lci,ci->Lc", ds.contact_force.values, contacts.normals)
+    np.testing.assert_allclose(ds.normal_force.values, fn, atol=1e-12 * scale)
+
+
+def test_prestress_needs_recorded_forces():
+    from granmod.lattices import hexagonal
+
+    calc = DiscreteCalculator(LinearContactLaw(1.0, 0.5), prestress=True)
+    with pytest.raises(ParameterError, match="prestress needs the contact forces"):
+        calc.compute(hexagonal(2, 2))
+    with pytest.raises(ParameterError, match="prestress"):
+        DiscreteCalculator(LinearContactLaw(1.0, 0.5), prestress="maybe")

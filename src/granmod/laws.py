@@ -45,6 +45,12 @@ class LinearContactLaw:
     unit : str
         Unit of the stiffnesses (attribute only). In 2D the moduli come out in this unit; in
         3D in this unit divided by the packing's length unit.
+    force : (M,) array_like, optional
+        Compressive normal force of every contact in the reference state (> 0 in
+        compression; ``unit`` times the length unit), the prestress that the discrete
+        method's ``prestress`` option turns into geometric stiffness (docs/theory.md §4.6).
+        None (default): no force recorded, the paper's unstressed springs.
+        :meth:`HertzMindlinLaw.apply` records the Hertz forces.
 
     Examples
     --------
@@ -56,6 +62,7 @@ class LinearContactLaw:
     kn: NDArray[np.float64]
     ks: NDArray[np.float64]
     unit: str = "N/m"
+    force: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         kn = _stiffness("kn", self.kn)
@@ -64,6 +71,14 @@ class LinearContactLaw:
             raise ParameterError(f"kn must be positive, got {float(kn.min())}")
         object.__setattr__(self, "kn", kn)
         object.__setattr__(self, "ks", ks)
+        if self.force is not None:
+            f = np.asarray(self.force, dtype=float)
+            if f.ndim != 1:
+                raise ParameterError(f"force must be one value per contact, got shape {f.shape}")
+            if not np.all(np.isfinite(f)):
+                bad = int(np.flatnonzero(~np.isfinite(f))[0])
+                raise ParameterError(f"force of contact {bad} is {f[bad]!r}: must be finite")
+            object.__setattr__(self, "force", f)
 
     @classmethod
     def from_ratio(cls, kn: ArrayLike, ks_kn: ArrayLike, unit: str = "N/m") -> LinearContactLaw:
@@ -102,6 +117,25 @@ class LinearContactLaw:
                 stacklevel=3,
             )
         return out[0], out[1]
+
+    def contact_forces(self, packing: Packing) -> NDArray[np.float64]:
+        """(M,) compressive normal forces of ``packing``'s contacts (the prestress).
+
+        Raises
+        ------
+        ParameterError
+            When the law records no force, or not one per contact.
+        """
+        if self.force is None:
+            raise ParameterError(
+                "prestress needs the contact forces: law 'hertz-mindlin' records them "
+                "(compute_moduli(..., law='hertz-mindlin') or LinearContactLaw(..., force=...))"
+            )
+        if self.force.shape[0] != packing.n_contacts:
+            raise ParameterError(
+                f"force has {self.force.shape[0]} values for {packing.n_contacts} contacts"
+            )
+        return self.force
 
     def tensors(self, packing: Packing) -> NDArray[np.float64]:
         """(M, d, d) contact stiffness tensors ``Kn n n + Ks (I - n n)``."""
@@ -314,7 +348,8 @@ class HertzMindlinLaw:
 
         Returns the packing restricted to its overlapping contacts (``delta > 0``) and a
         :class:`LinearContactLaw` with one ``(Kn, Ks)`` per remaining contact, in
-        ``unit*length_unit``. Non-overlapping bonded pairs are dropped with a
+        ``unit*length_unit``, and its Hertz normal force (``force``, the prestress of the
+        discrete method's ``prestress`` option). Non-overlapping bonded pairs are dropped with a
         :class:`GranmodWarning`.
 
         Raises
@@ -342,7 +377,10 @@ class HertzMindlinLaw:
             packing = packing.with_contacts(
                 packing.contacts[keep], packing.shifts[keep], attrs=attrs
             )
-        law = LinearContactLaw(kn=kn[keep], ks=ks[keep], unit=f"{self.unit}*{packing.length_unit}")
+        force = hertz_normal_force(self.overlaps(packing), self.rstar(packing), self.estar)
+        law = LinearContactLaw(
+            kn=kn[keep], ks=ks[keep], unit=f"{self.unit}*{packing.length_unit}", force=force
+        )
         return packing, law
 
     def as_attrs(self) -> dict[str, Any]:

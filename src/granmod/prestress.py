@@ -11,7 +11,8 @@ For a compressive contact force ``f = -V'(r) > 0`` (the Hertz force ``F`` of
 transverse stiffness in proportion to its force over its length. :func:`pair_hessian` gives
 these blocks; they act on the relative displacement of the *centres* (``u_b - u_a`` plus
 the affine part), not on the contact-point displacement that carries ``Ks`` and the
-rotations. Not yet part of the discrete assembly.
+rotations. The discrete method adds them with ``prestress=true``
+(:func:`granmod.calculators.discrete.add_prestress`; docs/theory.md §4.6).
 """
 
 from __future__ import annotations

@@ -47,7 +47,7 @@ def state_key(
         Its :meth:`~granmod.Packing.fingerprint` (positions, radii, cell, contacts, shifts,
         gap tolerance, length unit, attrs).
     law : LinearContactLaw
-        ``kn``, ``ks`` (scalar or per contact) and ``unit``.
+        ``kn``, ``ks`` (scalar or per contact), ``force`` (if recorded) and ``unit``.
     parameters : dict
         The method options.
     properties : tuple of str
@@ -64,6 +64,8 @@ def state_key(
     h.update(packing.fingerprint().encode())
     _update_array(h, law.kn)
     _update_array(h, law.ks)
+    if law.force is not None:
+        _update_array(h, law.force)
     meta: list[Any] = [law.unit, sorted(properties), parameters]
     if "fields" in properties and loads is not None:
         meta.append(list(loads[0]))

@@ -94,7 +94,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -110,6 +110,7 @@ from ..errors import GranmodWarning, MechanismWarning, ParameterError, SolverErr
 from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..network import ContactNetwork, affine_map, contact_fields, rotation_components
 from ..packing import Packing
+from ..prestress import pair_hessian
 from ..results import CalculationOutput
 from ..tensors import VOIGT_NAMES, symmetric_projector, voigt_to_full
 from .base import Calculator
@@ -453,6 +454,10 @@ class FluctuationSystem:
     prescribed : (N, p, d²) array or None
         Prescribed part of the particle unknowns (nonzero only on components that are not
         unknowns: the boundary rotations held at the mean spin), added to every solution.
+    geometric : (Mc, d, d) array or None
+        Geometric (prestress) stiffness ``-(f/|l|)(I - n n)`` of the core contacts, acting on
+        the relative displacement of the centres, already in ``upper`` and ``rhs``
+        (:func:`add_prestress`); None without prestress.
     """
 
     network: ContactNetwork
@@ -465,6 +470,7 @@ class FluctuationSystem:
     rhs: NDArray[np.float64]
     force_scale: NDArray[np.float64]
     prescribed: NDArray[np.float64] | None = None
+    geometric: NDArray[np.float64] | None = None
 
     @property
     def ndof(self) -> int:
@@ -484,6 +490,10 @@ class FluctuationSystem:
         """``G = K^1/2 D`` (Mc d, q): the energy of the trial field ``x`` is ``G^T G / 2``."""
         delta = self.core_relative_displacements(x)
         return (self.sqrt_stiffness @ delta).reshape(-1, delta.shape[-1])
+
+    def centre_relative_displacements(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(Mc, d, q) relative displacements of the core contacts' centres (no rotations)."""
+        return centre_kinematics(self.core).relative_displacements(self.particle_field(x))
 
 
 def assemble_system(
@@ -522,6 +532,58 @@ def assemble_system(
         force_scale=np.sqrt(np.einsum("ciq,ciq->q", faff, faff)),
         prescribed=prescribed,
     )
+
+
+# --------------------------------------------------------------------------- prestress
+def centre_kinematics(net: ContactNetwork) -> ContactNetwork:
+    """``net`` with the rotation arms removed: its maps give the centres' relative motion.
+
+    Same particles, unknowns and numbering (rotation columns present but zero), so that its
+    element blocks assemble onto the pattern of ``net``'s.
+    """
+    return ContactNetwork(
+        net.n_particles,
+        net.tail,
+        net.head,
+        net.branch,
+        np.full(net.n_contacts, np.inf),  # rotation arm l / (R_a + R_b) = 0
+        net.shifts,
+        net.rotations,
+    )
+
+
+def add_prestress(system: FluctuationSystem, force: NDArray[np.float64]) -> FluctuationSystem:
+    """The fluctuation system with the geometric stiffness of the contact forces added.
+
+    For a compressive force ``f`` along ``n`` at distance ``|l|`` the pair Hessian of a
+    central energy adds ``-(f/|l|)(I - n n)`` (:func:`granmod.prestress.pair_hessian` with
+    ``Kn = 0``) on the relative displacement of the centres, ``eps^T l + u_b - u_a``; with it
+    the system is the full Hessian of the energy in the fluctuation and the affine forces
+    are its strain coupling (docs/theory.md §4.6).
+
+    Parameters
+    ----------
+    system : FluctuationSystem
+        Assembled without prestress.
+    force : (M,) array
+        Compressive normal force of every bonded contact, in the system's units (divided by
+        the mean ``Kn`` times ``R0``).
+    """
+    core = centre_kinematics(system.core)
+    ci = np.flatnonzero(system.reduction.core_c)
+    G = pair_hessian(core.branch, 0.0, force[ci])
+    red = system.reduction
+    g_upper, _ = core.assemble_upper(G, red.has_translation, red.has_rotation)
+    K = system.upper
+    if np.array_equal(g_upper.indptr, K.indptr) and np.array_equal(g_upper.indices, K.indices):
+        upper = K.copy()  # same pattern: the analysis of a sweep stays reusable
+        upper.data = K.data + g_upper.data
+    else:  # pragma: no cover - the element blocks of one network share their pattern
+        upper = (K + g_upper).tocsr()
+        upper.sort_indices()
+    fa, fb = core.affine_forces(G)
+    rhs = system.rhs + core.scatter(system.dof, fa, fb)
+    return replace(system, upper=upper, rhs=rhs, geometric=G)
 
 
 # --------------------------------------------------------------------- Gram stiffness
@@ -565,11 +627,19 @@ def gram_stiffness(
     G_aff = (system.sqrt_stiffness @ core.affine_map()).reshape(-1, q) @ voigt_to_full(d)
     s_ref = float(np.sqrt(max(np.linalg.eigvalsh(G_aff.T @ G_aff).max(), 0.0)))
     C, mech = _clean_stiffness(R, d, zero_modulus_rtol, s_ref)
-    cnorm = np.abs(raw).max() if raw.size else 0.0
-    stress_form = unit * np.einsum("ck,cjq->kjq", core.branch, system.stiffness @ delta).reshape(
-        q, q
-    )
     Psym = symmetric_projector(d)
+    # antisymmetric strains are rigid rotations of the contact-stiffness energy: its part of
+    # the energy form checks the solve (the prestress energy of a rotation is real)
+    cnorm = np.abs(raw).max() if raw.size else 0.0
+    antisymmetric = float(np.abs(raw - Psym @ raw @ Psym).max() / cnorm) if cnorm else 0.0
+    force = system.stiffness @ delta
+    if system.geometric is not None:
+        raw_g, C_g, f_g = _prestress_energy(system, x, mech, d)
+        C = C + C_g
+        raw = raw + unit * raw_g
+        force = force + f_g
+        cnorm = np.abs(raw).max() if raw.size else 0.0
+    stress_form = unit * np.einsum("ck,cjq->kjq", core.branch, force).reshape(q, q)
     if system.prescribed is not None:
         # held boundary rotations carry moments: the mean stress l (x) f is not symmetric and
         # its work equals the energy on symmetric strains only (the spin does no work there)
@@ -583,10 +653,30 @@ def gram_stiffness(
         stress_energy_mismatch=(
             float(np.abs(stress_form - raw_cmp).max() / cnorm) if cnorm else 0.0
         ),
-        antisymmetric_residual=(
-            float(np.abs(raw - Psym @ raw @ Psym).max() / cnorm) if cnorm else 0.0
-        ),
+        antisymmetric_residual=antisymmetric,
     )
+
+
+def _prestress_energy(
+    system: FluctuationSystem, x: NDArray[np.float64], mech: _Mechanisms, d: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Geometric part ``D_c^T G D_c`` (d², d²) of the energy form, raw and cleaned; its forces.
+
+    The forces are ``G D_c`` (Mc, d, q); ``D_c``: the centres' relative displacements of
+    the solution ``x``. Cleaned: on symmetric strains, without the strain modes the contact
+    network cannot carry (they stay exactly 0: a mechanism the prestress would soften is an
+    instability, not a modulus).
+    """
+    assert system.geometric is not None
+    dc = system.centre_relative_displacements(x)
+    f_g = system.geometric @ dc
+    C_g = np.einsum("cjq,cjp->qp", dc, f_g)
+    Q = symmetric_projector(d)
+    if mech.null_voigt.shape[1]:
+        E0 = np.linalg.qr(voigt_to_full(d) @ mech.null_voigt)[0]
+        Q = Q - E0 @ E0.T
+    raw_g = 0.5 * (C_g + C_g.T)
+    return raw_g, Q @ raw_g @ Q, f_g
 
 
 def warn_mechanisms(mech: _Mechanisms, dim: int, zero_modulus_rtol: float) -> None:
@@ -720,6 +810,54 @@ def network_fields(
     return out
 
 
+def prestress_fields(
+    fields: dict[str, NDArray[np.float64]],
+    packing: Packing,
+    system: FluctuationSystem,
+    xp: NDArray[np.float64],
+    strains: NDArray[np.float64],
+    force_scale: float,
+    length_scale: float,
+) -> None:
+    """Add the geometric force ``G D_c`` of the prestress to the fields (in place).
+
+    The increment of a compressed contact's force is its stiffness's ``K delta`` plus the
+    turn of the force it already carries, ``-(f/|l|)(I - n n) D_c`` (normal to ``n``: a
+    tangential force); the cell stresses, the mean stress and the energy follow.
+    ``force_scale`` is the mean ``Kn`` the system's stiffnesses are divided by.
+    """
+    assert system.geometric is not None
+    net, d = system.network, packing.dim
+    n, m = packing.n_particles, packing.n_contacts
+    L = strains.shape[0]
+    dc = centre_kinematics(net).relative_displacements(xp)  # (M, d, d²) / R0
+    dc = length_scale * np.einsum("cjq,Lq->Lcj", dc, strains.reshape(L, d * d), optimize=True)
+    ci = np.flatnonzero(system.reduction.core_c)
+    f_g = np.zeros((L, m, d))
+    f_g[:, ci] = force_scale * np.einsum("cij,Lcj->Lci", system.geometric, dc[:, ci])
+    f = fields["contact_force"] + f_g
+    normals = net.normals
+    fields["contact_force"] = f
+    if d == 2:
+        t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
+        fields["tangential_force"] = np.einsum("Lci,ci->Lc", f, t)
+    else:
+        fn = np.einsum("Lci,ci->Lc", f, normals)
+        fields["tangential_force"] = np.linalg.norm(f - fn[..., None] * normals, axis=-1)
+    lf = packing.branch_vectors[None, :, :, None] * f_g[:, :, None, :]
+    inc = sp.coo_matrix(
+        (np.ones(2 * m), (np.concatenate([net.tail, net.head]), np.tile(np.arange(m), 2))),
+        shape=(n, m),
+    ).tocsr()
+    cell = (inc @ lf.transpose(1, 0, 2, 3).reshape(m, -1)).reshape(n, L, d, d)
+    vcell = fields["cell_volume"]
+    fields["cell_stress"] = fields["cell_stress"] + cell.transpose(1, 0, 2, 3) / (
+        2.0 * vcell[None, :, None, None]
+    )
+    fields["mean_stress"] = fields["mean_stress"] + lf.sum(axis=1) / packing.volume
+    fields["energy"] = fields["energy"] + 0.5 * np.einsum("Lci,Lci->L", dc, f_g)
+
+
 # ------------------------------------------------------------------- diagnostics
 def network_diagnostics(
     packing: Packing,
@@ -835,6 +973,12 @@ class DiscreteCalculator(Calculator):
         Rotations of the held particles: free (default; zero moments) or held at the spin of
         the mean displacement gradient (the mean stress is then not symmetric: the boundary
         moments; C is its symmetric part).
+    prestress : bool
+        Add the geometric stiffness ``-(f/|l|)(I - n n)`` of the contact forces the law
+        records (:attr:`LinearContactLaw.force`; law ``hertz-mindlin``) on the centres'
+        relative displacements (default False: the paper's unstressed springs). C is then
+        the Schur complement of the full Hessian, ``(1/V)(D^T K D + D_c^T G D_c)``
+        (docs/theory.md §4.6); with ``Ks = 0`` it is the Hessian of the Hertz energy.
 
     Examples
     --------
@@ -872,6 +1016,7 @@ class DiscreteCalculator(Calculator):
         "boundary": "periodic",
         "boundary_layer": None,
         "boundary_rotation": "free",
+        "prestress": False,
     }
     option_specs: ClassVar[dict[str, Option]] = {
         "solver": Option.choice(*solvers.SOLVERS, "iterative"),
@@ -883,6 +1028,7 @@ class DiscreteCalculator(Calculator):
         "boundary": Option.choice(*BOUNDARIES),
         "boundary_layer": Option.number(low=0.0, low_open=True, nullable=True),
         "boundary_rotation": Option.choice(*BOUNDARY_ROTATIONS),
+        "prestress": Option.boolean(),
     }
 
     def _check_parameters(self) -> None:
@@ -931,6 +1077,8 @@ class DiscreteCalculator(Calculator):
         else:
             reduction = reduce_network(net, tang)
         system = assemble_system(net, reduction, kn_s, ks_s, prescribed)
+        if prm["prestress"]:
+            system = add_prestress(system, self.law.contact_forces(packing) / (k0 * R0))
         t1 = time.perf_counter()
 
         if prm["solver"] == "iterative":
@@ -946,6 +1094,8 @@ class DiscreteCalculator(Calculator):
         if strains is not None:
             xp = reconstruct(packing, system, system.particle_field(sol.x), R0)
             fields = network_fields(packing, system, xp, kn, ks, np.asarray(strains, float), R0)
+            if system.geometric is not None:
+                prestress_fields(fields, packing, system, xp, np.asarray(strains, float), k0, R0)
         t4 = time.perf_counter()
 
         warn_mechanisms(gram.mechanisms, packing.dim, prm["zero_modulus_rtol"])
