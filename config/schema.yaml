@@ -22,7 +22,7 @@ $defs:
       Contact law. type linear (the paper's, eqn 3; the default): kn and the grid's Ks/Kn.
       type hertz-mindlin: per-contact Kn, Ks from the overlaps and the grains' young,
       poisson (in young_unit, default MPa); the grid's Ks/Kn does not apply (Hertz-Mindlin
-      gives Ks/Kn = 2(1-nu)/(2-nu)). Unset keys come from the study's defaults, then from
+      gives Ks/Kn = 2(1-nu)/(2-nu), the one Ks/Kn such a scene is solved at). Unset keys come from the study's defaults, then from
       granmod.study.DEFAULT_SCENE (linear, kn 1750, stiffness_unit kN/m).
     properties:
       type:
@@ -58,7 +58,7 @@ $defs:
       figures: {type: boolean, description: "Figs 2-6 and Table 2 rows (default true)"}
       vtk: {type: boolean, description: "VTK files and PNG snapshots (default false)"}
   packing:
-    description: the packing source, exactly one of preset, generator or csv
+    description: the packing source, exactly one of preset, generator, pressure or csv
     type: object
     additionalProperties: false
     minProperties: 1
@@ -90,6 +90,22 @@ $defs:
           dim: {type: integer, enum: [2, 3]}
           gap_tolerance: {type: number, minimum: 0, exclusiveMaximum: 1}
           n: {type: integer, minimum: 1}
+      pressure:
+        type: object
+        description: >
+          keyword arguments of granmod.pressure.compress_to_pressure: Hertzian grains
+          compressed to the mean stress `pressure` (in young_unit; 2D: young_unit*mm); young,
+          poisson and young_unit default to the scene's law (type hertz-mindlin)
+        required: [sizes, pressure]
+        additionalProperties: false
+        properties:
+          sizes: {type: string, minLength: 1, description: size spec for parse_radii}
+          pressure: {$ref: "#/$defs/positive_number"}
+          dim: {type: integer, enum: [2, 3]}
+          young: {$ref: "#/$defs/positive_number"}
+          poisson: {type: number, exclusiveMinimum: -1, exclusiveMaximum: 0.5}
+          young_unit: {type: string, minLength: 1}
+          n: {type: integer, minimum: 1}
       csv:
         type: object
         description: files for granmod.io.read_csv_packing
@@ -104,6 +120,7 @@ $defs:
     oneOf:
       - required: [preset]
       - required: [generator]
+      - required: [pressure]
       - required: [csv]
   scene_settings:
     type: object
@@ -155,7 +172,7 @@ $defs:
             items: {type: integer, minimum: 0}
             minItems: 1
           ks_kn:
-            description: contact stiffness ratios Ks/Kn
+            description: contact stiffness ratios Ks/Kn (linear-law scenes only)
             type: array
             items: {type: number, minimum: 0}
             minItems: 1
@@ -169,6 +186,11 @@ $defs:
               void_ratio: {type: array, items: {$ref: "#/$defs/positive_number"}, minItems: 1}
               sizes: {type: array, items: {type: string, minLength: 1}, minItems: 1}
               n: {type: array, items: {type: integer, minimum: 1}, minItems: 1}
+              pressure:
+                description: target pressures of a pressure packing source
+                type: array
+                items: {$ref: "#/$defs/positive_number"}
+                minItems: 1
       field_ks_kn:
         description: the Ks/Kn of the fields (Figs 4-6, Table 2, VTK); one of grid.ks_kn
         type: [number, "null"]

@@ -7,6 +7,7 @@ data structure exact), so the plumbing is tested without the solvers.
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 
@@ -447,3 +448,40 @@ def test_table_markdown_reads_back_the_csv_with_its_units(combined, tmp_path):
     again = pd.read_csv(tmp_path / "t.csv")
     assert "C" not in again.columns
     assert gs.table_markdown(again) == gs.table_markdown(table)
+
+
+SIZES40 = "uniform:0.4,0.6,40"
+
+
+def test_hertz_scenes_with_pressure_packings_are_solved_at_their_own_ks_kn():
+    """A Hertz-Mindlin scene takes the grains' material into its pressure packing, varies
+    the pressure as a packing parameter, and is solved at Ks/Kn = 2(1-nu)/(2-nu) only."""
+    study = {
+        "scenes": {
+            "hm": {
+                "packing": {"pressure": {"sizes": SIZES40, "pressure": 0.01, "dim": 2}},
+                "law": {"type": "hertz-mindlin", "young": 1e3, "poisson": 0.25},
+                "methods": ["discrete", "uniform"],
+                "outputs": {"figures": False},
+            }
+        },
+        "grid": {"seeds": [1, 2], "ks_kn": [0.1, 1.0], "vary": {"pressure": [0.01, 0.1]}},
+    }
+    gs.check_study("s", study)
+    scenes = gs.expand_scenes(study)
+    assert sorted(scenes) == ["hm_pressure0.01", "hm_pressure0.1"]
+    src = scenes["hm_pressure0.1"]["packing"]["pressure"]
+    assert src["pressure"] == 0.1
+    assert (src["young"], src["poisson"]) == (1e3, 0.25)
+    jobs = gs.solve_jobs(study)
+    assert {j.ks_kn for j in jobs} == {2 * 0.75 / 1.75}
+    assert len(jobs) == 2 * 2 * 2  # scenes x seeds x methods
+    bad = copy.deepcopy(study)
+    bad["scenes"]["hm"]["law"] = {"type": "hertz-mindlin", "young": 1e3}
+    msg = r"scenes\.hm_pressure0\.01\.law: type hertz-mindlin needs poisson"
+    with pytest.raises(ParameterError, match=msg):
+        gs.check_study("s", bad)
+    bad = copy.deepcopy(study)
+    bad["scenes"]["hm"]["packing"]["pressure"]["pressur"] = 1.0
+    with pytest.raises(ParameterError, match=r"packing.pressure: unknown key\(s\) \['pressur'\]"):
+        gs.check_study("s", bad)

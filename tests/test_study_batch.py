@@ -151,3 +151,35 @@ def test_warm_start_extrapolates_the_last_two():
     assert jobs.warm_start([], 0.1) is None
     np.testing.assert_array_equal(jobs.warm_start([(0.1, a)], 0.2), a)
     np.testing.assert_allclose(jobs.warm_start([(0.1, a), (0.2, b)], 0.3), 5 * np.eye(2))
+
+
+# ----------------------------------------------------------------- Hertz-Mindlin scenes
+PRESSED = {"pressure": {"sizes": "uniform:0.4,0.6,40", "pressure": 0.02, "young": 1e3,
+                        "poisson": 0.2, "dim": 2}}  # fmt: skip
+HERTZ = {"law": "hertz-mindlin", "young": 1e3, "poisson": 0.2, "stiffness_unit": "MPa"}
+
+
+def test_hertz_scene_batch_equals_compute_moduli(tmp_path):
+    """A Hertz-Mindlin batch solves every method with the law of the scene (per-contact Kn,
+    Ks from the overlaps; the discrete prestress option passed on), one file per method."""
+    from granmod.calculators import compute_moduli
+
+    pressed = sources.make_packing(PRESSED, 1)
+    assert pressed.attrs["contact_law"] == "hertz-mindlin"
+    ks = 2 * (1 - 0.2) / (2 - 0.2)
+    methods = ["discrete", "uniform", "sc", "krylov"]
+    its = items(tmp_path, methods=methods, ks=[ks], field_ks=None)
+    opts = {"discrete": {"prestress": True}}
+    report = batch(pressed, its, law=HERTZ, options=opts)
+    assert len(report.computed) == len(methods)
+    for it in its:
+        got = io.read_result(it.path)
+        ref = compute_moduli(pressed, it.method, fields=False, **HERTZ, **opts.get(it.method, {}))
+        np.testing.assert_allclose(
+            got["stiffness"].values, ref["stiffness"].values, rtol=1e-8,
+            atol=1e-8 * np.abs(ref["stiffness"].values).max(),
+        )  # fmt: skip
+        assert got.attrs["contact_law"] == "hertz-mindlin"
+    off = compute_moduli(pressed, "discrete", fields=False, **HERTZ)
+    got = io.read_result(its[0].path)
+    assert float(got["bulk_modulus"]) < float(off["bulk_modulus"])  # prestress was on

@@ -6,6 +6,7 @@ folder, so nothing lands in the repository's results/.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -295,7 +296,8 @@ def test_edited_library_reruns_what_its_rules_run(ci_run, tmp_path):
     shutil.copytree(
         ROOT / "src" / "granmod", copy / "granmod", ignore=shutil.ignore_patterns("__pycache__")
     )
-    laws = copy / "granmod" / "laws.py"
+    # a method's module: the solves rerun, the packings do not
+    laws = copy / "granmod" / "calculators" / "base.py"
     original = laws.read_text()
     laws.write_text(original + "\n# an edited comment\n")
     proc = snakemake(work, "-n", "--configfile", str(cfg), source=copy)
@@ -486,3 +488,38 @@ def test_packing_law_and_option_errors_fail_before_any_job(tmp_path, edit, key):
     assert key in err, err
     assert "Traceback" not in err
     assert not (tmp_path / "results").exists()
+
+
+PRESSED_2D = {"sizes": "uniform:0.4,0.6,40", "pressure": 0.02, "dim": 2}
+
+
+@pytest.mark.slow
+def test_hertz_scene_with_a_pressure_packing_runs_through_the_solve_batch(tmp_path):
+    """A tiny Hertz-Mindlin scene: the packing compressed to its pressure, every method
+    solved by the batch at the scene's own Ks/Kn with the law from the scene config."""
+    cfg = {
+        "results": "results",
+        "studies": {
+            "hz": {
+                "scenes": {
+                    "pressed": {
+                        "packing": {"pressure": PRESSED_2D},
+                        "law": {"type": "hertz-mindlin", "young": 1000.0, "poisson": 0.2},
+                        "methods": ["discrete", "uniform", "sc"],
+                        "options": {"discrete": {"prestress": True}},
+                        "outputs": {"figures": False},
+                    }
+                },
+                "grid": {"seeds": [1], "ks_kn": [0.1]},
+            }
+        },
+    }
+    path = write_config(tmp_path / "hz.yaml", cfg)
+    snakemake(tmp_path, "--cores", "1", "--configfile", str(path))
+    ds = xr.open_dataset(tmp_path / "results" / "hz" / "study.nc")
+    assert ds["ks_kn"].values.tolist() == [pytest.approx(2 * 0.8 / 1.8)]
+    assert np.all(np.isfinite(ds["bulk_modulus"].values))
+    assert float(ds["pressure"].values.squeeze()) == pytest.approx(0.02, rel=2e-3)
+    job = xr.open_dataset(next((tmp_path / "results" / "hz" / "jobs").rglob("discrete.nc")))
+    assert job.attrs["contact_law"] == "hertz-mindlin"
+    assert json.loads(job.attrs["parameters"])["prestress"] is True

@@ -69,7 +69,10 @@ def test_each_rule_depends_on_its_own_code():
     packing = module_closure(scripts / "packing.py")
     solve = module_closure(scripts / "solve.py")
     assert "granmod.generate" in packing
-    assert "granmod.laws" not in packing
+    # a pressure packing minimises the Hertz energy of granmod.laws: the packings depend on
+    # the law's module, not on the methods'
+    assert "granmod.laws" in packing
+    assert not [m for m in packing if m.startswith("granmod.calculators")]
     # the methods are imported on demand by name: their modules still count
     for m in ("discrete", "estimates", "selfconsistent"):
         assert f"granmod.calculators.{m}" in solve
@@ -101,8 +104,8 @@ def test_fingerprints_ignore_comments_and_docstrings(copy_of_granmod):
 def test_fingerprints_follow_code_changes_of_the_rule_only(copy_of_granmod):
     root = copy_of_granmod
     before = {s: _fp(s, root) for s in ("packing.py", "solve.py")}
-    laws = root / "laws.py"
-    laws.write_text(laws.read_text() + "\n_EDITED = 1\n")
+    base = root / "calculators" / "base.py"
+    base.write_text(base.read_text() + "\n_EDITED = 1\n")
     code_fingerprint.cache_clear()
     after = {s: _fp(s, root) for s in before}
     assert after["packing.py"] == before["packing.py"]

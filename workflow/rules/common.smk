@@ -154,10 +154,16 @@ def job_key(study, job):
         _KEYS[study, job] = gs.jobs.solve_key(
             packing=packing_key(study, job.scene, job.seed),
             kn=float(sc["law"]["kn"]), stiffness_unit=sc["law"]["stiffness_unit"],
-            ks_kn=job.ks_kn, method=job.method, fields=job.fields,
+            **_hertz_key(sc), ks_kn=job.ks_kn, method=job.method, fields=job.fields,
             options=sc["options"].get(job.method, {}), code=rule_fingerprint("solve.py"),
         )
     return _KEYS[study, job]
+
+
+def _hertz_key(sc):
+    """A Hertz-Mindlin scene's law in its job keys (a linear scene's keys are unchanged)."""
+    law = gs.law_parameters(sc["law"])
+    return {"law": law} if law else {}
 
 
 def job_path(study, job):
@@ -179,6 +185,7 @@ def batch_params(wildcards):
         "kn": float(sc["law"]["kn"]),
         "stiffness_unit": sc["law"]["stiffness_unit"],
         "options": {m: sc["options"].get(m, {}) for m in sc["methods"]},
+        "law": gs.law_parameters(sc["law"]),
         "items": [{"ks_kn": j.ks_kn, "method": j.method, "fields": j.fields,
                    "path": job_path(wildcards.study, j), "key": job_key(wildcards.study, j)}
                   for j in jobs],
@@ -286,6 +293,8 @@ def estimated_dim(wildcards):
         return int(src["generator"].get("dim", 2))
     if "preset" in src:
         return int(src.get("overrides", {}).get("dim", 2))
+    if "pressure" in src:
+        return int(src["pressure"].get("dim", 3))
     return len(src["csv"].get("cell", [0, 0]))
 
 

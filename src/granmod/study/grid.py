@@ -28,7 +28,10 @@ PRIMARY_MODULUS = "c2222"
 #: Coefficients of eqn 75 and the two relative-displacement components of Table 2.
 FOURIER_COEFFICIENTS = ("C", "a2", "b2", "a4", "b4")
 #: Packing parameters a study may vary (each combination is a scene).
-VARY_KEYS = ("coordination", "void_ratio", "sizes", "n")
+VARY_KEYS = ("coordination", "void_ratio", "sizes", "n", "pressure")
+#: Keys of a ``pressure:`` source (:func:`granmod.pressure.compress_to_pressure`; ``seed``
+#: from the grid, the material from the scene's Hertz-Mindlin law where not given).
+PRESSURE_KEYS = ("sizes", "pressure", "dim", "young", "poisson", "young_unit", "n")
 #: Scene keys that may be set per study in ``defaults``.
 SCENE_KEYS = ("packing", "law", "load", "methods", "options", "outputs")
 #: Outputs that need the cell and contact fields.
@@ -41,6 +44,12 @@ PACKING_MEASURES: dict[str, tuple[str, str, str]] = {
     "void_ratio": ("packing_void_ratio", "void ratio e of the packing", "1"),
     "coordination": ("packing_coordination", "coordination number z = 2 M / N", "1"),
     "n_rattlers": ("packing_n_rattlers", "number of rattlers", "1"),
+    "pressure": ("packing_pressure", "achieved pressure P of a pressure packing", "see attrs"),
+    "coordination_without_rattlers": (
+        "packing_coordination_without_rattlers",
+        "coordination number without rattlers (pressure packing)",
+        "1",
+    ),
 }
 
 DEFAULT_SCENE: dict[str, Any] = {
@@ -121,16 +130,26 @@ def expand_scenes(study: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
             s = copy.deepcopy(scene)
             s["vary"] = values
             src = s["packing"]
+            if "pressure" in values and "pressure" not in src:
+                raise ParameterError(
+                    f"scenes.{base_name}.packing: grid.vary pressure needs a pressure packing"
+                )
             if values:
                 if "preset" in src:
                     src["overrides"] = {**src.get("overrides", {}), **values}
                 elif "generator" in src:
                     src["generator"] = {**src["generator"], **values}
+                elif "pressure" in src:
+                    src["pressure"] = {**src["pressure"], **values}
                 else:
                     raise ParameterError(
                         f"scenes.{base_name}.packing: grid.vary {sorted(values)} needs a "
-                        "preset or generator packing, not CSV files"
+                        "preset, generator or pressure packing, not CSV files"
                     )
+            if "pressure" in src:  # the grains' material: the scene's Hertz-Mindlin law's
+                law = s.get("law", {})
+                mat = {k: law[k] for k in ("young", "poisson", "young_unit") if k in law}
+                src["pressure"] = {**mat, **src["pressure"]}
             scenes[name] = s
     return scenes
 
@@ -154,18 +173,37 @@ def field_ks_kn(study: Mapping[str, Any]) -> float | None:
     return None if value is None else float(value)
 
 
+def scene_ks_kn(scene: Mapping[str, Any], grid_ks_kn: Iterable[float]) -> list[float]:
+    """The Ks/Kn values a scene is solved at.
+
+    The grid's, or for a Hertz-Mindlin scene its one ratio ``2 (1 - nu) / (2 - nu)`` (the
+    grid's Ks/Kn does not apply to it).
+
+    Examples
+    --------
+    >>> scene_ks_kn({"law": {"type": "hertz-mindlin", "young": 1.0, "poisson": 0.0}}, [0.1])
+    [1.0]
+    """
+    law = law_parameters(scene.get("law", {}))
+    if law:
+        nu = law["poisson"]
+        return [2.0 * (1.0 - nu) / (2.0 - nu)]
+    return [float(v) for v in grid_ks_kn]
+
+
 def solve_jobs(study: Mapping[str, Any]) -> list[SolveJob]:
     """Every solve of a study: scenes x seeds x Ks/Kn x the scene's methods.
 
     ``fields`` is set only where the scene asks for fields (figures, VTK or field output)
-    and Ks/Kn is the study's ``field_ks_kn``: every other job computes moduli only.
+    and Ks/Kn is the study's ``field_ks_kn``: every other job computes moduli only. A
+    Hertz-Mindlin scene is solved at its own Ks/Kn only (:func:`scene_ks_kn`).
     """
     grid = study["grid"]
     fks = field_ks_kn(study)
     jobs = []
     for name, scene in expand_scenes(study).items():
         for seed in grid["seeds"]:
-            for ks in grid["ks_kn"]:
+            for ks in scene_ks_kn(scene, grid["ks_kn"]):
                 ks = float(ks)
                 f = needs_fields(scene) and fks is not None and ks == fks
                 for m in ordered_methods(scene["methods"]):
@@ -202,12 +240,11 @@ def check_study(name: str, study: Mapping[str, Any]) -> None:
                 f"that the scene does not run ({scene['methods']})"
             )
         check_packing_source(f"{where}.scenes.{scene_name}.packing", scene["packing"])
-        if law_parameters(scene.get("law", {})):
-            raise ParameterError(
-                f"{where}.scenes.{scene_name}.law.type: 'hertz-mindlin' is not run by the "
-                "workflow's solve batches yet; compute such a packing with `granmod moduli "
-                "--law hertz-mindlin` (or compute_moduli(..., law='hertz-mindlin'))"
-            )
+        try:
+            law_parameters(scene.get("law", {}))
+        except ParameterError as exc:
+            raise ParameterError(f"{where}.scenes.{scene_name}.{exc}") from None
+        _check_pressure_material(f"{where}.scenes.{scene_name}.packing", scene["packing"])
         kn = scene.get("law", {}).get("kn")
         if kn is not None and not (isinstance(kn, (int, float)) and math.isfinite(kn) and kn > 0):
             raise ParameterError(
@@ -220,6 +257,18 @@ def check_study(name: str, study: Mapping[str, Any]) -> None:
                 f"{where}.scenes.{scene_name}.outputs.figures: the figures compare every "
                 f"method with {REFERENCE!r}, which is not in methods {scene['methods']}"
             )
+
+
+def _check_pressure_material(where: str, source: Mapping[str, Any]) -> None:
+    """A ``pressure:`` source has its sizes, pressure and the grains' material."""
+    if "pressure" not in source:
+        return
+    missing = [k for k in ("sizes", "pressure", "young", "poisson") if k not in source["pressure"]]
+    if missing:
+        raise ParameterError(
+            f"{where}.pressure: needs {missing} (young and poisson may come from the "
+            "scene's law of type hertz-mindlin)"
+        )
 
 
 #: Keys of a ``generator:`` source and of a preset's ``overrides:``: the keyword arguments of
@@ -268,6 +317,7 @@ def check_packing_source(where: str, source: Mapping[str, Any]) -> None:
     :func:`granmod.generate.parse_radii`.
     """
     from .. import generate
+    from ..errors import GenerationError
 
     if "preset" in source:
         name = str(source["preset"])
@@ -278,6 +328,21 @@ def check_packing_source(where: str, source: Mapping[str, Any]) -> None:
         _check_generator_values(f"{where}.overrides", dict(source.get("overrides") or {}))
     if "generator" in source:
         _check_generator_values(f"{where}.generator", dict(source["generator"]))
+    if "pressure" in source:
+        params = dict(source["pressure"])
+        unknown = sorted(set(params) - set(PRESSURE_KEYS))
+        if unknown:
+            raise ParameterError(
+                f"{where}.pressure: unknown key(s) {unknown}; accepted: {list(PRESSURE_KEYS)}"
+            )
+        p = params.get("pressure")
+        if p is not None and not (_real(p) and p > 0):
+            raise ParameterError(f"{where}.pressure.pressure: {p!r} is not a positive pressure")
+        if isinstance(params.get("sizes"), str):
+            try:
+                generate.parse_radii(params["sizes"])
+            except (GenerationError, ParameterError) as exc:
+                raise ParameterError(f"{where}.pressure.sizes: {exc}") from None
 
 
 def check_method_options(where: str, method: str, options: Mapping[str, Any]) -> None:
@@ -321,6 +386,8 @@ def estimated_particles(source: Mapping[str, Any], default: int = 1000) -> int:
         params.update(source.get("overrides") or {})
     elif "generator" in source:
         params = dict(source["generator"])
+    elif "pressure" in source:
+        params = dict(source["pressure"])
     elif "csv" in source:
         try:
             with open(source["csv"]["particles"]) as f:

@@ -33,8 +33,17 @@ KEY_ATTR = "granmod_key"
 def job_attrs(
     packing: Packing, *, scene: str, seed: int, ks_kn: float, kn: float, fields: bool
 ) -> dict[str, Any]:
-    """The grid keys and packing measures a job dataset carries for the study dataset."""
-    return {
+    """The grid keys and packing measures a job dataset carries for the study dataset.
+
+    A packing made at a pressure (:func:`granmod.pressure.compress_to_pressure`) adds its
+    achieved ``packing_pressure`` and ``packing_coordination_without_rattlers``.
+    """
+    extra = {
+        f"packing_{k}": float(packing.attrs[k])
+        for k in ("pressure", "coordination_without_rattlers")
+        if k in packing.attrs
+    }
+    return extra | {
         "scene": scene,
         "seed": int(seed),
         "ks_kn": float(ks_kn),
@@ -205,8 +214,9 @@ def _self_consistent_chain(packing, law_of, item, options, history):
     return calc.compute(packing, fields=item.fields).result
 
 
-# C901: waived: one batch's grouping of solves by method, fields flag and Ks/Kn
-def run_batch(  # noqa: C901
+# C901, PLR0913: waived: one batch's grouping of solves by method, fields flag and Ks/Kn;
+# the batch's slice of the config as keywords
+def run_batch(  # noqa: C901, PLR0913
     packing: Packing,
     *,
     scene: str,
@@ -216,6 +226,7 @@ def run_batch(  # noqa: C901
     items: Sequence[BatchItem | Mapping[str, Any]],
     options: Mapping[str, Mapping[str, Any]] | None = None,
     progress: Callable[[str], None] | None = None,
+    law: Mapping[str, Any] | None = None,
 ) -> BatchReport:
     """Every solve one packing's scene asks for, each written to its job file.
 
@@ -235,6 +246,10 @@ def run_batch(  # noqa: C901
         Method name -> calculator options.
     progress : callable, optional
         Called with one line per solve (reused, computed or failed).
+    law : mapping, optional
+        The scene's :func:`granmod.study.grid.law_parameters`: for a Hertz-Mindlin scene
+        every solve is :func:`run_job` with that law (``kn`` and the items' Ks/Kn do not
+        apply; one Ks/Kn per method, so nothing is swept or warm-started).
 
     Returns
     -------
@@ -290,10 +305,11 @@ def run_batch(  # noqa: C901
             say(f"reused {where(it)} <- {it.path}")
         else:
             todo.setdefault(it.method, []).append(it)
+    hertz = bool(law) and dict(law).get("law", "linear") != "linear"
     for method, group in todo.items():
         group.sort(key=lambda it: it.ks_kn)
         opts = options.get(method, {})
-        if method == "discrete" and len(group) > 1:
+        if method == "discrete" and len(group) > 1 and not hertz:
             t0 = time.perf_counter()
             try:
                 results = _discrete_sweep(packing, law_of, group, opts)
@@ -308,7 +324,7 @@ def run_batch(  # noqa: C901
         for it in group:
             t0 = time.perf_counter()
             try:
-                if method == "sc":
+                if method == "sc" and not hertz:
                     ds = _self_consistent_chain(packing, law_of, it, opts, history)
                     history.append((it.ks_kn, ds["stiffness"].values.reshape(packing.dim**2, -1)))
                 else:
@@ -322,6 +338,7 @@ def run_batch(  # noqa: C901
                         stiffness_unit=stiffness_unit,
                         fields=it.fields,
                         options=opts,
+                        law=law if hertz else None,
                     )
             except Exception as exc:  # reported with its grid point below
                 fail(it, exc)

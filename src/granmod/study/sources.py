@@ -1,4 +1,4 @@
-"""Packing sources of a scene: a preset, generator parameters or CSV files.
+"""Packing sources of a scene: a preset, generator parameters, a pressure or CSV files.
 
 :func:`make_packing` builds the packing of one (scene, seed); :func:`estimated_n` gives its
 number of particles without building it (the workflow scales resources with it).
@@ -24,6 +24,8 @@ def make_packing(source: Mapping[str, Any], seed: int) -> Packing:
     source : mapping
         One of ``{"preset": name, "overrides": {...}}``,
         ``{"generator": {"sizes": spec, "void_ratio": e, "coordination": z, "dim": d, ...}}``
+        ``{"pressure": {"sizes": spec, "pressure": P, "young": E, "poisson": nu, "dim": d}}``
+        (:func:`granmod.pressure.compress_to_pressure`)
         or ``{"csv": {"particles": path, "contacts": path, "cell": [...], ...}}``. A size
         ``spec`` is a string of :func:`granmod.generate.parse_radii`; ``n`` (the ``vary``
         key for N) resizes the size distribution to ``n`` particles, keeping its shape
@@ -51,12 +53,26 @@ def make_packing(source: Mapping[str, Any], seed: int) -> Packing:
             return generate.preset(name, seed=int(seed), **params)
         sizes = params.pop("sizes")
         return generate.generate_packing(sizes, seed=int(seed), **params)
+    if "pressure" in source:
+        from .. import generate
+        from ..pressure import compress_to_pressure
+
+        params = dict(source["pressure"])
+        sizes = params.pop("sizes")
+        if isinstance(sizes, str):
+            sizes = generate.parse_radii(sizes)
+        n = params.pop("n", None)
+        if n is not None:
+            sizes = resize_distribution(sizes, int(n))
+        return compress_to_pressure(sizes, seed=int(seed), **params)
     if "csv" in source:
         from ..io import read_csv_packing
 
         params = dict(source["csv"])
         return read_csv_packing(params.pop("particles"), params.pop("contacts", None), **params)
-    raise ParameterError(f"packing: needs one of preset, generator, csv; got {sorted(source)}")
+    raise ParameterError(
+        f"packing: needs one of preset, generator, pressure, csv; got {sorted(source)}"
+    )
 
 
 def resize_distribution(sizes: Any, n: int) -> Any:
@@ -99,11 +115,12 @@ def estimated_n(source: Mapping[str, Any]) -> int:
     >>> estimated_n({"preset": "B", "overrides": {"n": 1000}})
     1000
     """
-    if "preset" in source or "generator" in source:
+    if "preset" in source or "generator" in source or "pressure" in source:
         from .. import generate
 
         params = dict(source.get("overrides", {})) if "preset" in source else {}
         params.update(source.get("generator", {}))
+        params.update(source.get("pressure", {}))
         if "n" in params:
             return int(params["n"])
         sizes = params.get("sizes")
@@ -129,4 +146,6 @@ def estimated_n(source: Mapping[str, Any]) -> int:
             raise ParameterError(
                 f"packing.csv.particles: cannot read {str(path)!r}: {exc}"
             ) from None
-    raise ParameterError(f"packing: needs one of preset, generator, csv; got {sorted(source)}")
+    raise ParameterError(
+        f"packing: needs one of preset, generator, pressure, csv; got {sorted(source)}"
+    )
