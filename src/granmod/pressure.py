@@ -3,12 +3,11 @@
 Grains of one material (Young's modulus ``E``, Poisson's ratio ``nu``) interact through
 the Hertz pair energy ``V = (8/15) E* sqrt(R*) delta^(5/2)`` of their overlaps ``delta``
 (:func:`granmod.laws.hertz_energy`). :func:`compress_to_pressure` starts from a jammed
-configuration of the soft-sphere generator (:mod:`granmod.generate`), scales the periodic cell
-and the centres affinely by a factor ``lambda``, minimises the Hertz energy over the centres
-at that cell (L-BFGS, :func:`scipy.optimize.minimize`) and adjusts ``lambda`` until the mean
-stress ``P = (1/(d V)) sum_c F_c |l_c|`` of the minimised state meets the target: a root of
-``P(lambda)^(2/3) - P_target^(2/3)``, close to linear in ``lambda`` since the overlaps grow
-linearly with the compression (Illinois regula falsi, bracketed).
+configuration of the soft-sphere generator (:mod:`granmod.generate`) and minimises the
+enthalpy ``H = sum_c V(delta_c) + P V`` over the centres and the isotropic scale ``lambda``
+of the periodic cell together (one L-BFGS minimisation, :func:`scipy.optimize.minimize`):
+at its minimum the centres are in equilibrium and ``dH/d lambda = 0`` makes the mean stress
+``P = (1/(d V)) sum_c F_c |l_c|`` the target (an isotropic barostat at zero temperature).
 
 The contacts of the result are the overlapping pairs; the packing records the law and the
 material (``contact_law``, ``young``, ``poisson``, ``young_unit``) so that
@@ -45,8 +44,8 @@ _START_PHI = {2: 0.86, 3: 0.66}
 #: Smallest reachable ``P / (E* D^(3-d))``: below it the overlaps (~ p^(2/3) D) come within a
 #: few decades of round-off of the centres and the minimised state is not resolved.
 MIN_REDUCED_PRESSURE = 1e-9
-#: Largest number of cell scalings (outer iterations).
-_MAX_OUTER = 40
+#: Largest relative change of the cell's scale in one minimisation (the pair list's margin).
+_SCALE_STEP = 0.03
 #: Force residual at which a minimisation stops, relative to the mean contact force.
 _FORCE_RTOL = 1e-6
 
@@ -106,34 +105,69 @@ class _Hertz:
         return float(np.sum(force * dist) / (d * np.prod(self.box))), mean_f
 
 
-def _relax(sys: _Hertz, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
-    """Minimise the Hertz energy from ``x``; the pair list is rebuilt until it holds."""
+def _enthalpy_minimise(
+    sys: _Hertz, x: NDArray[np.float64], box0: NDArray[np.float64], p_red: float, f_scale: float
+) -> tuple[NDArray[np.float64], float, int]:
+    """Minimise ``H = U + p V`` over the centres and the cell's isotropic scale ``lambda``.
+
+    ``x`` (inside ``box0 * lambda``) and the cell scale ``sys.box / box0`` are the start. The
+    unknowns are ``y = x / lambda`` (in ``box0``) and ``t = sqrt(N) log(lambda)`` (scaled so
+    that its stiffness ``~ sum Kn |l|^2`` is of the order of a centre's ``~ z Kn``). At the
+    minimum ``dH/d lambda = 0``: the virial pressure ``sum F |l| / (d V)`` is ``p``, and the
+    centres are in equilibrium. The pair list is rebuilt until the minimum moved less than
+    the list's margin. Returns the centres, ``lambda`` and the iterations.
+    """
+    n, d = x.shape
+    V0 = float(np.prod(box0))
+    c = math.sqrt(n)
+    lam = float(sys.box[0] / box0[0])
     total = 0
-    for _ in range(5):
+    for _ in range(40):
+        sys.box = box0 * lam
         sys.build(x)
-        _, f_mean = sys.pressure(x)
-        if f_mean == 0.0:
-            return x, total
+
+        def fun(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+            lm = math.exp(v[-1] / c)
+            sys.box = box0 * lm
+            sys.off = sys.s * sys.box
+            xs = v[:-1].reshape(n, d) * lm
+            energy, grad = sys.energy_and_gradient(xs.ravel())
+            _, dist, delta = sys.overlaps(xs)
+            dl = np.maximum(delta, 0.0)
+            virial = float(np.sum(4.0 / 3.0 * sys.sq * dl * np.sqrt(dl) * dist))
+            vol = V0 * lm**d
+            return energy + p_red * vol, np.append(grad * lm, (d * p_red * vol - virial) / c)
+
+        v0 = np.append((x / lam).ravel(), c * math.log(lam))
+        # the pair list holds while the cell's scale stays within a few per cent
+        t_range = (
+            c * math.log(lam * (1.0 - _SCALE_STEP)),
+            c * math.log(lam * (1.0 + _SCALE_STEP)),
+        )
         res = minimize(
-            sys.energy_and_gradient,
-            x.ravel(),
+            fun,
+            v0,
             jac=True,
             method="L-BFGS-B",
-            options={"maxiter": 20000, "gtol": _FORCE_RTOL * f_mean, "ftol": 0.0, "maxcor": 20},
+            bounds=[(None, None)] * (n * d) + [t_range],
+            options={"maxiter": 50000, "gtol": _FORCE_RTOL * f_scale, "ftol": 0.0, "maxcor": 20},
         )
         total += int(res.nit)
-        moved = np.abs(res.x.reshape(x.shape) - x).max()
-        x = res.x.reshape(x.shape)
-        x = x - np.floor(x / sys.box) * sys.box
+        lam_new = math.exp(float(res.x[-1]) / c)
+        x_new = res.x[:-1].reshape(n, d) * lam_new
+        moved = np.abs(x_new - x).max()
+        box = box0 * lam_new
+        x = x_new - np.floor(x_new / box) * box
+        lam = lam_new
         if moved < 0.04 * float(sys.r.min()):  # no pair beyond the list can have closed
-            sys.build(x)
-            return x, total
+            break
+    sys.box = box0 * lam
     sys.build(x)
-    return x, total
+    return x, lam, total
 
 
-# C901, PLR0915: waived: the compression stages in order, each with its checks
-def compress_to_pressure(  # noqa: C901, PLR0915
+# PLR0915: waived: the compression stages in order, each with its checks
+def compress_to_pressure(  # noqa: PLR0915
     sizes: SizeDistribution,
     *,
     pressure: float,
@@ -224,59 +258,19 @@ def compress_to_pressure(  # noqa: C901, PLR0915
     report = progress or (lambda f: None)
     report(0.1)
 
-    iters = 0
-
-    def state(lam: float, x_start: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
-        nonlocal iters
-        sys = _Hertz(r, box0 * lam)
-        xr, it = _relax(sys, x_start)
-        iters += it
-        return sys.pressure(xr)[0], xr
-
-    # bracket the root of f = p^(2/3) - target^(2/3) in lambda (f decreases with lambda)
-    g = p_red ** (2.0 / 3.0)
-    lam_a, (p_a, x_a) = 1.0, state(1.0, x)
-    lam_b, p_b, x_b = lam_a, p_a, x_a
-    step = 0.01
-    for _ in range(_MAX_OUTER):
-        if (p_a ** (2 / 3) - g) * (p_b ** (2 / 3) - g) < 0:
-            break
-        lam_b = lam_a * (1.0 + step) if p_a > p_red else lam_a * (1.0 - step)
-        p_b, x_b = state(lam_b, x_a * (lam_b / lam_a))
-        if (p_a ** (2 / 3) - g) * (p_b ** (2 / 3) - g) >= 0:
-            lam_a, p_a, x_a = lam_b, p_b, x_b
-            step = min(2 * step, 0.2)
-    else:
-        raise GenerationError(
-            f"pressure {target!r} {young_unit}: not bracketed in {_MAX_OUTER} cell scalings"
-        )
-    fa, fb = p_a ** (2 / 3) - g, p_b ** (2 / 3) - g
-    side = 0
-    lam, p_now, x_now = lam_b, p_b, x_b
-    for k in range(_MAX_OUTER):
-        if abs(p_now / p_red - 1.0) <= PRESSURE_RTOL:
-            break
-        lam = (lam_a * fb - lam_b * fa) / (fb - fa)
-        x_start = (x_a if abs(fa) < abs(fb) else x_b) * (
-            lam / (lam_a if abs(fa) < abs(fb) else lam_b)
-        )
-        p_now, x_now = state(lam, x_start)
-        f = p_now ** (2 / 3) - g
-        if f * fb > 0:
-            lam_b, fb, x_b = lam, f, x_now
-            if side == -1:
-                fa *= 0.5
-            side = -1
-        else:
-            lam_a, fa, x_a = lam, f, x_now
-            if side == 1:
-                fb *= 0.5
-            side = 1
-        report(0.1 + 0.9 * min(1.0, (k + 1) / 10))
-    else:
+    # the minimum of the enthalpy U + P V over the centres and the cell's scale is the
+    # packing in equilibrium at the pressure P; F ~ pi p / (phi z) sets the force scale
+    f_scale = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
+    x_now, lam, iters = _enthalpy_minimise(_Hertz(r, box0.copy()), x, box0, p_red, f_scale)
+    report(0.9)
+    p_now = _Hertz(r, box0 * lam)
+    p_now.build(x_now)
+    p_now, _ = p_now.pressure(x_now)
+    if not abs(p_now / p_red - 1.0) <= PRESSURE_RTOL:
         raise GenerationError(
             f"pressure {target!r} {young_unit}: reached {p_now * law.estar * D ** (3 - dim):.6g}"
-            f" after {_MAX_OUTER} cell scalings, not within {PRESSURE_RTOL:g}"
+            f" at the enthalpy minimum, not within {PRESSURE_RTOL:g} (no jammed state at "
+            "this pressure?)"
         )
 
     # the packing in the user's lengths: contacts are the overlapping pairs
