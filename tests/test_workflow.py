@@ -523,3 +523,31 @@ def test_hertz_scene_with_a_pressure_packing_runs_through_the_solve_batch(tmp_pa
     job = xr.open_dataset(next((tmp_path / "results" / "hz" / "jobs").rglob("discrete.nc")))
     assert job.attrs["contact_law"] == "hertz-mindlin"
     assert json.loads(job.attrs["parameters"])["prestress"] is True
+
+
+@pytest.mark.slow
+def test_pressure_study_writes_its_figure_table_and_exponents(tmp_path):
+    """A tiny pressure study: pressure packings varied over P, the figure of K(P), G(P),
+    G/K, z(P), the table of moduli with Walton's forms and the fitted exponents."""
+    scene = {"packing": {"pressure": PRESSED_2D}, "methods": ["discrete", "uniform"]}
+    cfg = {
+        "results": "results",
+        "studies": {
+            "p2": {
+                "scenes": {"disks": scene},
+                "defaults": {
+                    "law": {"type": "hertz-mindlin", "young": 1000.0, "poisson": 0.2},
+                    "outputs": {"figures": False},
+                },
+                "grid": {"seeds": [1], "ks_kn": [1.0], "vary": {"pressure": [0.002, 0.02]}},
+            }
+        },
+    }
+    path = write_config(tmp_path / "p.yaml", cfg)
+    snakemake(tmp_path, "--cores", "1", "--configfile", str(path))
+    out = tmp_path / "results" / "p2"
+    assert (out / "figures" / "pressure.png").stat().st_size > 0
+    table = (out / "pressure_moduli.csv").read_text().splitlines()
+    assert table[0].startswith("base,scene,dim,seed,method,pressure")
+    assert len(table) == 1 + 2 * 2  # pressures x methods
+    assert "K_exponent" in (out / "pressure_exponents.md").read_text()

@@ -46,6 +46,9 @@ _START_PHI = {2: 0.86, 3: 0.66}
 MIN_REDUCED_PRESSURE = 1e-9
 #: Largest relative change of the cell's scale in one minimisation (the pair list's margin).
 _SCALE_STEP = 0.03
+#: Largest move of a centre in one minimisation, in its smallest radius (the pair list's
+#: margin is 10% of ``R_a + R_b``, so two centres moving 4.5% each cannot cross it).
+_MOVE_STEP = 0.045
 #: Force residual at which a minimisation stops, relative to the mean contact force.
 _FORCE_RTOL = 1e-6
 
@@ -122,7 +125,7 @@ def _enthalpy_minimise(
     c = math.sqrt(n)
     lam = float(sys.box[0] / box0[0])
     total = 0
-    for _ in range(40):
+    for _ in range(200):
         sys.box = box0 * lam
         sys.build(x)
 
@@ -139,27 +142,38 @@ def _enthalpy_minimise(
             return energy + p_red * vol, np.append(grad * lm, (d * p_red * vol - virial) / c)
 
         v0 = np.append((x / lam).ravel(), c * math.log(lam))
-        # the pair list holds while the cell's scale stays within a few per cent
+        # the pair list holds while no centre moves by more than half its margin and the
+        # cell's scale stays within a few per cent: bounds, and a new list after each round
         t_range = (
             c * math.log(lam * (1.0 - _SCALE_STEP)),
             c * math.log(lam * (1.0 + _SCALE_STEP)),
         )
+        step = _MOVE_STEP * float(sys.r.min()) / lam
+        bounds = [(v - step, v + step) for v in v0[:-1]] + [t_range]
         res = minimize(
             fun,
             v0,
             jac=True,
             method="L-BFGS-B",
-            bounds=[(None, None)] * (n * d) + [t_range],
+            bounds=bounds,
             options={"maxiter": 50000, "gtol": _FORCE_RTOL * f_scale, "ftol": 0.0, "maxcor": 20},
         )
         total += int(res.nit)
-        lam_new = math.exp(float(res.x[-1]) / c)
-        x_new = res.x[:-1].reshape(n, d) * lam_new
-        moved = np.abs(x_new - x).max()
-        box = box0 * lam_new
+        lam = math.exp(float(res.x[-1]) / c)
+        box = box0 * lam
+        x_new = res.x[:-1].reshape(n, d) * lam
         x = x_new - np.floor(x_new / box) * box
-        lam = lam_new
-        if moved < 0.04 * float(sys.r.min()):  # no pair beyond the list can have closed
+        # a minimum of the listed pairs' enthalpy is one of the whole enthalpy when no pair
+        # outside the list overlaps there
+        listed = set(zip(sys.a.tolist(), sys.b.tolist(), map(tuple, sys.s.tolist()), strict=True))
+        sys.box = box
+        sys.build(x)
+        _, _, delta = sys.overlaps(x)
+        on = np.flatnonzero(delta > 0)
+        new = {(int(sys.a[k]), int(sys.b[k]), tuple(sys.s[k].tolist())) for k in on}
+        lo, hi = np.array(bounds).T
+        free = bool(np.all((res.x > lo + 1e-9 * step) & (res.x < hi - 1e-9 * step)))
+        if free and new <= listed:  # not held by a bound of this round either
             break
     sys.box = box0 * lam
     sys.build(x)
@@ -263,9 +277,9 @@ def compress_to_pressure(  # noqa: PLR0915
     f_scale = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
     x_now, lam, iters = _enthalpy_minimise(_Hertz(r, box0.copy()), x, box0, p_red, f_scale)
     report(0.9)
-    p_now = _Hertz(r, box0 * lam)
-    p_now.build(x_now)
-    p_now, _ = p_now.pressure(x_now)
+    final = _Hertz(r, box0 * lam)
+    final.build(x_now)
+    p_now, _ = final.pressure(x_now)
     if not abs(p_now / p_red - 1.0) <= PRESSURE_RTOL:
         raise GenerationError(
             f"pressure {target!r} {young_unit}: reached {p_now * law.estar * D ** (3 - dim):.6g}"

@@ -80,6 +80,10 @@ PATHS = {
     "fig_cell_strain": RESULTS + "/{study}/figures/cell_strain_{scene}.png",
     "fig_displacement": RESULTS + "/{study}/figures/relative_displacement_{scene}.png",
     "vtk": RESULTS + "/{study}/vtk/{scene}",
+    # a pressure study (scenes of pressure packings, one dimension): K(P), G(P), G/K, z(P)
+    "fig_pressure": RESULTS + "/{study}/figures/pressure.png",
+    "pressure_table": RESULTS + "/{study}/pressure_moduli.csv",
+    "pressure_exponents": RESULTS + "/{study}/pressure_exponents.md",
     # the trade study (workflow/rules/tradeoff.smk): one job, no wildcards
     "tradeoff_dataset": RESULTS + "/tradeoff/tradeoff.nc",
     "tradeoff_pareto": RESULTS + "/tradeoff/pareto.png",
@@ -439,8 +443,34 @@ def has_table(study):
     return bool(field_figure_scenes(study))
 
 
+def pressure_scenes(study):
+    """Scene -> dimension of the scenes made of pressure packings (the pressure study's)."""
+    return {s: int(sc["packing"]["pressure"].get("dim", 3))
+            for s, sc in SCENES[study].items() if "pressure" in sc["packing"]}
+
+
+def pressure_params(wildcards):
+    """The pressure study's slice: each pressure scene's material and dimension."""
+    scenes = pressure_scenes(wildcards.study)
+    return {
+        "materials": {s: {k: SCENES[wildcards.study][s]["packing"]["pressure"][k]
+                          for k in ("young", "poisson")} for s in scenes},
+        "dims": scenes,
+        "units": {s: SCENES[wildcards.study][s]["packing"]["pressure"].get("young_unit", "MPa")
+                  for s in scenes},
+    }
+
+
+def pressure_targets(study):
+    scenes = pressure_scenes(study)
+    if not scenes:
+        return []
+    return [path(k, study=study) for k in ("pressure_table", "pressure_exponents", "fig_pressure")]
+
+
 def study_targets(study):
     targets = [path("study", study=study), path("report", study=study)]
+    targets += pressure_targets(study)
     if has_table(study):
         targets += [path("table_csv", study=study), path("table_md", study=study)]
     for files in figure_files(study).values():

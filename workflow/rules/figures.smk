@@ -75,3 +75,23 @@ rule figure_relative_displacement:
         log_pattern("figure_relative_displacement", "scene"),
     script:
         "../scripts/figure_relative_displacement.py"
+
+
+# A pressure study (scenes of pressure packings): the moduli against P with Walton's closed
+# forms (a study dataset holds one dimension), and the table of fitted exponents (granmod.study.pressure).
+rule figure_pressure:
+    localrule: True
+    input:
+        study=PATHS["study"],
+    output:
+        table=PATHS["pressure_table"],
+        exponents=PATHS["pressure_exponents"],
+        png=PATHS["fig_pressure"],
+    params:
+        granmod_source=rule_fingerprint("figure_pressure.py"),
+        pressure=pressure_params,
+        style=lambda wc: figure_style(),
+    log:
+        log_pattern("figure_pressure"),
+    script:
+        "../scripts/figure_pressure.py"
