@@ -1,6 +1,8 @@
 # The default study: Misra & Chang's, packings A and B (Table 1), three seeds each,
 # Ks/Kn from 0.01 to 1, all four methods, Kn = 1750 kN/m; fields (Figs 4-6, Table 2, VTK)
-# at Ks/Kn = 0.1 (Kt = 175 kN/m, the paper's). Schema: config/schema.yaml; guide:
+# at Ks/Kn = 0.1 (Kt = 175 kN/m, the paper's). On packing A the discrete solve runs with
+# both boundaries: periodic (`discrete`) and the paper's displacement boundary, eqn 10
+# (`discrete-displacement`), side by side in Table 2 (with the paper's values) and Figs 2-6. Schema: config/schema.yaml; guide:
 # config/README.md. Run with `snakemake --cores 2` from the repository root.
 results: results
 
@@ -13,6 +15,7 @@ studies:
     scenes:
       A:
         packing: {preset: A}
+        methods: [discrete, discrete-displacement, uniform, local, sc]
         outputs: {vtk: true}
       B:
         packing: {preset: B}

@@ -11,7 +11,10 @@ $defs:
   positive_number: {type: number, exclusiveMinimum: 0}
   method:
     type: string
-    enum: [discrete, uniform, local, sc, cluster, krylov]
+    description: >
+      a registered method, or discrete-displacement (the discrete solve with the paper's
+      displacement boundary, eqn 10: granmod.study.grid.METHOD_VARIANTS)
+    enum: [discrete, discrete-displacement, uniform, local, sc, cluster, krylov]
   tradeoff_method:
     type: string
     enum: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, sc_cluster1, krylov0.1, krylov0.03, krylov0.01, krylov0.001]
@@ -213,20 +216,23 @@ properties:
       bins: {type: integer, minimum: 2, default: 20, description: histogram bins (Figs 4-5)}
       polar_bins: {type: integer, minimum: 4, default: 36, description: direction bins (Fig. 6)}
       stress_methods:
+        description: methods of Fig. 4 (those a scene runs are drawn)
         type: array
         items: {$ref: "#/$defs/method"}
         minItems: 1
-        default: [discrete, sc]
+        default: [discrete, discrete-displacement, sc]
       strain_methods:
+        description: methods of Fig. 5 (those a scene runs are drawn)
         type: array
         items: {$ref: "#/$defs/method"}
         minItems: 1
-        default: [discrete, sc]
+        default: [discrete, discrete-displacement, sc]
       displacement_methods:
+        description: methods of Fig. 6 (those a scene runs are drawn)
         type: array
         items: {$ref: "#/$defs/method"}
         minItems: 1
-        default: [discrete, sc, uniform]
+        default: [discrete, discrete-displacement, sc, uniform]
   tradeoff:
     description: >
       The speed-accuracy trade study (opt-in target `snakemake tradeoff`): every method over

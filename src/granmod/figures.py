@@ -35,8 +35,14 @@ from numpy.typing import NDArray
 from . import analysis
 from .io import atomic_write
 from .packing import Packing
-from .study.grid import DISPLACEMENT_QUANTITIES, MODULI, REFERENCE, ordered_methods
-from .styles import METHOD_COLORS, METHOD_LABELS, method_marker
+from .study.grid import (
+    DISPLACEMENT_QUANTITIES,
+    MODULI,
+    REFERENCE,
+    ordered_methods,
+)
+from .study.variants import DISPLACEMENT_REFERENCE
+from .styles import METHOD_COLORS, METHOD_LABELS, method_linestyle, method_marker
 
 MODULUS_LABELS = {
     "c2222": "$C_{2222}$ (loading $\\varepsilon_{yy}$; the paper's M)",
@@ -69,6 +75,10 @@ def modulus_ratio_figure(
 
     One panel per modulus (the first, ``C_2222``, is the paper's), one curve per estimate:
     the mean over seeds with markers, the band spanning the seeds' minimum to maximum.
+    Where the scene also runs the discrete solve with the displacement boundary
+    (``discrete-displacement``), its ratio to the periodic one is a curve of its own and
+    every estimate is drawn a second time against it (dotted, open markers:
+    ``modulus_ratio_displacement``).
 
     Parameters
     ----------
@@ -84,31 +94,58 @@ def modulus_ratio_figure(
     colors, labels = _style(style)
     ratio = ds["modulus_ratio"].sel(scene=scene)
     ks = ratio["ks_kn"].values
-    methods = [m for m in ordered_methods(ratio["method"].values) if m != REFERENCE]
+    methods = [
+        m
+        for m in ordered_methods(ratio["method"].values)
+        if m != REFERENCE and bool(ratio.sel({"method": m}).notnull().any())
+    ]
+    against_disp = (
+        ds["modulus_ratio_displacement"].sel(scene=scene)
+        if "modulus_ratio_displacement" in ds and DISPLACEMENT_REFERENCE in methods
+        else None
+    )
     n = len(moduli)
     ncols = 2 if n > 1 else 1
     nrows = int(np.ceil(n / ncols))
     fig = Figure(figsize=(5.2 * ncols, 3.9 * nrows + 0.6), layout="constrained")
     axes = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, squeeze=False)).ravel()
     n_seeds = int(ratio.sizes["seed"])
+    ref_label = labels.get(REFERENCE, REFERENCE) + " (M = 1)"
+    if against_disp is not None:
+        ref_label = "discrete, either boundary (M = 1)"
     for ax, mod, letter in zip(axes, moduli, "abcdefgh", strict=False):
         r = ratio.sel(modulus=mod)
-        ax.axhline(
-            1.0,
-            color=_color(colors, REFERENCE, 0),
-            ls="--",
-            lw=1.0,
-            label=labels.get(REFERENCE, REFERENCE) + " (M = 1)",
-        )
+        ax.axhline(1.0, color=_color(colors, REFERENCE, 0), ls="--", lw=1.0, label=ref_label)
         for i, m in enumerate(methods):
             rm = r.sel({"method": m})
-            mean = rm.mean("seed", skipna=True).values
-            lo = rm.min("seed", skipna=True).values
-            hi = rm.max("seed", skipna=True).values
             c = _color(colors, m, i)
-            ax.plot(ks, mean, marker=method_marker(m), ms=4, color=c, label=labels.get(m, m))
+            label = labels.get(m, m)
+            if m == DISPLACEMENT_REFERENCE:
+                label = "discrete: displacement / periodic boundary"
+            ax.plot(
+                ks,
+                rm.mean("seed", skipna=True).values,
+                marker=method_marker(m),
+                ms=4,
+                color=c,
+                ls=method_linestyle(m),
+                label=label,
+            )
             if n_seeds > 1:
+                lo, hi = rm.min("seed", skipna=True).values, rm.max("seed", skipna=True).values
                 ax.fill_between(ks, lo, hi, color=c, alpha=0.18, lw=0)
+            if against_disp is not None and m != DISPLACEMENT_REFERENCE:
+                rd = against_disp.sel({"modulus": mod, "method": m}).mean("seed", skipna=True)
+                ax.plot(
+                    ks,
+                    rd.values,
+                    marker=method_marker(m),
+                    ms=4,
+                    mfc="none",
+                    ls=":",
+                    color=c,
+                    label=f"{labels.get(m, m)}, against the displacement boundary",
+                )
         ax.set_xscale("log")
         ax.set_title(f"({letter}) {MODULUS_LABELS.get(mod, mod)}", fontsize=10)
         ax.set_ylabel("M = estimate / discrete")
@@ -118,16 +155,34 @@ def modulus_ratio_figure(
     for ax in axes[max(0, n - ncols) : n]:
         ax.set_xlabel("contact stiffness ratio $K_s/K_n$")
     handles, lbls = axes[0].get_legend_handles_labels()
+    legend_cols = min(len(lbls), 4)
+    if against_disp is not None:
+        # two columns, filled column-first: against the periodic solve on the left, the
+        # displacement boundary (and its ratio to the periodic solve) on the right
+        left = [k for k, h in enumerate(handles) if h.get_linestyle() not in (":", "--")]
+        left = [0, *(k for k in left if k != 0)]
+        right = [k for k in range(len(handles)) if k not in left]
+        order = left + right
+        handles, lbls = [handles[k] for k in order], [lbls[k] for k in order]
+        legend_cols = 2
     fig.legend(
         handles,
         lbls,
         loc="outside lower center",
-        ncols=min(len(lbls), 4),
+        ncols=legend_cols,
         fontsize=9,
         frameon=False,
     )
     spread = f"mean and min-max over {n_seeds} seeds" if n_seeds > 1 else "one seed"
-    fig.suptitle(f"Packing {scene}: modulus ratio M against $K_s/K_n$ ({spread})", fontsize=11)
+    both = (
+        "\nsolid: estimate / discrete (periodic); dotted, open markers: estimate / discrete "
+        "with the displacement boundary"
+        if against_disp is not None
+        else ""
+    )
+    fig.suptitle(
+        f"Packing {scene}: modulus ratio M against $K_s/K_n$ ({spread}){both}", fontsize=11
+    )
     return fig
 
 
@@ -283,7 +338,7 @@ def relative_displacement_figure(
         for i, (m, d, curve, centres) in enumerate(curves[comp]):
             c = _color(colors, m, i)
             label = f"{labels.get(m, m)} (eqn 75 fit)"
-            ax.plot(fine, curve / scale, color=c, lw=1.6, label=label)
+            ax.plot(fine, curve / scale, color=c, lw=1.6, ls=method_linestyle(m), label=label)
             ax.plot(centres, d / scale, ls="none", marker=method_marker(m), ms=3.5, color=c)
             rmin = min(rmin, float(np.min(d)) / scale, float(np.min(curve)) / scale)
         unit = f"$10^{{{power}}}$ {length}/rad" if power else f"{length}/rad"

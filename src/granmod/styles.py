@@ -5,8 +5,10 @@ The study tables, the paper's figures (:mod:`granmod.figures`), the speed/accura
 may override labels and colours per method (``figures.colors``/``figures.labels`` of the
 workflow config), but the defaults live here only.
 
-Method keys are the registered method names (:data:`granmod.calculators.METHODS`) and the
-variants of the speed/accuracy study: ``cluster<k>`` (cluster estimate of order ``k``),
+Method keys are the registered method names (:data:`granmod.calculators.METHODS`), the
+study's method variants (:data:`granmod.study.grid.METHOD_VARIANTS`: ``discrete-displacement``,
+the discrete solve with the paper's displacement boundary, eqn 10) and the variants of the
+speed/accuracy study: ``cluster<k>`` (cluster estimate of order ``k``),
 ``sc_cluster<k>`` (self-consistent over order-``k`` cluster tensors) and ``krylov<rtol>``
 (the Krylov estimate to the relative tolerance ``rtol``).
 """
@@ -18,15 +20,18 @@ import re
 __all__ = [
     "METHOD_COLORS",
     "METHOD_LABELS",
+    "METHOD_LINESTYLES",
     "METHOD_MARKERS",
     "method_color",
     "method_label",
+    "method_linestyle",
     "method_marker",
 ]
 
 #: Labels of the paper's figures and tables (the paper's names in brackets).
 METHOD_LABELS: dict[str, str] = {
     "discrete": "discrete (computer simulation)",
+    "discrete-displacement": "discrete, displacement boundary (eqn 10)",
     "uniform": "uniform strain",
     "local": "local fluctuation",
     "sc": "self-consistent (present)",
@@ -36,6 +41,7 @@ METHOD_LABELS: dict[str, str] = {
 #: Line and marker colours (matplotlib colour names).
 METHOD_COLORS: dict[str, str] = {
     "discrete": "black",
+    "discrete-displacement": "tab:brown",
     "uniform": "tab:red",
     "local": "tab:green",
     "sc": "tab:blue",
@@ -54,11 +60,16 @@ METHOD_COLORS: dict[str, str] = {
 #: Marker symbols (matplotlib).
 METHOD_MARKERS: dict[str, str] = {
     "discrete": "D",
+    "discrete-displacement": "v",
     "uniform": "s",
     "local": "^",
     "sc": "o",
     "cluster": "p",
     "krylov": "*",
+}
+#: Line styles (matplotlib); every other method draws solid lines.
+METHOD_LINESTYLES: dict[str, str] = {
+    "discrete-displacement": "--",
 }
 _FALLBACK_COLOR = "gray"
 _FALLBACK_MARKER = "x"
@@ -108,3 +119,8 @@ def method_marker(method: str) -> str:
     if variant and not variant.group(1):
         method = "cluster"
     return METHOD_MARKERS.get(method, _FALLBACK_MARKER)
+
+
+def method_linestyle(method: str) -> str:
+    """Line style of ``method`` (:data:`METHOD_LINESTYLES`; solid for every other key)."""
+    return METHOD_LINESTYLES.get(method, "-")

@@ -31,6 +31,7 @@ rule table2:
     output:
         csv=PATHS["table_csv"],
         markdown=PATHS["table_md"],
+        paper=PATHS["table_paper_csv"],
     params:
         granmod_source=rule_fingerprint("table2.py"),
     log:

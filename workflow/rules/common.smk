@@ -74,6 +74,7 @@ PATHS = {
     "study": RESULTS + "/{study}/study.nc",
     "table_csv": RESULTS + "/{study}/table2_fourier.csv",
     "table_md": RESULTS + "/{study}/table2_fourier.md",
+    "table_paper_csv": RESULTS + "/{study}/table2_paper.csv",
     "report": RESULTS + "/{study}/report.md",
     "fig_modulus_ratio": RESULTS + "/{study}/figures/modulus_ratio_{scene}.png",
     "fig_cell_stress": RESULTS + "/{study}/figures/cell_stress_{scene}.png",
@@ -107,7 +108,7 @@ wildcard_constraints:
     scene="[A-Za-z0-9][A-Za-z0-9_.+-]*",
     seed=r"\d+",
     ks_kn=r"[0-9.e+-]+",
-    method="[a-z]+",
+    method="[a-z][a-z-]*",
 
 
 # ---------------------------------------------------------------- config slices (params)
@@ -433,7 +434,8 @@ def has_table(study):
 def study_targets(study):
     targets = [path("study", study=study), path("report", study=study)]
     if has_table(study):
-        targets += [path("table_csv", study=study), path("table_md", study=study)]
+        targets += [path("table_csv", study=study), path("table_md", study=study),
+                    path("table_paper_csv", study=study)]
     for files in figure_files(study).values():
         targets += files
     targets += vtk_dirs(study)

@@ -18,7 +18,13 @@ The parts, one module each:
 - :mod:`~granmod.study.dataset`: the study dataset (:func:`combine`, with the modulus ratio
   ``M = estimate / discrete`` of the paper's Figs 2-3 and the eqn 75 coefficients);
 - :mod:`~granmod.study.provenance`: git commit, code fingerprints, dataset attributes;
-- :mod:`~granmod.study.report`: Table 2 and the Markdown report.
+- :mod:`~granmod.study.report`: Table 2 and the Markdown report;
+- :mod:`~granmod.study.variants`: method variants (:data:`METHOD_VARIANTS`);
+- :mod:`~granmod.study.paper`: the paper's Table 2 as printed and the comparison of both
+  boundaries of the discrete solve with it (:func:`paper_comparison`).
+
+A study's methods are the registered ones and the variants of :data:`METHOD_VARIANTS`
+(``discrete-displacement``: the discrete solve with the paper's displacement boundary).
 
 The Snakemake workflow (``workflow/rules``, its helpers in ``workflow/scripts``) runs one
 job per (scene, seed) packing and one batch of solves per packing.
@@ -62,8 +68,19 @@ from .grid import (
     ordered_methods,
     packing_source_files,
     solve_jobs,
+    study_methods,
 )
-from .jobs import BatchError, BatchItem, BatchReport, run_batch, run_job, solve_key, warm_start
+from .jobs import (
+    BatchError,
+    BatchItem,
+    BatchReport,
+    label_result,
+    run_batch,
+    run_job,
+    solve_key,
+    warm_start,
+)
+from .paper import PAPER_TABLE2, paper_comparison, paper_scenes, paper_value
 from .provenance import (
     code_fingerprint,
     git_commit,
@@ -73,6 +90,7 @@ from .provenance import (
 )
 from .report import (
     METHOD_LABELS,
+    comparison_markdown,
     fourier_table,
     modulus_ratio_summary,
     report_markdown,
@@ -81,18 +99,22 @@ from .report import (
     write_table,
 )
 from .sources import estimated_n, make_packing, resize_distribution
+from .variants import DISPLACEMENT_REFERENCE, METHOD_VARIANTS, base_method, method_options
 
 __all__ = [
     "DEFAULT_SCENE",
     "DISPLACEMENT_QUANTITIES",
+    "DISPLACEMENT_REFERENCE",
     "FIELD_OUTPUTS",
     "FOURIER_COEFFICIENTS",
     "GENERATOR_KEYS",
     "GRID_DIMS",
     "METHOD_LABELS",
     "METHOD_ORDER",
+    "METHOD_VARIANTS",
     "MODULI",
     "PACKING_MEASURES",
+    "PAPER_TABLE2",
     "PRIMARY_MODULUS",
     "REFERENCE",
     "SCENE_KEYS",
@@ -101,11 +123,13 @@ __all__ = [
     "BatchItem",
     "BatchReport",
     "SolveJob",
+    "base_method",
     "check_method_options",
     "check_packing_source",
     "check_study",
     "code_fingerprint",
     "combine",
+    "comparison_markdown",
     "deterministic_part",
     "estimated_n",
     "estimated_particles",
@@ -116,13 +140,18 @@ __all__ = [
     "fourier_table",
     "git_commit",
     "is_timing",
+    "label_result",
     "law_parameters",
     "make_packing",
+    "method_options",
     "module_closure",
     "modulus_ratio_summary",
     "needs_fields",
     "ordered_methods",
     "packing_source_files",
+    "paper_comparison",
+    "paper_scenes",
+    "paper_value",
     "provenance",
     "report_markdown",
     "resize_distribution",
@@ -131,6 +160,7 @@ __all__ = [
     "solve_jobs",
     "solve_key",
     "source_fingerprint",
+    "study_methods",
     "table_markdown",
     "warm_start",
     "write_report",

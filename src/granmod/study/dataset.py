@@ -31,6 +31,7 @@ from .grid import (
     ordered_methods,
 )
 from .provenance import provenance
+from .variants import DISPLACEMENT_REFERENCE
 
 
 def fourier_dataarray(packing: Packing, result: xr.Dataset, load: str = "paper") -> xr.DataArray:
@@ -101,7 +102,14 @@ def combine(
         the moduli, ``modulus_ratio`` (``M = estimate / discrete``, with a ``modulus``
         dim) and ``M`` (its ``c2222`` slice, the paper's), diagnostics (NaN where a method
         has none), ``wall_time`` (attribute ``role = "timing"``), the packing measures
-        per ``(scene, seed)`` and ``fourier`` (eqn 75) at the field Ks/Kn.
+        per ``(scene, seed)`` and ``fourier`` (eqn 75) at the field Ks/Kn. Coordinate
+        ``boundary`` ``(scene, method)``: the boundary condition of each discrete solve
+        (``periodic`` or ``displacement``; empty for the estimates). Where the jobs hold
+        the ``discrete-displacement`` variant, ``modulus_ratio_displacement`` and
+        ``M_displacement`` are the ratios against it (estimate / discrete with the
+        paper's displacement boundary). With ``scenes``, coordinate ``preset`` along
+        ``scene``: the preset of a scene's packing when it is used unchanged (no
+        ``overrides``), else empty (the paper's Table 2 is of preset ``A``).
     """
     results = list(results)
     if not results:
@@ -112,11 +120,15 @@ def combine(
     _add_diagnostics(out, g, results)
     if REFERENCE in g.methods:
         _add_modulus_ratio(out)
+    if DISPLACEMENT_REFERENCE in g.methods:
+        _add_modulus_ratio(out, DISPLACEMENT_REFERENCE, "_displacement")
     _add_packing_measures(out, g, results)
     if packings is not None:
         _add_fourier(out, g, results, packings, loads)
     _label_coordinates(out)
+    _add_boundary(out, g, results)
     _add_vary_coordinates(out, g, scenes or {})
+    _add_presets(out, g, scenes or {})
     out.attrs.update(provenance(study=study, config=config, seeds=g.seeds, first=results[0]))
     return out
 
@@ -216,25 +228,64 @@ def _add_diagnostics(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> No
         out[name] = xr.DataArray(arr.astype(str) if is_text else arr, dims=GRID_DIMS, attrs=attrs)
 
 
-def _add_modulus_ratio(out: xr.Dataset) -> None:
-    """``modulus_ratio`` = estimate / reference for every modulus, and ``M`` (C_2222)."""
+def _add_modulus_ratio(out: xr.Dataset, reference: str = REFERENCE, suffix: str = "") -> None:
+    """``modulus_ratio<suffix>`` = estimate / ``reference``, and ``M<suffix>`` (C_2222)."""
     mods = out[list(MODULI)].to_array("modulus")
-    ref = mods.sel({"method": REFERENCE})
+    ref = mods.sel({"method": reference})
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = mods / ref
-    out["modulus_ratio"] = ratio.transpose(*GRID_DIMS, "modulus").assign_attrs(
-        long_name=f"modulus ratio M = estimate / {REFERENCE}", units="1"
+    out["modulus_ratio" + suffix] = ratio.transpose(*GRID_DIMS, "modulus").assign_attrs(
+        long_name=f"modulus ratio M = estimate / {reference}", units="1"
     )
-    out["M"] = (
-        out["modulus_ratio"]
+    out["M" + suffix] = (
+        out["modulus_ratio" + suffix]
         .sel(modulus=PRIMARY_MODULUS, drop=True)
         .assign_attrs(
             long_name=(
                 f"modulus ratio M of C_2222 (the modulus under the paper's loading eps_yy), "
-                f"estimate / {REFERENCE} (paper Figs 2-3)"
+                f"estimate / {reference} (paper Figs 2-3)"
             ),
             units="1",
         )
+    )
+
+
+def _add_boundary(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+    """Coordinate ``boundary`` (scene, method): each discrete solve's boundary condition."""
+    arr = np.full((len(g.scenes), len(g.methods)), "", dtype=object)
+    for r, k in zip(results, g.keys, strict=True):
+        if "boundary" in r.attrs:
+            i, _, _, m = g.index[k]
+            arr[i, m] = str(r.attrs["boundary"])
+    out.coords["boundary"] = xr.DataArray(
+        arr.astype(str),
+        dims=("scene", "method"),
+        attrs={
+            "long_name": (
+                "boundary condition of the discrete solve: periodic, or displacement (the "
+                "boundary layer held at the mean strain, eqn 10); empty for the estimates"
+            ),
+            "units": "1",
+        },
+    )
+
+
+def _add_presets(out: xr.Dataset, g: _Grid, scenes: Mapping[str, Mapping[str, Any]]) -> None:
+    """Coordinate ``preset`` along ``scene``: the unchanged preset of each scene's packing."""
+    if not scenes:
+        return
+    values = []
+    for name in g.scenes:
+        src = scenes.get(name, {}).get("packing", {})
+        unchanged = "preset" in src and not src.get("overrides")
+        values.append(str(src["preset"]).upper() if unchanged else "")
+    out.coords["preset"] = xr.DataArray(
+        np.array(values, dtype=str),
+        dims="scene",
+        attrs={
+            "long_name": "preset of the scene's packing, used unchanged (empty otherwise)",
+            "units": "1",
+        },
     )
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..errors import ParameterError
+from .variants import METHOD_VARIANTS, base_method, method_options
 
 GRID_DIMS = ("scene", "seed", "ks_kn", "method")
 #: Method names, in the order of the paper's figures (the reference first).
@@ -142,10 +143,30 @@ def needs_fields(scene: Mapping[str, Any]) -> bool:
 
 
 def ordered_methods(methods: Iterable[str]) -> list[str]:
-    """Methods in the order of :data:`METHOD_ORDER` (unknown names last, as given)."""
-    methods = list(dict.fromkeys(methods))
-    known = [m for m in METHOD_ORDER if m in methods]
-    return known + [m for m in methods if m not in METHOD_ORDER]
+    """Methods in the order of :data:`METHOD_ORDER`, each followed by its variants.
+
+    Variants: :data:`METHOD_VARIANTS`; unknown names last, as given.
+
+    Examples
+    --------
+    >>> ordered_methods(["sc", "discrete-displacement", "uniform", "discrete"])
+    ['discrete', 'discrete-displacement', 'uniform', 'sc']
+    """
+    methods = [str(m) for m in dict.fromkeys(methods)]
+    order = [
+        name
+        for base in METHOD_ORDER
+        for name in (base, *(v for v, (b, _) in METHOD_VARIANTS.items() if b == base))
+    ]
+    known = [m for m in order if m in methods]
+    return known + [m for m in methods if m not in order]
+
+
+def study_methods() -> list[str]:
+    """Every method name a study may run: the registered methods and their variants."""
+    from ..calculators import METHODS
+
+    return ordered_methods([*METHODS, *METHOD_VARIANTS])
 
 
 def field_ks_kn(study: Mapping[str, Any]) -> float | None:
@@ -175,8 +196,7 @@ def solve_jobs(study: Mapping[str, Any]) -> list[SolveJob]:
 
 def check_study(name: str, study: Mapping[str, Any]) -> None:
     """Checks the schema cannot express; raises :class:`ParameterError` naming the key."""
-    from ..calculators import METHODS
-
+    known = study_methods()
     where = f"studies.{name}"
     grid = study["grid"]
     for key in ("seeds", "ks_kn"):
@@ -189,11 +209,11 @@ def check_study(name: str, study: Mapping[str, Any]) -> None:
             f"{where}.field_ks_kn: {fks!r} is not one of grid.ks_kn {list(grid['ks_kn'])}"
         )
     for scene_name, scene in expand_scenes(study).items():
-        unknown = [m for m in scene["methods"] if m not in METHODS]
+        unknown = [m for m in scene["methods"] if m not in known]
         if unknown:
             raise ParameterError(
                 f"{where}.scenes.{scene_name}.methods: unknown method(s) {unknown}; "
-                f"known: {sorted(METHODS)}"
+                f"known: {sorted(known)}"
             )
         extra = set(scene.get("options", {})) - set(scene["methods"])
         if extra:
@@ -281,14 +301,18 @@ def check_packing_source(where: str, source: Mapping[str, Any]) -> None:
 
 
 def check_method_options(where: str, method: str, options: Mapping[str, Any]) -> None:
-    """The options of ``method`` parsed against its declared types (:class:`ParameterError`)."""
+    """The options of ``method`` parsed against its declared types (:class:`ParameterError`).
+
+    ``method`` may be a :data:`METHOD_VARIANTS` label: its own options are checked too.
+    """
     from ..calculators import METHODS, get_calculator
     from ..laws import LinearContactLaw
 
-    if method not in METHODS:
+    if base_method(method) not in METHODS:
         return  # reported with the scene's methods
     try:
-        get_calculator(method, LinearContactLaw(1.0, 1.0), **dict(options))
+        merged = method_options(method, options)
+        get_calculator(base_method(method), LinearContactLaw(1.0, 1.0), **merged)
     except ParameterError as exc:
         raise ParameterError(f"{where}: {exc}") from None
 

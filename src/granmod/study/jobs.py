@@ -25,6 +25,7 @@ import xarray as xr
 
 from ..errors import GranmodError, ParameterError
 from ..packing import Packing
+from .variants import base_method, method_options
 
 #: Attribute of a job file holding its :func:`solve_key`.
 KEY_ATTR = "granmod_key"
@@ -66,14 +67,39 @@ def run_job(  # noqa: PLR0913
     the packing measures (``void_ratio``, ``coordination``, ``n_rattlers``) that the study
     dataset collects. ``law`` (from :func:`granmod.study.grid.law_parameters`) selects the
     Hertz-Mindlin law: then ``kn``, ``ks_kn`` and ``stiffness_unit`` do not apply.
+    ``method`` may be a variant label (:data:`granmod.study.grid.METHOD_VARIANTS`): the
+    registered method runs with the variant's options, and the dataset's ``method``
+    attribute is the label (:func:`label_result`).
     """
     from ..calculators import compute_moduli
 
     law_kw = dict(law or {})
     if law_kw.get("law", "linear") == "linear":
         law_kw = {"kn": kn, "ks_kn": ks_kn, "stiffness_unit": stiffness_unit}
-    ds = compute_moduli(packing, method, fields=fields, **law_kw, **dict(options or {}))
+    opts = method_options(method, options)
+    ds = compute_moduli(packing, base_method(method), fields=fields, **law_kw, **opts)
+    label_result(ds, method)
     ds.attrs.update(job_attrs(packing, scene=scene, seed=seed, ks_kn=ks_kn, kn=kn, fields=fields))
+    return ds
+
+
+def label_result(ds: xr.Dataset, method: str) -> xr.Dataset:
+    """Tag a result with its study method: ``method`` (the label) and ``boundary``.
+
+    ``calculator`` keeps the registered method that computed it when ``method`` is a
+    variant; ``boundary`` is the discrete solve's boundary condition (``periodic`` or
+    ``displacement``, from its parameters), absent for the estimates.
+    """
+    computed = str(ds.attrs.get("method", base_method(method)))
+    if method != computed:
+        ds.attrs["calculator"] = computed
+    ds.attrs["method"] = method
+    try:
+        params = json.loads(str(ds.attrs.get("parameters", "{}")))
+    except ValueError:
+        params = {}
+    if "boundary" in params:
+        ds.attrs["boundary"] = str(params["boundary"])
     return ds
 
 
@@ -205,6 +231,16 @@ def _self_consistent_chain(packing, law_of, item, options, history):
     return calc.compute(packing, fields=item.fields).result
 
 
+def _batch_options(
+    items: Sequence[BatchItem], options: Mapping[str, Mapping[str, Any]] | None
+) -> dict[str, dict[str, Any]]:
+    """Every method label's calculator options, its variant's included, checked up front."""
+    out = {m: dict(o) for m, o in (options or {}).items()}
+    for it in items:
+        out[it.method] = method_options(it.method, out.get(it.method))
+    return out
+
+
 # C901: waived: one batch's grouping of solves by method, fields flag and Ks/Kn
 def run_batch(  # noqa: C901
     packing: Packing,
@@ -232,7 +268,8 @@ def run_batch(  # noqa: C901
     items : sequence of BatchItem or mapping
         The solves (``ks_kn``, ``method``, ``fields``, ``path``, ``key``).
     options : mapping, optional
-        Method name -> calculator options.
+        Method name -> calculator options (a variant label's are merged over the variant's
+        own, :func:`granmod.study.grid.method_options`).
     progress : callable, optional
         Called with one line per solve (reused, computed or failed).
 
@@ -255,7 +292,7 @@ def run_batch(  # noqa: C901
     keys = [(it.ks_kn, it.method) for it in items]
     if len(set(keys)) != len(keys):
         raise ParameterError(f"run_batch: repeated (ks_kn, method) in {keys}")
-    options = {m: dict(o) for m, o in (options or {}).items()}
+    options = _batch_options(items, options)
     say = progress or (lambda _msg: None)
 
     def law_of(ks: float) -> LinearContactLaw:
@@ -267,6 +304,7 @@ def run_batch(  # noqa: C901
     report = BatchReport([], [], [])
 
     def save(it: BatchItem, ds: xr.Dataset, seconds: float) -> None:
+        label_result(ds, it.method)
         ds.attrs.update(
             job_attrs(packing, scene=scene, seed=seed, ks_kn=it.ks_kn, kn=kn, fields=it.fields)
         )
@@ -293,7 +331,7 @@ def run_batch(  # noqa: C901
     for method, group in todo.items():
         group.sort(key=lambda it: it.ks_kn)
         opts = options.get(method, {})
-        if method == "discrete" and len(group) > 1:
+        if base_method(method) == "discrete" and len(group) > 1:
             t0 = time.perf_counter()
             try:
                 results = _discrete_sweep(packing, law_of, group, opts)
@@ -308,7 +346,7 @@ def run_batch(  # noqa: C901
         for it in group:
             t0 = time.perf_counter()
             try:
-                if method == "sc":
+                if base_method(method) == "sc":
                     ds = _self_consistent_chain(packing, law_of, it, opts, history)
                     history.append((it.ks_kn, ds["stiffness"].values.reshape(packing.dim**2, -1)))
                 else:
