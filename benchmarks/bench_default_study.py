@@ -6,8 +6,10 @@ Each revision is cloned into a temporary directory and its default study run fro
 (no results, no .snakemake), alternating the revisions for ``--rounds`` rounds so that a
 change of the machine's load hits both; each run imports granmod from its own clone's
 ``src`` (``PYTHONPATH``), with the snakemake of the running interpreter's environment.
-Prints one line per run (wall time, snakemake's job count, the load average) and the
-median per revision. Numbers go to docs/benchmarks.md ("Default study").
+Prints one line per run (wall time, the CPU time of snakemake and every job it ran,
+snakemake's job count, the load average) and the medians per revision. On a machine shared
+with other work the wall time is stretched by the load; the CPU time much less so.
+Numbers go to docs/benchmarks.md ("Default study").
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import shutil
 import statistics
 import subprocess
@@ -37,13 +40,18 @@ def clone(rev: str, where: Path) -> Path:
     return dest
 
 
-def run_study(repo: Path, cores: int) -> tuple[float, int, str]:
-    """Wall time (s) of ``snakemake --cores`` in ``repo`` from scratch, jobs run, load."""
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_study(repo: Path, cores: int) -> tuple[float, float, int, str]:
+    """Wall and CPU time (s) of ``snakemake --cores`` in ``repo`` from scratch, jobs, load."""
     for stale in ("results/paper", ".snakemake"):
         shutil.rmtree(repo / stale, ignore_errors=True)
     env = {**os.environ, "PYTHONPATH": str(repo / "src"), "OMP_NUM_THREADS": "1"}
     snakemake = Path(sys.executable).with_name("snakemake")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _children_cpu()
     out = subprocess.run(
         [str(snakemake), "--cores", str(cores)],
         cwd=repo,
@@ -51,13 +59,13 @@ def run_study(repo: Path, cores: int) -> tuple[float, int, str]:
         capture_output=True,
         text=True,
     )
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
     if out.returncode:
         raise SystemExit(f"snakemake failed in {repo}:\n{out.stderr[-3000:]}")
     done = re.findall(r"(\d+) of (\d+) steps \(100%\) done", out.stderr)
     jobs = int(done[-1][1]) if done else -1
     load = " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    return wall, jobs, load
+    return wall, cpu, jobs, load
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -69,15 +77,20 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="granmod-study-ab-") as tmp:
         repos = {rev: clone(rev, Path(tmp)) for rev in args.revisions}
-        walls: dict[str, list[float]] = {rev: [] for rev in args.revisions}
+        times: dict[str, list[tuple[float, float]]] = {rev: [] for rev in args.revisions}
         for k in range(args.rounds):
             for rev, repo in repos.items():
-                wall, jobs, load = run_study(repo, args.cores)
-                walls[rev].append(wall)
-                print(f"round {k + 1} {rev:>12}: {wall:7.1f} s, {jobs} jobs, load {load}")
+                wall, cpu, jobs, load = run_study(repo, args.cores)
+                times[rev].append((wall, cpu))
+                print(
+                    f"round {k + 1} {rev:>12}: wall {wall:7.1f} s, CPU {cpu:7.1f} s, "
+                    f"{jobs} jobs, load {load}"
+                )
                 sys.stdout.flush()
-        for rev, w in walls.items():
-            print(f"{rev:>12}: median {statistics.median(w):.1f} s of {len(w)}")
+        for rev, t in times.items():
+            wall = statistics.median(w for w, _ in t)
+            cpu = statistics.median(c for _, c in t)
+            print(f"{rev:>12}: median wall {wall:.1f} s, CPU {cpu:.1f} s of {len(t)} runs")
 
 
 if __name__ == "__main__":
