@@ -8,6 +8,8 @@ studies:
     scenes:
       tiny:
         packing: {preset: A}
+        # both boundaries of the discrete solve, as the default study's packing A
+        methods: [discrete, discrete-displacement, uniform, local, sc]
         outputs: {vtk: true}
     defaults:
       law: {kn: 1750.0, stiffness_unit: kN/m}

@@ -216,6 +216,12 @@ def test_ci_study_runs_end_to_end(ci_run):
     assert "steps (100%) done" in proc.stderr
     for name in ("study.nc", "report.md", "table2_fourier.csv", "table2_fourier.md"):
         assert (res / name).stat().st_size > 0, name
+    # both boundaries against the paper's Table 2: one row per component and coefficient
+    import pandas as pd
+
+    paper = pd.read_csv(res / "table2_paper.csv")
+    assert len(paper) == 2 * len(gs.FOURIER_COEFFICIENTS)
+    assert set(paper["closer"]) <= {"periodic", "displacement", "equal"}
     pngs = sorted(p.name for p in (res / "figures").glob("*.png"))
     assert pngs == sorted(
         f"{k}_tiny.png"
@@ -228,9 +234,8 @@ def test_ci_study_runs_end_to_end(ci_run):
     assert (res / "vtk" / "tiny" / "tiny.vtm").is_file()
     assert "vtk/tiny/tiny.vtm" in report
     snaps = sorted(p.name for p in (res / "vtk" / "tiny").glob("*.png"))
-    assert snaps == sorted(
-        f"tiny_{m}_{k}.png" for m in gs.METHOD_ORDER for k in ("cells", "contacts")
-    )
+    methods = [*gs.METHOD_ORDER, "discrete-displacement"]  # config/test.yaml's scene
+    assert snaps == sorted(f"tiny_{m}_{k}.png" for m in methods for k in ("cells", "contacts"))
 
 
 @slow
@@ -245,7 +250,22 @@ def test_ci_study_dataset(ci_run):
             "voigt_i",
             "voigt_j",
         )
-        assert list(ds["method"].values) == ["discrete", "uniform", "local", "sc"]
+        assert list(ds["method"].values) == [
+            "discrete",
+            "discrete-displacement",
+            "uniform",
+            "local",
+            "sc",
+        ]
+        assert list(ds["boundary"].sel(scene="tiny").values) == [
+            "periodic",
+            "displacement",
+            "",
+            "",
+            "",
+        ]
+        # the displacement boundary is a stiffer constraint than the periodic one
+        assert np.all(ds["M"].sel({"method": "discrete-displacement"}).values >= 1.0 - 1e-12)
         assert list(ds["ks_kn"].values) == [0.1, 1.0]
         for name, var in ds.variables.items():
             assert "units" in var.attrs, name

@@ -76,6 +76,13 @@ def fourier_table(ds: xr.Dataset) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+_PAPER_NOTE = (
+    " `[paper …]`: the paper's printed Table 2 value of the method (both boundaries of the "
+    "discrete solve against its computer simulation; the paper's C column is `C × 10⁻³`, "
+    "unit not stated)."
+)
+
+
 def table_markdown(table: pd.DataFrame, *, length_unit: str = "mm") -> str:
     """Table 2 as a Markdown table (means over seeds, ``± std`` when several seeds).
 
@@ -153,7 +160,9 @@ def write_table(
     _write_text(
         markdown,
         "Table 2: coefficients of the Fourier approximation (eqn 75) of the relative-"
-        "displacement distributions, mean ± standard deviation over seeds.\n\n"
+        "displacement distributions, mean ± standard deviation over seeds."
+        + (_PAPER_NOTE if any(c.endswith("_paper") for c in table.columns) else "")
+        + "\n\n"
         + table_markdown(table, length_unit=length_unit)
         + ("\n" + comparison_markdown(comparison) if comparison is not None else ""),
     )
@@ -343,9 +352,7 @@ def report_markdown(
         lines += [
             "## Table 2: Fourier coefficients of the relative-displacement distributions (eqn 75)",
             "",
-            "Mean ± standard deviation over the seeds; `[paper …]`: the paper's printed Table 2 "
-            "value of the method (both boundaries of the discrete solve against its computer "
-            "simulation; the paper's C column is `C × 10⁻³`, unit not stated).",
+            "Mean ± standard deviation over the seeds." + _PAPER_NOTE,
             "",
             table_markdown(table, length_unit=str(ds.attrs.get("length_unit", ""))),
         ]
