@@ -198,8 +198,8 @@ def comparison_markdown(comparison: pd.DataFrame) -> str:
         "|---|---|---|---:|---:|---:|---:|---|---:|",
     ]
 
-    def pm(mean: float, std: float) -> str:
-        return f"{mean:.3f}" + (f" ± {std:.3f}" if np.isfinite(std) else "")
+    def pm(mean: float, std: float, sign: str = "") -> str:
+        return f"{mean:{sign}.3f}" + (f" ± {std:.3f}" if np.isfinite(std) else "")
 
     for _, r in comparison.iterrows():
         by = f"{abs(r['improvement']):.3f}" if r["closer"] != "equal" else "—"
@@ -207,7 +207,7 @@ def comparison_markdown(comparison: pd.DataFrame) -> str:
             f"| {r['scene']} | {r['displacement']} | {r['coefficient']} | {r['paper']:g} | "
             f"{pm(r['periodic_mean'], r['periodic_std'])} | "
             f"{pm(r['displacement_mean'], r['displacement_std'])} | "
-            f"{pm(r['difference'], r['difference_std'])} | {r['closer']} | {by} |"
+            f"{pm(r['difference'], r['difference_std'], '+')} | {r['closer']} | {by} |"
         )
     out.append("")
     for _, r in comparison.iterrows():
