@@ -230,7 +230,8 @@ def test_slurm_outputs_equal_the_local_ones(runs):
         timing = set(a.data_vars) - set(gs.deterministic_part(a).data_vars)
     assert "wall_time" in timing
     jobs = sorted(a_dir.glob("jobs/**/*.nc"))
-    assert len(jobs) == 8
+    ci = yaml.safe_load(TEST_CONFIG.read_text())["studies"]["ci"]
+    assert len(jobs) == len(ci["grid"]["ks_kn"]) * len(ci["scenes"]["tiny"]["methods"])
     for job in jobs:
         rel = job.relative_to(a_dir)
         a, b = io.read_result(job), io.read_result(b_dir / rel)

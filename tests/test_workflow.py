@@ -347,11 +347,12 @@ def test_new_grid_value_computes_only_that_value(ci_run, tmp_path):
     assert "packing" not in counts
     snakemake(work, "--cores", "2", "--configfile", new)
     log = (work / "results" / "ci" / "logs" / "solve" / "scenetiny_seed1.log").read_text()
-    assert log.count("computed") == 4, log
-    assert log.count("Ks/Kn 0.5") == 4, log
-    assert log.count("reused") == 8, log
+    n_methods = len(changed["studies"]["ci"]["scenes"]["tiny"]["methods"])
+    assert log.count("computed") == n_methods, log
+    assert log.count("Ks/Kn 0.5") == n_methods, log
+    assert log.count("reused") == 2 * n_methods, log
     assert {p: p.stat().st_mtime_ns for p in before} == before  # old job files untouched
-    assert len(list(jobs.rglob("*.nc"))) == 12
+    assert len(list(jobs.rglob("*.nc"))) == 3 * n_methods
 
 
 def test_same_config_gives_the_same_data():
