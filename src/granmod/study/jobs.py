@@ -240,6 +240,15 @@ def _self_consistent_chain(packing, law_of, item, options, history):
     return calc.compute(packing, fields=item.fields).result
 
 
+def _batch_items(items: Sequence[BatchItem | Mapping[str, Any]]) -> list[BatchItem]:
+    """The batch's solves as :class:`BatchItem` (one per Ks/Kn and method, else an error)."""
+    out = [it if isinstance(it, BatchItem) else BatchItem(**it) for it in items]
+    keys = [(it.ks_kn, it.method) for it in out]
+    if len(set(keys)) != len(keys):
+        raise ParameterError(f"run_batch: repeated (ks_kn, method) in {keys}")
+    return out
+
+
 def _batch_options(
     items: Sequence[BatchItem], options: Mapping[str, Mapping[str, Any]] | None
 ) -> dict[str, dict[str, Any]]:
@@ -301,12 +310,9 @@ def run_batch(  # noqa: C901, PLR0913
     from ..io import write_result
     from ..laws import LinearContactLaw
 
-    items = [it if isinstance(it, BatchItem) else BatchItem(**it) for it in items]
+    items = _batch_items(items)
     # the packing file's content too: a regenerated or edited packing is never reused
     digest = packing_digest(packing)
-    keys = [(it.ks_kn, it.method) for it in items]
-    if len(set(keys)) != len(keys):
-        raise ParameterError(f"run_batch: repeated (ks_kn, method) in {keys}")
     options = _batch_options(items, options)
     say = progress or (lambda _msg: None)
 
