@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from granmod import solvers
+from granmod.lattices import hexagonal, square
 from granmod.laws import contact_stiffness_tensors
 from granmod.network import ContactNetwork, affine_relative_displacements
 from test_discrete import random_packing
@@ -110,6 +111,42 @@ def test_assembled_energy_is_the_sum_of_contact_energies(dim, rotations):
         dense[hi * p : (hi + 1) * p, lo * p : (lo + 1) * p] += blk.T
     perm = dof.ravel()
     np.testing.assert_allclose(dense, full.toarray()[np.ix_(perm, perm)], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "net",
+    [
+        network(2),
+        network(3),
+        network(3, rotations=False),
+        # one disk bonded to its own images, and a two-disk hexagonal cell (both kinds of bond)
+        ContactNetwork.from_packing(square(1, 1), rotations=True),
+        ContactNetwork.from_packing(hexagonal(1, 1), rotations=True),
+    ],
+    ids=["2d", "3d", "3d-no-rotations", "own-image", "hexagonal"],
+)
+def test_every_route_to_the_diagonal_blocks_gives_the_assembled_ones(net):
+    """From K (cluster, assembly) and from K^1/2 (krylov): the diagonal blocks of the matrix."""
+    rng = np.random.default_rng(3)
+    kn, ks = rng.uniform(0.5, 2, net.n_contacts), rng.uniform(0.1, 1, net.n_contacts)
+    K = contact_stiffness_tensors(net.normals, kn, ks)
+    root = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(ks))
+    every = np.ones(net.n_particles, bool)
+    upper, dof = net.assemble_upper(K, every, every)
+    full = solvers.full_from_upper(upper).toarray()
+    assembled = np.stack([full[np.ix_(d, d)] for d in dof])
+    np.testing.assert_allclose(net.particle_blocks(K).diag, assembled, atol=1e-12)
+    np.testing.assert_allclose(net.diagonal_blocks(root), assembled, atol=1e-12)
+    iu, ju = np.triu_indices(net.dofs_per_particle)
+    np.testing.assert_allclose(net.particle_blocks_upper(K)[0], assembled[:, iu, ju], atol=1e-12)
+
+
+def test_summed_diagonal_names_a_mismatched_own_image_count():
+    net = ContactNetwork.from_packing(square(1, 1), rotations=True)
+    p = net.dofs_per_particle
+    blocks = np.zeros((net.n_contacts, p, p))
+    with pytest.raises(ValueError, match="own_cross: 0 blocks for 2 bonds"):
+        net.summed_diagonal(blocks, blocks, np.zeros((0, p, p)))
 
 
 def test_affine_forces_are_minus_the_gradient_of_the_affine_energy():

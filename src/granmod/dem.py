@@ -247,7 +247,8 @@ def _packing(  # noqa: PLR0913
                 f"{cpath}, line {k + 2}, column {'ij'[c]!r}: particle index {con[k, c]} is out "
                 f"of range ({path} has {len(radii)} particles, 0-based)"
             )
-        pos, shifts = _wrap(pos, H, con, shifts)
+        pos, wrapped = _wrap(pos, H, con, shifts)
+        shifts = shifts if wrapped is None else wrapped
         source = cpath
         meta["source_contacts"] = str(cpath)
     try:
@@ -361,8 +362,8 @@ def read_lammps_dump(  # noqa: C901, PLR0915
             f"{p}, line {k_at + 1}: no position columns (x y z, xu yu zu, xs ys zs) in "
             f"{lines[k_at]!r}"
         )
-    size = "radius" if "radius" in names else "diameter" if "diameter" in names else None
-    if size is None:
+    size_col = "radius" if "radius" in names else "diameter" if "diameter" in names else None
+    if size_col is None:
         raise ReadError(
             f"{p}, line {k_at + 1}: no 'radius' or 'diameter' column in {lines[k_at]!r}"
         )
@@ -390,12 +391,12 @@ def read_lammps_dump(  # noqa: C901, PLR0915
         pos = pos @ H.T
     else:
         pos = pos - origin
-    radii = data[order, names.index(size)] * (0.5 if size == "diameter" else 1.0)
+    radii = data[order, names.index(size_col)] * (0.5 if size_col == "diameter" else 1.0)
     attrs = {
         "source_format": "lammps-dump",
         "timestep": timestep,
         "box_origin": origin.tolist(),
-        "size_column": size,
+        "size_column": size_col,
     }
     return _packing(p, pos, radii, H, contacts_path, gap_tolerance, length_unit, attrs,
                     lambda k: k_at + 2 + int(order[k]))  # fmt: skip

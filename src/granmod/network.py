@@ -230,16 +230,11 @@ class ContactNetwork:
         a, b = self.tail, self.head
         Kaa, Kbb, Kab = self.element_blocks(K)
         fa, fb = self.affine_forces(K)
-        diag = np.zeros((n, p, p))
-        np.add.at(diag, a, Kaa)
-        np.add.at(diag, b, Kbb)
         rhs = np.zeros((n, p, fa.shape[-1]))
         np.add.at(rhs, a, fa)
         np.add.at(rhs, b, fb)
         own = a == b  # a bond to the particle's own image
-        if own.any():
-            s = np.flatnonzero(own)
-            np.add.at(diag, a[s], Kab[s] + np.swapaxes(Kab[s], 1, 2))
+        diag = self.summed_diagonal(Kaa, Kbb, Kab[own])
         o = np.flatnonzero(~own)
         lo, hi = np.minimum(a[o], b[o]), np.maximum(a[o], b[o])
         blk = np.where((a[o] < b[o])[:, None, None], Kab[o], np.swapaxes(Kab[o], 1, 2))
@@ -247,6 +242,45 @@ class ContactNetwork:
         pair = np.zeros((ukey.size, p, p))
         np.add.at(pair, inv, blk)
         return ParticleBlocks(diag=diag, pair=pair, pair_lo=ukey // n, pair_hi=ukey % n, rhs=rhs)
+
+    def summed_diagonal(
+        self,
+        Kaa: NDArray[np.float64],
+        Kbb: NDArray[np.float64],
+        own_cross: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """(N, p, p) every particle's diagonal block of the stiffness, from the contacts' blocks.
+
+        The one place the contact blocks are summed per particle: ``K_aa`` of the contacts
+        at their tail, ``K_bb`` at their head, and ``K_ab + K_ab^T`` of each bond to the
+        particle's own image (both ends are the same unknowns).
+
+        Parameters
+        ----------
+        Kaa, Kbb : (M, p, p) arrays
+            Each contact's end blocks (:meth:`element_blocks`; equally ``W_a^T W_a``,
+            ``W_b^T W_b`` of :meth:`end_maps`).
+        own_cross : (M_own, p, p) array
+            ``K_ab`` of the contacts with ``tail == head``, in their order.
+        """
+        n, p = self.n_particles, self.dofs_per_particle
+        own = np.flatnonzero(self.tail == self.head)
+        if own_cross.shape[0] != own.size:
+            raise ValueError(
+                f"own_cross: {own_cross.shape[0]} blocks for {own.size} bonds to an own image"
+            )
+        out = np.empty((n, p, p))
+        for i, j in zip(*np.triu_indices(p), strict=True):  # p(p+1)/2 sums, not per contact
+            v = np.bincount(self.tail, Kaa[:, i, j], minlength=n) + np.bincount(
+                self.head, Kbb[:, i, j], minlength=n
+            )
+            if own.size:
+                v += np.bincount(
+                    self.tail[own], own_cross[:, i, j] + own_cross[:, j, i], minlength=n
+                )
+            out[:, i, j] = v
+            out[:, j, i] = v
+        return out
 
     def dof_numbering(
         self, has_translation: NDArray[np.bool_], has_rotation: NDArray[np.bool_]
@@ -358,43 +392,24 @@ class ContactNetwork:
         )
 
     def diagonal_blocks(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(N, p, p) diagonal blocks of the stiffness: every particle's own ``p x p`` block.
+        """(N, p, p) diagonal blocks of the stiffness from the square-root contact stiffnesses.
 
-        ``sum W_a^T W_a`` over the contacts at ``a``, ``W_b^T W_b`` at ``b`` (and the cross
-        terms of a bond to the particle's own image), summed with one ``bincount``.
+        ``W_a^T W_a`` and ``W_b^T W_b`` of :meth:`end_maps` (``= K_aa``, ``K_bb``), summed by
+        :meth:`summed_diagonal`; no full element blocks are formed.
         """
-        n, p = self.n_particles, self.dofs_per_particle
         Wa, Wb = self.end_maps(sqrt_stiffness)
-        Kaa = (np.swapaxes(Wa, 1, 2) @ Wa).reshape(-1, p * p)
-        Kbb = (np.swapaxes(Wb, 1, 2) @ Wb).reshape(-1, p * p)
-        ends = [(self.tail, Kaa), (self.head, Kbb)]
         own = np.flatnonzero(self.tail == self.head)
-        if own.size:
-            cross = np.einsum("cia,cib->cab", Wa[own], Wb[own])
-            ends.append((self.tail[own], (cross + np.swapaxes(cross, 1, 2)).reshape(-1, p * p)))
-        idx = np.concatenate([(i[:, None] * p * p + np.arange(p * p)).ravel() for i, _ in ends])
-        val = np.concatenate([v.ravel() for _, v in ends])
-        blocks = np.bincount(idx, val, minlength=n * p * p)
-        return np.asarray(blocks, dtype=np.float64).reshape(n, p, p)
+        cross = np.einsum("cia,cib->cab", Wa[own], Wb[own])  # W_a^T W_b = K_ab
+        return self.summed_diagonal(np.swapaxes(Wa, 1, 2) @ Wa, np.swapaxes(Wb, 1, 2) @ Wb, cross)
 
     def particle_blocks_upper(
         self, K: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Upper-triangle entries (N, p(p+1)/2) of the particle diagonal blocks, and ``K_ab``."""
-        n, p = self.n_particles, self.dofs_per_particle
-        a, b = self.tail, self.head
         Kaa, Kbb, Kab = self.element_blocks(K)
-        own = a == b
-        iu, ju = np.triu_indices(p)
-        diag = np.empty((n, iu.size))
-        for e, (i, j) in enumerate(zip(iu, ju, strict=True)):  # p(p+1)/2 sums, not per contact
-            v = np.bincount(a, Kaa[:, i, j], minlength=n) + np.bincount(
-                b, Kbb[:, i, j], minlength=n
-            )
-            if own.any():
-                v += np.bincount(a[own], Kab[own, i, j] + Kab[own, j, i], minlength=n)
-            diag[:, e] = v
-        return diag, Kab
+        diag = self.summed_diagonal(Kaa, Kbb, Kab[self.tail == self.head])
+        iu, ju = np.triu_indices(self.dofs_per_particle)
+        return diag[:, iu, ju], Kab
 
     def scatter(
         self, dof: NDArray[np.int64], va: NDArray[np.float64], vb: NDArray[np.float64]

@@ -13,7 +13,7 @@ import json
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -102,7 +102,8 @@ class Packing:
     radii: NDArray[np.float64]
     cell: NDArray[np.float64]
     contacts: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
-    shifts: NDArray[np.int64] | None = None
+    # None in the constructor means no shifts; __post_init__ stores the (M, d) array
+    shifts: NDArray[np.int64] = None  # type: ignore[assignment]
     gap_tolerance: float = DEFAULT_GAP_TOLERANCE
     length_unit: str = "mm"
     attrs: dict[str, Any] = field(default_factory=dict)
@@ -471,8 +472,7 @@ class Packing:
         pos = (self.positions[None] + (offsets @ self.cell.T)[:, None]).reshape(-1, d)
         radii = np.tile(self.radii, T)
         a, b = self.contacts[:, 0], self.contacts[:, 1]
-        shifts = cast(NDArray[np.int64], self.shifts)  # never None after __post_init__
-        tgt = offsets[:, None, :] + shifts[None]  # (T, M, d) target tile
+        tgt = offsets[:, None, :] + self.shifts[None]  # (T, M, d) target tile
         tile_shift = np.floor_divide(tgt, reps)
         tgt_tile = tgt - tile_shift * reps
         tile_index = np.ravel_multi_index(tuple(np.moveaxis(tgt_tile, -1, 0)), tuple(reps))

@@ -243,11 +243,11 @@ def build_result(
         value = np.asarray(value)
         if value.ndim != len(dims):
             raise ValueError(f"result variable {name!r}: {value.ndim} dims, expected {dims}")
-        attrs = {"long_name": long_name, "units": unit_of(kind, law.unit, packing.length_unit, d)}
-        variables[name] = (dims, value, attrs)
+        units = unit_of(kind, law.unit, packing.length_unit, d)
+        variables[name] = (dims, value, {"long_name": long_name, "units": units})
     for name, value in out.diagnostics.items():
         long_name = DIAGNOSTIC_LONG_NAMES.get(name, name.replace("_", " "))
-        attrs = {"long_name": long_name, "role": "diagnostic"}
+        attrs: dict[str, Any] = {"long_name": long_name, "role": "diagnostic"}
         if isinstance(value, bool):  # netCDF has no booleans: 0/1, marked as a flag
             value, attrs["flag"] = int(value), 1
         variables[name] = ((), np.asarray(value), attrs)

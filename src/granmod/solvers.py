@@ -222,11 +222,10 @@ class Factorization:
 
     def free(self) -> None:
         """Release the factor (PARDISO's internal memory)."""
-        if self.name == "pardiso" and self._impl is not None:
+        upper = self._upper
+        if self.name == "pardiso" and self._impl is not None and upper is not None:
             try:
-                _pardiso_call(
-                    self._impl, self._upper, -1, np.zeros((self.n, 1), self._upper.dtype)
-                )
+                _pardiso_call(self._impl, upper, -1, np.zeros((self.n, 1), upper.dtype))
             except Exception:  # pragma: no cover - best effort on teardown
                 pass
         self._impl = None

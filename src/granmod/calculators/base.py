@@ -175,7 +175,7 @@ class Calculator(ABC):
             raise
         out.diagnostics.setdefault("wall_time", time.perf_counter() - t0)
         out.diagnostics.setdefault("outside_physical_range", self.law.outside_physical_range)
-        if fields:
+        if strains is not None:
             out.fields.setdefault("applied_strain", strains)
         self._result = build_result(
             out, packing, self.law, self.name, names, parameters=self.parameters

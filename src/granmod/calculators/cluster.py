@@ -354,9 +354,9 @@ def cluster_cell_tensors(  # noqa: PLR0913, PLR0915
             blk_c = np.concatenate([loc, lb, la])
             vals = np.concatenate([Kd[member], P[pb], np.swapaxes(P[pb], 1, 2)])
             base = (blk_o * smax + blk_r) * (p * mdof) + blk_c * p  # entry (0, 0) of a block
-            A = np.zeros(c * mdof * mdof)
-            A[base[:, None, None] + ip[None] * mdof + ip.T[None]] = vals
-            A = A.reshape(c, mdof, mdof)
+            flat = np.zeros(c * mdof * mdof)
+            flat[base[:, None, None] + ip[None] * mdof + ip.T[None]] = vals
+            A = flat.reshape(c, mdof, mdof)
             B = np.zeros((c, smax, p, d2))
             B[owner, loc] = rhs[member]
             X, res = _solve_batch(A, B.reshape(c, mdof, d2), tether, max_refine)
@@ -481,7 +481,7 @@ def _solve_batch(
     A[:, idx, idx] += tau
     while True:
         try:
-            L = np.linalg.cholesky(A)
+            L = np.asarray(np.linalg.cholesky(A), dtype=np.float64)
             break
         except np.linalg.LinAlgError:
             if tau >= 1e-4:
@@ -576,7 +576,7 @@ class ClusterCalculator(Calculator):
             raise ParameterError(
                 f"average must be 'volume' or 'self_consistent', got {prm['average']!r}"
             )
-        form = prm["form"] or ("stress" if prm["average"] == "volume" else "energy")
+        form: Form = prm["form"] or ("stress" if prm["average"] == "volume" else "energy")
         if prm["average"] == "self_consistent" and form != "energy":
             raise ParameterError(
                 "average='self_consistent' needs major-symmetric cell tensors: form='energy' "

@@ -488,6 +488,13 @@ class FluctuationSystem:
     geometric: NDArray[np.float64] | None = None
 
     @property
+    def assembled_upper(self) -> sp.csr_matrix:
+        """:attr:`upper`, or a :class:`~granmod.errors.SolverError` if it was not assembled."""
+        if self.upper is None:
+            raise SolverError("discrete: the fluctuation system was built without its matrix")
+        return self.upper
+
+    @property
     def ndof(self) -> int:
         """Number of unknowns."""
         return int(self.dof.max()) + 1 if self.dof.size else 0
@@ -615,7 +622,7 @@ def add_prestress(system: FluctuationSystem, force: NDArray[np.float64]) -> Fluc
     G = pair_hessian(core.branch, 0.0, force[ci])
     red = system.reduction
     g_upper, _ = core.assemble_upper(G, red.has_translation, red.has_rotation)
-    K = system.upper
+    K = system.assembled_upper
     if np.array_equal(g_upper.indptr, K.indptr) and np.array_equal(g_upper.indices, K.indices):
         upper = K.copy()  # same pattern: the analysis of a sweep stays reusable
         upper.data = K.data + g_upper.data
@@ -663,7 +670,9 @@ def gram_stiffness(
     q = d * d
     delta = system.core_relative_displacements(x)
     G = (system.sqrt_stiffness @ delta).reshape(-1, q)
-    R = np.linalg.qr(G, mode="r") if G.shape[0] else np.zeros((0, q))
+    R: NDArray[np.float64] = (
+        np.asarray(np.linalg.qr(G, mode="r")) if G.shape[0] else np.zeros((0, q))
+    )
     raw = unit * (R.T @ R)
     G_aff = (system.sqrt_stiffness @ core.affine_map()).reshape(-1, q) @ voigt_to_full(d)
     s_ref = float(np.sqrt(max(np.linalg.eigvalsh(G_aff.T @ G_aff).max(), 0.0)))
@@ -1117,11 +1126,7 @@ class DiscreteCalculator(Calculator):
             sol = self._iterate(system, y, packing.radii / R0)
         else:
             softest = float(np.min(ks_s[tang] / kn_s[tang])) if net.rotations else 0.0
-            sol = None
-            if self._precondition_with_kept and self._kept_factor is not None:
-                sol = self._solve_with_neighbour(system, self._kept_factor)
-            if sol is None:
-                sol = self._factorise_and_solve(system, softest)
+            sol = self._solve_directly(system, softest)
         t3 = time.perf_counter()
         startup = solvers.startup_time() - startup0
 
@@ -1159,6 +1164,14 @@ class DiscreteCalculator(Calculator):
         )
         return CalculationOutput(stiffness=gram.stiffness, fields=fields, diagnostics=diag)
 
+    def _solve_directly(self, system: FluctuationSystem, softest: float) -> _Solution:
+        """The neighbouring law's factor as a preconditioner where it serves, else a factor."""
+        kept = self._kept_factor
+        sol = None
+        if self._precondition_with_kept and kept is not None:
+            sol = self._solve_with_neighbour(system, kept)
+        return sol if sol is not None else self._factorise_and_solve(system, softest)
+
     def _iterate(
         self, system: FluctuationSystem, positions: NDArray[np.float64], radii: NDArray[np.float64]
     ) -> _Solution:
@@ -1172,7 +1185,7 @@ class DiscreteCalculator(Calculator):
         x, residual, k = np.zeros((ndof, q)), np.zeros(q), 0
         if ndof:
             t0 = time.perf_counter()
-            K = solvers.full_from_upper(system.upper)
+            K = system.stiffness_matrix()
             ops = iterative.NetworkOperators(
                 system.dof, positions, radii, system.network.rotations, K=K
             )
@@ -1274,7 +1287,7 @@ class DiscreteCalculator(Calculator):
         raises the tether by the precision's growth factor up to its last tether.
         """
         prm = self.parameters
-        upper, ndof, q = system.upper, system.ndof, system.rhs.shape[1]
+        upper, ndof, q = system.assembled_upper, system.ndof, system.rhs.shape[1]
         kept, self._kept_factor = self._kept_factor, None
         empty = _Solution(np.zeros((ndof, q)), np.zeros(q), 0, prm["tether"], "none", 0,
                           "none", False, 0.0)  # fmt: skip

@@ -167,7 +167,7 @@ class _Grid:
         ks = sorted({k[2] for k in keys})
         methods = ordered_methods(k[3] for k in keys)
         pos = [{v: i for i, v in enumerate(axis)} for axis in (scenes, seeds, ks, methods)]
-        index = {k: tuple(p[v] for p, v in zip(pos, k, strict=True)) for k in keys}
+        index = {k: (pos[0][k[0]], pos[1][k[1]], pos[2][k[2]], pos[3][k[3]]) for k in keys}
         return cls(keys, scenes, seeds, ks, methods, index)
 
 

@@ -377,7 +377,7 @@ def check_method_options(where: str, method: str, options: Mapping[str, Any]) ->
         return  # reported with the scene's methods
     try:
         merged = method_options(method, options)
-        get_calculator(base_method(method), LinearContactLaw(1.0, 1.0), **merged)
+        get_calculator(base_method(method), LinearContactLaw.from_ratio(1.0, 1.0), **merged)
     except ParameterError as exc:
         raise ParameterError(f"{where}: {exc}") from None
 

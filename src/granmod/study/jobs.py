@@ -197,7 +197,7 @@ def _discrete_sweep(packing, law_of, items, options):
     """Discrete results of ``items`` (sorted by Ks/Kn): one analysis per fields flag."""
     from ..calculators.discrete import sweep_stiffness
 
-    out = {}
+    out: dict[Any, Any] = {}
     for fields in (False, True):
         group = [it for it in items if it.fields == fields]
         if group:
@@ -349,7 +349,7 @@ def run_batch(  # noqa: C901, PLR0913
             say(f"reused {where(it)} <- {it.path}")
         else:
             todo.setdefault(it.method, []).append(it)
-    hertz = bool(law) and dict(law).get("law", "linear") != "linear"
+    hertz = bool(law) and dict(law or {}).get("law", "linear") != "linear"
     for method, group in todo.items():
         group.sort(key=lambda it: it.ks_kn)
         opts = options.get(method, {})

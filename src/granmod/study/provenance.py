@@ -173,11 +173,13 @@ def module_closure(entry: str | Path | Iterable[str], root: Path | None = None) 
     """
     root = PACKAGE_ROOT if root is None else Path(root)
     todo: list[str] = ["granmod"]
-    if isinstance(entry, str | Path) and str(entry).endswith(".py"):
+    if isinstance(entry, Path) or (isinstance(entry, str) and entry.endswith(".py")):
         path = Path(entry)
         todo += sorted(_imported(ast.parse(path.read_text()), "__main__", False, root))
+    elif isinstance(entry, str):
+        todo.append(entry)
     else:
-        todo += [entry] if isinstance(entry, str) else list(entry)
+        todo += list(entry)
     seen: dict[str, str] = {}
     while todo:
         name = todo.pop()

@@ -277,7 +277,7 @@ def modulus_ratio_summary(ds: xr.Dataset, variable: str = "M") -> pd.DataFrame:
             values = m.sel({"scene": scene, "method": method})
             if not bool(values.notnull().any()):
                 continue
-            row = {"scene": str(scene), "method": str(method)}
+            row: dict[str, str | float] = {"scene": str(scene), "method": str(method)}
             for k in m["ks_kn"].values:
                 row[f"{float(k):g}"] = float(values.sel(ks_kn=k))
             rows.append(row)
