@@ -31,6 +31,11 @@ def test_ruff_is_clean():
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
+def test_ruff_format_is_clean():
+    proc = _run("ruff", "format", "--check", "src", "tests")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
 @pytest.mark.slow
 def test_mypy_is_clean(tmp_path):
     proc = _run("mypy", "--cache-dir", str(tmp_path / "mypy_cache"))

@@ -52,12 +52,11 @@ from numpy.typing import ArrayLike, NDArray
 from .contacts import find_contacts
 from .errors import PackingError, ReadError
 from .io import (
-    CONTACT_HEADERS,
     DEFAULT_GAP_TOLERANCE,
     GEOMETRY_GAP_TOLERANCE,
     _cell_matrix,
-    _parse_table,
     _read_lines,
+    read_contact_table,
 )
 from .packing import Packing
 
@@ -233,20 +232,7 @@ def _packing(  # noqa: PLR0913
     else:
         tol = DEFAULT_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
         cpath = Path(contacts_path)
-        cdim, table = _parse_table(cpath, CONTACT_HEADERS, "contacts", integer=True)
-        if cdim != dim:
-            raise ReadError(
-                f"{cpath}, line 1: a {cdim}D contacts header for the {dim}D packing {path}; "
-                f"expected {','.join(CONTACT_HEADERS[dim])}"
-            )
-        con, shifts = table[:, :2], table[:, 2:]
-        out = (con < 0) | (con >= len(radii))
-        if out.any():
-            k, c = (int(v) for v in np.argwhere(out)[0])
-            raise ReadError(
-                f"{cpath}, line {k + 2}, column {'ij'[c]!r}: particle index {con[k, c]} is out "
-                f"of range ({path} has {len(radii)} particles, 0-based)"
-            )
+        con, shifts = read_contact_table(cpath, dim, len(radii), f"packing {path}")
         pos, wrapped = _wrap(pos, H, con, shifts)
         shifts = shifts if wrapped is None else wrapped
         source = cpath

@@ -775,20 +775,7 @@ def read_csv_packing(
     else:
         tol = DEFAULT_GAP_TOLERANCE if gap_tolerance is None else float(gap_tolerance)
         cpath = Path(contacts_path)
-        cdim, ctable = _parse_table(cpath, CONTACT_HEADERS, "contacts", integer=True)
-        if cdim != dim:
-            raise ReadError(
-                f"{cpath}, line 1: a {cdim}D contacts header for the {dim}D particles file "
-                f"{ppath}; expected {','.join(CONTACT_HEADERS[dim])}"
-            )
-        con, shifts = ctable[:, :2], ctable[:, 2:]
-        out = (con < 0) | (con >= len(radii))
-        if out.any():
-            k, c = (int(v) for v in np.argwhere(out)[0])
-            raise ReadError(
-                f"{cpath}, line {k + 2}, column {'ij'[c]!r}: particle index {con[k, c]} is out "
-                f"of range (the particles file {ppath} has {len(radii)} rows, 0-based)"
-            )
+        con, shifts = read_contact_table(cpath, dim, len(radii), f"particles file {ppath}")
         meta["source_contacts"] = str(cpath)
         source = cpath
     try:
@@ -810,6 +797,44 @@ def read_csv_packing(
     if contacts_path is not None:
         _check_unbonded_overlaps(packing, ppath, Path(contacts_path), unbonded_overlaps)
     return packing
+
+
+def read_contact_table(
+    path: Path, dim: int, n_particles: int, particles: str
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(M, 2) particle indices and (M, d) shifts of a contacts CSV, checked against its particles.
+
+    Parameters
+    ----------
+    path : Path
+        The contacts file (``i,j,shift_x,shift_y[,shift_z]``, 0-based indices).
+    dim : int
+        Dimension of the particles it refers to.
+    n_particles : int
+        How many particles there are.
+    particles : str
+        How an error names their source (``"particles file p.csv"``, ``"packing d.dump"``).
+
+    Raises
+    ------
+    ReadError
+        A header of the other dimension, or an index out of range (file, line and column).
+    """
+    cdim, table = _parse_table(path, CONTACT_HEADERS, "contacts", integer=True)
+    if cdim != dim:
+        raise ReadError(
+            f"{path}, line 1: a {cdim}D contacts header for the {dim}D {particles}; "
+            f"expected {','.join(CONTACT_HEADERS[dim])}"
+        )
+    con, shifts = table[:, :2], table[:, 2:]
+    out = (con < 0) | (con >= n_particles)
+    if out.any():
+        k, c = (int(v) for v in np.argwhere(out)[0])
+        raise ReadError(
+            f"{path}, line {k + 2}, column {'ij'[c]!r}: particle index {con[k, c]} is out "
+            f"of range (the {particles} has {n_particles} particles, 0-based)"
+        )
+    return con, shifts
 
 
 def _accept_overlaps(
@@ -899,27 +924,16 @@ def write_csv_packing(
         )
     d = packing.dim
     targets = [Path(particles_path)] + ([Path(contacts_path)] if contacts_path else [])
+    particles = np.column_stack([packing.positions, packing.radii])
+    tables: list[tuple[NDArray[Any], str, tuple[str, ...]]] = [
+        (particles, "%.17g", PARTICLE_HEADERS[d])
+    ]
+    if contacts_path:
+        contacts = np.column_stack([packing.contacts, packing.shifts]).astype(np.int64)
+        tables.append((contacts, "%d", CONTACT_HEADERS[d]))
     with atomic_write(*targets) as temps:
-        table = np.column_stack([packing.positions, packing.radii])
-        np.savetxt(
-            temps[0],
-            table,
-            fmt="%.17g",
-            delimiter=",",
-            header=",".join(PARTICLE_HEADERS[d]),
-            comments="",
-        )
-        if contacts_path:
-            shifts = np.asarray(packing.shifts)
-            ctable = np.column_stack([packing.contacts, shifts]).astype(np.int64)
-            np.savetxt(
-                temps[1],
-                ctable,
-                fmt="%d",
-                delimiter=",",
-                header=",".join(CONTACT_HEADERS[d]),
-                comments="",
-            )
+        for temp, (table, fmt, header) in zip(temps, tables, strict=True):
+            np.savetxt(temp, table, fmt=fmt, delimiter=",", header=",".join(header), comments="")
     return targets
 
 

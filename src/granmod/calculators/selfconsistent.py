@@ -226,8 +226,8 @@ class _Map:
         return g, P, Hmean - np.eye(self.k)
 
 
-# C901, PLR0913, PLR0915: the fixed point, Anderson mixing and safeguards kept together
-def self_consistent(  # noqa: C901, PLR0913, PLR0915
+# PLR0913: the solver's options as keywords
+def self_consistent(  # noqa: PLR0913
     cell_stiffness: ArrayLike,
     cell_volumes: ArrayLike,
     *,
@@ -289,153 +289,200 @@ def self_consistent(  # noqa: C901, PLR0913, PLR0915
     >>> round(E / isotropic_moduli(full_to_voigt_stiffness(C0)).youngs, 9)   # 1 - 3 phi
     0.7
     """
+    Cn, w = _checked_cells(cell_stiffness, cell_volumes)
+    _check_iteration(acceleration, tol, max_iter, memory)
+    d = math.isqrt(Cn.shape[1])
+    Cn_bl, scale, symmetric_space = _batch_last(Cn, symmetric_space)
+    S = symmetric_projector(d)
+    pol = polarization or _default_polarization(semi_axes, n_quad)
+    g = _Map(Cn_bl, w, pol, S if symmetric_space else None)
+    C0 = Cn_bl @ w if initial is None else np.asarray(initial, float)
+    C0 = 0.5 * (C0 + C0.T)
+    run = _FixedPoint(g, C0, S, scale, acceleration)
+    C, P, dH, res, it = run.solve(g.vector(C0), tol, int(max_iter), int(memory))
+    return SelfConsistentResult(
+        stiffness=C,
+        polarization=P,
+        iterations=it,
+        residual=res,
+        mean_concentration_error=float(np.linalg.norm(dH)),
+        symmetric_space=bool(symmetric_space),
+        acceleration=acceleration,
+        history=run.history,
+        _cells=Cn_bl,
+    )
+
+
+def _checked_cells(
+    cell_stiffness: ArrayLike, cell_volumes: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The (N, k, k) cell tensors and the volume fractions, each bad input named."""
     Cn = np.asarray(cell_stiffness, dtype=float)
     if Cn.ndim != 3 or Cn.shape[1] != Cn.shape[2] or Cn.shape[1] not in (4, 9):
         raise ParameterError(f"cell_stiffness must be (N, 4, 4) or (N, 9, 9), got {Cn.shape}")
-    n, k = Cn.shape[0], Cn.shape[1]
-    d = math.isqrt(k)
+    n = Cn.shape[0]
     v = np.asarray(cell_volumes, dtype=float)
     if v.shape != (n,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
         raise ParameterError(f"cell_volumes must be {n} positive numbers, got shape {v.shape}")
     if not np.all(np.isfinite(Cn)):
         raise ParameterError("cell_stiffness has non-finite entries")
+    return Cn, v / v.sum()
+
+
+def _check_iteration(acceleration: str, tol: float, max_iter: int, memory: int) -> None:
+    """ParameterError naming the first unusable iteration option."""
     if acceleration not in ("anderson", "none"):
         raise ParameterError(f"acceleration must be 'anderson' or 'none', got {acceleration!r}")
     if not (0 < tol < 1):
         raise ParameterError(f"tol must be in (0, 1), got {tol}")
     if int(max_iter) < 1 or int(memory) < 1:
         raise ParameterError(f"max_iter and memory must be >= 1, got {max_iter}, {memory}")
-    w = v / v.sum()
-    Cn_bl = _bl(Cn)  # (k, k, N): every later pass runs on long contiguous vectors
+
+
+def _batch_last(
+    Cn: NDArray[np.float64], symmetric_space: bool | None
+) -> tuple[NDArray[np.float64], float, bool]:
+    """(k, k, N) cell tensors, their largest entry, and whether they act on symmetric strains.
+
+    On the symmetric space (``Ks = 0``, or asked for) the tensors are projected,
+    ``C <- S C S`` with ``S = I - W W^T`` and ``W`` an orthonormal antisymmetric basis.
+    Every later pass runs on the long contiguous batch-last vectors.
+    """
+    k = Cn.shape[1]
+    d = math.isqrt(k)
+    Cn_bl = _bl(Cn)
     scale = float(np.abs(Cn_bl).max())
     if scale == 0:
         raise ParameterError("every cell tensor is zero: no effective medium")
     asym = float(np.abs(Cn_bl - np.swapaxes(Cn_bl, 0, 1)).max())
     if asym > 1e-10 * scale:
         raise ParameterError(f"cell_stiffness must be major-symmetric: max|C - C.T| = {asym:.3g}")
-    S = symmetric_projector(d)
-    W = np.linalg.eigh(S)[1][:, : k - (d * (d + 1)) // 2]  # orthonormal antisymmetric basis
+    W = np.linalg.eigh(symmetric_projector(d))[1][:, : k - (d * (d + 1)) // 2]
     CW = np.einsum("abn,bw->awn", Cn_bl, W, optimize=True)
     if symmetric_space is None:
         symmetric_space = float(np.abs(CW).max()) <= SYMMETRIC_RTOL * scale
-    if symmetric_space:  # C <- S C S with S = I - W W^T
+    if symmetric_space:
         WCW = np.einsum("av,awn->vwn", W, CW, optimize=True)
         Cn_bl -= np.einsum("awn,bw->abn", CW, W, optimize=True)
         Cn_bl -= np.einsum("aw,bwn->abn", W, CW, optimize=True)
         Cn_bl += np.einsum("av,vwn,bw->abn", W, WCW, W, optimize=True)
-    del Cn  # only the batch-last copy is used below
-    pol = polarization or _default_polarization(semi_axes, n_quad)
-    g = _Map(Cn_bl, w, pol, S if symmetric_space else None)
+    return Cn_bl, scale, bool(symmetric_space)
 
-    C0 = Cn_bl @ w if initial is None else np.asarray(initial, float)
-    C0 = 0.5 * (C0 + C0.T)
-    x = g.vector(C0)
-    history: list[float] = []
 
-    # orthonormal basis of the symmetric strains: the physical stiffness lives there
-    Vs = np.linalg.eigh(S)[1][:, -(d * (d + 1)) // 2 :]
-    lam0 = float(np.linalg.eigvalsh(Vs.T @ C0 @ Vs).max())
+_RECOVERABLE = (ParameterError, SolverError, ConvergenceError, np.linalg.LinAlgError)
 
-    def evaluate(x: NDArray[np.float64]):
-        C = g.matrix(x)
-        lam = float(np.linalg.eigvalsh(Vs.T @ C @ Vs).min())
-        if not lam > COLLAPSE_RTOL * lam0:
+
+class _Anderson:
+    """Anderson mixing over the last ``memory + 1`` pairs ``(x, g(x))``; plain steps if none."""
+
+    def __init__(self, memory: int, active: bool) -> None:
+        self.memory, self.active = memory, active
+        self.X: list[NDArray[np.float64]] = []
+        self.G: list[NDArray[np.float64]] = []
+
+    def step(self, x: NDArray[np.float64], gx: NDArray[np.float64]) -> tuple[Any, bool]:
+        """The next iterate, and whether it is an extrapolation (not the plain ``g(x)``)."""
+        if not self.active:
+            return gx, False
+        self.X.append(x)
+        self.G.append(gx)
+        if len(self.X) > self.memory + 1:
+            self.X.pop(0)
+            self.G.pop(0)
+        if len(self.X) == 1:
+            return gx, False
+        F = np.array(self.G) - np.array(self.X)  # residuals, (m+1, p)
+        dF = np.diff(F, axis=0).T
+        dG = np.diff(np.array(self.G), axis=0).T
+        gamma = np.linalg.lstsq(dF, F[-1], rcond=None)[0]
+        return gx - dG @ gamma, True
+
+    def clear(self) -> None:
+        """Forget the history (after a failed or diverging extrapolation)."""
+        self.X.clear()
+        self.G.clear()
+
+
+class _FixedPoint:
+    """The iteration ``C <- g(C)`` with its safeguards: stiffness kept, restarts, stagnation."""
+
+    def __init__(self, g: _Map, C0: NDArray[np.float64], S: NDArray[np.float64],
+                 scale: float, acceleration: str) -> None:  # fmt: skip
+        d = math.isqrt(S.shape[0])
+        self.g, self.scale, self.acceleration = g, scale, acceleration
+        # orthonormal basis of the symmetric strains: the physical stiffness lives there
+        self.Vs = np.linalg.eigh(S)[1][:, -(d * (d + 1)) // 2 :]
+        self.lam0 = float(np.linalg.eigvalsh(self.Vs.T @ C0 @ self.Vs).max())
+        self.history: list[float] = []
+        self.C = C0
+
+    def evaluate(self, x: NDArray[np.float64]) -> tuple[Any, ...]:
+        """``C``, ``g(C)``, ``P``, ``<H> - I`` and the relative residual at the iterate ``x``."""
+        C = self.C = self.g.matrix(x)
+        lam = float(np.linalg.eigvalsh(self.Vs.T @ C @ self.Vs).min())
+        if not lam > COLLAPSE_RTOL * self.lam0:
             raise ConvergenceError(
                 f"the iterate has lost its stiffness on symmetric strains (smallest "
-                f"eigenvalue {lam:.3g}, start {lam0:.3g}): no positive definite solution"
+                f"eigenvalue {lam:.3g}, start {self.lam0:.3g}): no positive definite solution"
             )
-        gC, P, dH = g(C)
+        gC, P, dH = self.g(C)
         res = float(np.linalg.norm(gC - C) / np.linalg.norm(C))
         return C, gC, P, dH, res
 
-    def failed(exc: Exception, it: int) -> ConvergenceError:
+    def failed(self, exc: Exception, it: int) -> ConvergenceError:
+        """The error of an iterate that left the admissible set."""
         return ConvergenceError(
-            f"self-consistent iteration ({acceleration}) failed at iteration {it}: the "
+            f"self-consistent iteration ({self.acceleration}) failed at iteration {it}: the "
             f"effective medium has become (nearly) singular, e.g. an under-coordinated "
-            f"network losing its stiffness (largest |C| {np.abs(C).max():.3g}, cell tensors "
-            f"up to {scale:.3g}): {exc}"
+            f"network losing its stiffness (largest |C| {np.abs(self.C).max():.3g}, cell "
+            f"tensors up to {self.scale:.3g}): {exc}"
         )
 
-    _recoverable = (ParameterError, SolverError, ConvergenceError, np.linalg.LinAlgError)
-
-    def finish(C, P, dH, res, it):
-        return SelfConsistentResult(
-            stiffness=C,
-            polarization=P,
-            iterations=it,
-            residual=res,
-            mean_concentration_error=float(np.linalg.norm(dH)),
-            symmetric_space=bool(symmetric_space),
-            acceleration=acceleration,
-            history=history,
-            _cells=Cn_bl,
-        )
-
-    C = g.matrix(x)
-    try:
-        C, gC, P, dH, res = evaluate(x)
-    except _recoverable as exc:
-        raise failed(exc, 0) from exc
-    history.append(res)
-    best = (res, x, gC)
-    it_best = 0
-    X: list[NDArray[np.float64]] = []
-    Gx: list[NDArray[np.float64]] = []
-    it = 0
-    while res >= tol:
-        if it >= max_iter:
-            raise ConvergenceError(
-                f"self-consistent iteration ({acceleration}) did not reach tol={tol:g} in "
-                f"{max_iter} evaluations: residual {res:.3g} (best {best[0]:.3g})"
-            )
-        gx = g.vector(gC)
-        extrapolated = False
-        if acceleration == "none":
-            x_new = gx
-        else:
-            X.append(x)
-            Gx.append(gx)
-            if len(X) > memory + 1:
-                X.pop(0)
-                Gx.pop(0)
-            if len(X) == 1:
-                x_new = gx
-            else:
-                F = np.array(Gx) - np.array(X)  # residuals, (m+1, p)
-                dF = np.diff(F, axis=0).T
-                dG = np.diff(np.array(Gx), axis=0).T
-                gamma = np.linalg.lstsq(dF, F[-1], rcond=None)[0]
-                x_new = gx - dG @ gamma
-                extrapolated = True
-        it += 1
+    def solve(
+        self, x: NDArray[np.float64], tol: float, max_iter: int, memory: int
+    ) -> tuple[Any, ...]:
+        """Iterate from ``x`` to ``tol``: ``C``, ``P``, ``<H> - I``, the residual and the count."""
         try:
-            C, gC, P, dH, res = evaluate(x_new)
-        except _recoverable as exc:
-            if not extrapolated:
-                raise failed(exc, it) from exc
-            # the extrapolation left the admissible set: restart from the best iterate
-            X.clear()
-            Gx.clear()
-            x_new = g.vector(best[2])
+            C, gC, P, dH, res = self.evaluate(x)
+        except _RECOVERABLE as exc:
+            raise self.failed(exc, 0) from exc
+        self.history.append(res)
+        best, it_best, it = (res, x, gC), 0, 0
+        mixer = _Anderson(memory, self.acceleration == "anderson")
+        while res >= tol:
+            if it >= max_iter:
+                raise ConvergenceError(
+                    f"self-consistent iteration ({self.acceleration}) did not reach "
+                    f"tol={tol:g} in {max_iter} evaluations: residual {res:.3g} (best "
+                    f"{best[0]:.3g})"
+                )
+            x_new, extrapolated = mixer.step(x, self.g.vector(gC))
+            it += 1
             try:
-                C, gC, P, dH, res = evaluate(x_new)
-            except _recoverable as exc2:
-                raise failed(exc2, it) from exc2
-        history.append(res)
-        if acceleration == "anderson" and res > 10.0 * best[0] and X:
-            X.clear()
-            Gx.clear()
-        x = x_new
-        if res < best[0]:
-            best = (res, x, gC)
-            it_best = it
-        elif it - it_best > STAGNATION:
-            raise ConvergenceError(
-                f"self-consistent iteration ({acceleration}) stagnated: no progress in "
-                f"{STAGNATION} evaluations, residual {res:.3g} (best {best[0]:.3g}); the "
-                "effective stiffness may be tending to zero (no positive solution)"
-            )
-    return finish(C, P, dH, res, it)
+                C, gC, P, dH, res = self.evaluate(x_new)
+            except _RECOVERABLE as exc:
+                if not extrapolated:
+                    raise self.failed(exc, it) from exc
+                # the extrapolation left the admissible set: restart from the best iterate
+                mixer.clear()
+                x_new = self.g.vector(best[2])
+                try:
+                    C, gC, P, dH, res = self.evaluate(x_new)
+                except _RECOVERABLE as exc2:
+                    raise self.failed(exc2, it) from exc2
+            self.history.append(res)
+            if res > 10.0 * best[0]:
+                mixer.clear()
+            x = x_new
+            if res < best[0]:
+                best, it_best = (res, x, gC), it
+            elif it - it_best > STAGNATION:
+                raise ConvergenceError(
+                    f"self-consistent iteration ({self.acceleration}) stagnated: no progress "
+                    f"in {STAGNATION} evaluations, residual {res:.3g} (best {best[0]:.3g}); "
+                    "the effective stiffness may be tending to zero (no positive solution)"
+                )
+        return C, P, dH, res, it
 
 
 def self_consistent_with(
