@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from granmod.calculators.discrete import DiscreteCalculator
+from granmod.calculators.estimates import UniformStrainCalculator
 from granmod.errors import ParameterError
 from granmod.generate import SizeDistribution
 from granmod.laws import HertzMindlinLaw, LinearContactLaw, hertz_energy, hertz_normal_force
@@ -58,7 +59,8 @@ def _frictionless_hertz(packing, law):
 
 
 def _fd_athermal_moduli(packing, law, step=0.1):
-    """C = (1/V)(H_ee - H_eu H_uu^+ H_ue) in Voigt form, from central differences of the
+    """C = (1/V)(H_ee - H_eu H_uu^+ H_ue) in Voigt form, and the unrelaxed H_ee / V, from
+    central differences of the
     total Hertz energy U(eps, u) = sum_c V(R_a + R_b - |(I + eps) l_c + u_b - u_a|) over the
     packing's contacts (symmetric strain eps from its Voigt vector, engineering shears):
     the athermal moduli of jax-md's ``elasticity.athermal_moduli``, independently of
@@ -104,7 +106,8 @@ def _fd_athermal_moduli(packing, law, step=0.1):
     h = step * float(np.min(rsum - packing.distances))
     H = (4.0 * hessian(h / 2) - hessian(h)) / 3.0
     Hee, Heu, Huu = H[:nv, :nv], H[:nv, nv:], H[nv:, nv:]
-    return (Hee - Heu @ np.linalg.pinv(Huu, rcond=1e-10, hermitian=True) @ Heu.T) / packing.volume
+    relaxed = Hee - Heu @ np.linalg.pinv(Huu, rcond=1e-10, hermitian=True) @ Heu.T
+    return relaxed / packing.volume, Hee / packing.volume
 
 
 @pytest.fixture(scope="module", params=[2, 3])
@@ -121,7 +124,7 @@ def test_prestressed_discrete_stiffness_is_the_relaxed_hessian_of_the_hertz_ener
     centres); without prestress it is not (the geometric softening is measurable)."""
     packing, law = small_pressed
     contacts, linear = _frictionless_hertz(packing, law)
-    ref = _fd_athermal_moduli(contacts, law)
+    ref, _ = _fd_athermal_moduli(contacts, law)
     on = DiscreteCalculator(linear, prestress=True).compute(contacts, fields=False)
     off = DiscreteCalculator(linear).compute(contacts, fields=False)
     scale = np.abs(ref).max()
@@ -170,6 +173,54 @@ def test_prestress_with_friction_softens_and_stays_in_equilibrium(small_pressed)
     np.testing.assert_allclose(avg / contacts.volume, sig, atol=1e-12 * scale)
     fn = np.einsum("Lci,ci->Lc", ds.contact_force.values, contacts.normals)
     np.testing.assert_allclose(ds.normal_force.values, fn, atol=1e-12 * scale)
+
+
+# ------------------------------------------------------------ the uniform-strain estimate
+def test_prestressed_uniform_strain_is_the_unrelaxed_hessian_of_the_hertz_energy(small_pressed):
+    """With Ks = 0 and prestress, uniform strain is H_ee / V of the finite-difference
+    Hessian of the Hertz energy (the effective medium theory with its geometric term); it
+    bounds the prestressed discrete stiffness from above, with and without friction."""
+    packing, law = small_pressed
+    contacts, linear = _frictionless_hertz(packing, law)
+    relaxed, affine = _fd_athermal_moduli(contacts, law)
+    on = UniformStrainCalculator(linear, prestress=True).compute(contacts, fields=False)
+    off = UniformStrainCalculator(linear).compute(contacts, fields=False)
+    scale = np.abs(affine).max()
+    gap_on = np.abs(on.stiffness_voigt - affine).max() / scale
+    gap_off = np.abs(off.stiffness_voigt - affine).max() / scale
+    assert gap_on < 1e-6, gap_on
+    assert gap_off > 100 * gap_on  # the test sees the prestress term
+    assert np.linalg.eigvalsh(on.stiffness_voigt - relaxed).min() > -1e-8 * scale
+    contacts, linear = law.apply(packing)
+    uniform = UniformStrainCalculator(linear, prestress=True).compute(contacts, fields=False)
+    exact = DiscreteCalculator(linear, prestress=True).compute(contacts, fields=False)
+    gap = uniform.stiffness_voigt - exact.stiffness_voigt
+    assert np.linalg.eigvalsh(gap).min() > -1e-10 * np.abs(exact.stiffness_voigt).max()
+
+
+def test_prestressed_uniform_fields_carry_the_geometric_forces(small_pressed):
+    """Mean stress C eps (symmetric parts), cells averaging to it, normal force along n;
+    zero recorded forces change nothing."""
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    ds = UniformStrainCalculator(linear, prestress=True).compute(contacts).result
+    d = contacts.dim
+    eps = ds.applied_strain.values.reshape(-1, d * d)
+    sig = ds.mean_stress.values
+    scale = np.abs(sig).max()
+    # uniform strain's mean stress need not be symmetric (unrelaxed rotations): compare the
+    # symmetric parts (the reported C carries the geometric term on symmetric strains)
+    sym = 0.5 * (sig + sig.transpose(0, 2, 1))
+    C_eps = (eps @ ds.stiffness.values.T).reshape(-1, d, d)
+    np.testing.assert_allclose(sym, 0.5 * (C_eps + C_eps.transpose(0, 2, 1)), atol=1e-10 * scale)
+    avg = np.einsum("n,Lnij->Lij", ds.cell_volume.values, ds.cell_stress.values)
+    np.testing.assert_allclose(avg / contacts.volume, sig, atol=1e-12 * scale)
+    fn = np.einsum("Lci,ci->Lc", ds.contact_force.values, contacts.normals)
+    np.testing.assert_allclose(ds.normal_force.values, fn, atol=1e-12 * scale)
+    unloaded = LinearContactLaw(kn=linear.kn, ks=linear.ks, force=np.zeros(contacts.n_contacts))
+    zero = UniformStrainCalculator(unloaded, prestress=True).compute(contacts, fields=False)
+    plain = UniformStrainCalculator(linear).compute(contacts, fields=False)
+    np.testing.assert_allclose(zero.stiffness, plain.stiffness, rtol=1e-12, atol=1e-15)
 
 
 def test_prestress_needs_recorded_forces():

@@ -1,7 +1,8 @@
 # The pressure study (issue 15): moduli of Hertz-Mindlin packings against the pressure over
-# three decades, by the discrete method (with and without the prestress of the contact
-# forces), the uniform strain (= the effective medium theory), the self-consistent and the
-# Krylov estimates; figures K(P), G(P), G/K with Walton's closed forms, and z(P).
+# three decades, by the discrete method and the uniform strain (= the effective medium
+# theory), each with and without the prestress of the contact forces, and by the
+# self-consistent and Krylov estimates; figures K(P), G(P), G/K with Walton's closed forms,
+# and z(P).
 #   snakemake --cores 2 --configfile config/examples/pressure.yaml
 # Outputs per study: results/<study>/figures/pressure.png, pressure_moduli.csv,
 # pressure_exponents.md (docs/pressure.md, "Moduli against pressure").
@@ -16,8 +17,8 @@ studies:
         methods: [discrete, uniform, sc, krylov]
       spheres-prestress:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 3}}
-        methods: [discrete]
-        options: {discrete: {prestress: true}}
+        methods: [discrete, uniform]
+        options: {discrete: {prestress: true}, uniform: {prestress: true}}
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}
@@ -33,8 +34,8 @@ studies:
         methods: [discrete, uniform, sc, krylov]
       disks-prestress:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 2}}
-        methods: [discrete]
-        options: {discrete: {prestress: true}}
+        methods: [discrete, uniform]
+        options: {discrete: {prestress: true}, uniform: {prestress: true}}
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}

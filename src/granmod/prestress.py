@@ -12,15 +12,22 @@ transverse stiffness in proportion to its force over its length. :func:`pair_hes
 these blocks; they act on the relative displacement of the *centres* (``u_b - u_a`` plus
 the affine part), not on the contact-point displacement that carries ``Ks`` and the
 rotations. The discrete method adds them with ``prestress=true``
-(:func:`granmod.calculators.discrete.add_prestress`; docs/theory.md §4.6).
+(:func:`granmod.calculators.discrete.add_prestress`; docs/theory.md §4.6), and so does the
+uniform-strain estimate, on the affine motion of the centres (:func:`geometric_energy`).
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["pair_hessian"]
+if TYPE_CHECKING:
+    from .packing import Packing
+
+__all__ = ["add_geometric_forces", "geometric_energy", "pair_hessian"]
 
 
 def pair_hessian(branch: ArrayLike, kn: ArrayLike, force: ArrayLike) -> NDArray[np.float64]:
@@ -49,3 +56,79 @@ def pair_hessian(branch: ArrayLike, kn: ArrayLike, force: ArrayLike) -> NDArray[
     nn = n[:, :, None] * n[:, None, :]
     eye = np.eye(l_.shape[1])[None]
     return kn[:, None, None] * nn - (f / r)[:, None, None] * (eye - nn)
+
+
+def geometric_energy(
+    centre_displacements: NDArray[np.float64], geometric: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The geometric part ``D_c^T G D_c`` (q, q) of an energy form, and its forces ``G D_c``.
+
+    Parameters
+    ----------
+    centre_displacements : (M, d, q) array
+        Relative displacements of the contacts' centres in ``q`` load cases (for the
+        uniform strain, the affine ``eps^T l`` of the ``d²`` unit strains).
+    geometric : (M, d, d) array
+        :func:`pair_hessian` with ``kn = 0``.
+
+    Returns
+    -------
+    energy : (q, q) array
+        Symmetrised ``sum_c D_c^T G_c D_c`` (twice the energy of the load cases' pairs).
+    forces : (M, d, q) array
+        The geometric forces ``G_c D_c`` (normal to ``n``: the turn of the force ``f``).
+    """
+    forces = geometric @ centre_displacements
+    energy = np.einsum("cjq,cjp->qp", centre_displacements, forces)
+    return 0.5 * (energy + energy.T), forces
+
+
+def add_geometric_forces(
+    fields: dict[str, NDArray[np.float64]],
+    packing: Packing,
+    forces: NDArray[np.float64],
+    centre_displacements: NDArray[np.float64],
+) -> None:
+    """Add geometric forces to a method's fields, in place.
+
+    The increment of a compressed contact's force is its stiffness's ``K delta`` plus the
+    turn of the force it carries, ``G delta_c`` (tangential): the contact force, its
+    tangential part, the cell stresses (half of each contact's ``l (x) f`` to either end,
+    over the cell volume, eqn 27), the mean stress and, where the fields hold it, the
+    energy follow.
+
+    Parameters
+    ----------
+    fields : dict
+        The method's fields (``contact_force``, ``tangential_force``, ``cell_stress``,
+        ``cell_volume``, ``mean_stress``, and optionally ``energy``).
+    packing : Packing
+    forces : (L, M, d) array
+        Geometric forces of the ``L`` load cases (force unit).
+    centre_displacements : (L, M, d) array
+        The centres' relative displacements they come from (length unit).
+    """
+    d, n, m = packing.dim, packing.n_particles, packing.n_contacts
+    L = forces.shape[0]
+    normals = packing.normals
+    f = fields["contact_force"] + forces
+    fields["contact_force"] = f
+    if d == 2:
+        t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
+        fields["tangential_force"] = np.einsum("Lci,ci->Lc", f, t)
+    else:
+        fn = np.einsum("Lci,ci->Lc", f, normals)
+        fields["tangential_force"] = np.linalg.norm(f - fn[..., None] * normals, axis=-1)
+    lf = packing.branch_vectors[None, :, :, None] * forces[:, :, None, :]
+    ends = np.concatenate([packing.contacts[:, 0], packing.contacts[:, 1]])
+    inc = sp.coo_matrix((np.ones(2 * m), (ends, np.tile(np.arange(m), 2))), shape=(n, m))
+    cell = (inc.tocsr() @ lf.transpose(1, 0, 2, 3).reshape(m, -1)).reshape(n, L, d, d)
+    vcell = fields["cell_volume"]
+    fields["cell_stress"] = fields["cell_stress"] + cell.transpose(1, 0, 2, 3) / (
+        2.0 * vcell[None, :, None, None]
+    )
+    fields["mean_stress"] = fields["mean_stress"] + lf.sum(axis=1) / packing.volume
+    if "energy" in fields:
+        fields["energy"] = fields["energy"] + 0.5 * np.einsum(
+            "Lci,Lci->L", centre_displacements, forces
+        )

@@ -116,7 +116,7 @@ from ..errors import GranmodWarning, MechanismWarning, ParameterError, SolverErr
 from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..network import ContactNetwork, affine_map, contact_fields, rotation_components
 from ..packing import Packing
-from ..prestress import pair_hessian
+from ..prestress import add_geometric_forces, geometric_energy, pair_hessian
 from ..results import CalculationOutput
 from ..tensors import VOIGT_NAMES, symmetric_projector, voigt_to_full
 from .base import Calculator
@@ -718,14 +718,11 @@ def _prestress_energy(
     instability, not a modulus).
     """
     assert system.geometric is not None
-    dc = system.centre_relative_displacements(x)
-    f_g = system.geometric @ dc
-    C_g = np.einsum("cjq,cjp->qp", dc, f_g)
+    raw_g, f_g = geometric_energy(system.centre_relative_displacements(x), system.geometric)
     Q = symmetric_projector(d)
     if mech.null_voigt.shape[1]:
         E0 = np.linalg.qr(voigt_to_full(d) @ mech.null_voigt)[0]
         Q = Q - E0 @ E0.T
-    raw_g = 0.5 * (C_g + C_g.T)
     return raw_g, Q @ raw_g @ Q, f_g
 
 
@@ -878,34 +875,13 @@ def prestress_fields(
     """
     assert system.geometric is not None
     net, d = system.network, packing.dim
-    n, m = packing.n_particles, packing.n_contacts
     L = strains.shape[0]
     dc = centre_kinematics(net).relative_displacements(xp)  # (M, d, d²) / R0
     dc = length_scale * np.einsum("cjq,Lq->Lcj", dc, strains.reshape(L, d * d), optimize=True)
     ci = np.flatnonzero(system.reduction.core_c)
-    f_g = np.zeros((L, m, d))
+    f_g = np.zeros((L, packing.n_contacts, d))
     f_g[:, ci] = force_scale * np.einsum("cij,Lcj->Lci", system.geometric, dc[:, ci])
-    f = fields["contact_force"] + f_g
-    normals = net.normals
-    fields["contact_force"] = f
-    if d == 2:
-        t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
-        fields["tangential_force"] = np.einsum("Lci,ci->Lc", f, t)
-    else:
-        fn = np.einsum("Lci,ci->Lc", f, normals)
-        fields["tangential_force"] = np.linalg.norm(f - fn[..., None] * normals, axis=-1)
-    lf = packing.branch_vectors[None, :, :, None] * f_g[:, :, None, :]
-    inc = sp.coo_matrix(
-        (np.ones(2 * m), (np.concatenate([net.tail, net.head]), np.tile(np.arange(m), 2))),
-        shape=(n, m),
-    ).tocsr()
-    cell = (inc @ lf.transpose(1, 0, 2, 3).reshape(m, -1)).reshape(n, L, d, d)
-    vcell = fields["cell_volume"]
-    fields["cell_stress"] = fields["cell_stress"] + cell.transpose(1, 0, 2, 3) / (
-        2.0 * vcell[None, :, None, None]
-    )
-    fields["mean_stress"] = fields["mean_stress"] + lf.sum(axis=1) / packing.volume
-    fields["energy"] = fields["energy"] + 0.5 * np.einsum("Lci,Lci->L", dc, f_g)
+    add_geometric_forces(fields, packing, f_g, dc)
 
 
 # ------------------------------------------------------------------- diagnostics

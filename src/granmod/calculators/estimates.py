@@ -35,9 +35,11 @@ from ..cells import (
     particle_fluctuations,
 )
 from ..errors import ParameterError
-from ..network import contact_fields
+from ..network import affine_map, contact_fields
 from ..packing import Packing
+from ..prestress import add_geometric_forces, geometric_energy, pair_hessian
 from ..results import CalculationOutput
+from ..tensors import symmetric_projector
 from .base import Calculator
 from .options import CELL_OPTIONS, Option
 
@@ -114,6 +116,12 @@ class UniformStrainCalculator(_CellAverageCalculator):
     law : LinearContactLaw
     cell_volume : {"paper", "laguerre"}
         Cell volumes (the cell stresses depend on it, the effective tensor does not).
+    prestress : bool
+        Add the energy of the geometric stiffness ``-(f/|l|)(I - n n)`` of the contact forces
+        the law records (law ``hertz-mindlin``) on the affine motion of the centres,
+        ``(1/V) sum_c A_c^T G_c A_c`` on symmetric strains (default False). With ``Ks = 0``
+        the result is the unrelaxed Hessian of the Hertz energy in the strain: the effective
+        medium theory with its prestress term (docs/theory.md §4.6).
 
     Examples
     --------
@@ -125,11 +133,33 @@ class UniformStrainCalculator(_CellAverageCalculator):
     """
 
     name: ClassVar[str] = "uniform"
-    default_parameters: ClassVar[dict[str, Any]] = {"cell_volume": "paper"}
-    option_specs: ClassVar[dict[str, Option]] = {"cell_volume": CELL_OPTIONS["cell_volume"]}
+    default_parameters: ClassVar[dict[str, Any]] = {"cell_volume": "paper", "prestress": False}
+    option_specs: ClassVar[dict[str, Option]] = {
+        "cell_volume": CELL_OPTIONS["cell_volume"],
+        "prestress": Option.boolean(),
+    }
 
     def _relax(self) -> str:
         return "none"
+
+    def calculate(
+        self, packing: Packing, strains: NDArray[np.float64] | None
+    ) -> CalculationOutput:
+        """The cell average, plus the geometric energy of the affine field with ``prestress``."""
+        out = super().calculate(packing, strains)
+        if not self.parameters["prestress"]:
+            return out
+        d = packing.dim
+        affine = affine_map(packing.branch_vectors)  # (M, d, d²)
+        G = pair_hessian(packing.branch_vectors, 0.0, self.law.contact_forces(packing))
+        energy, _ = geometric_energy(affine, G)
+        P = symmetric_projector(d)
+        stiffness = out.stiffness + P @ energy @ P / packing.volume
+        fields = out.fields
+        if strains is not None:
+            dc = np.einsum("cjq,Lq->Lcj", affine, strains.reshape(-1, d * d), optimize=True)
+            add_geometric_forces(fields, packing, np.einsum("cij,Lcj->Lci", G, dc), dc)
+        return CalculationOutput(stiffness, fields, out.diagnostics)
 
 
 class LocalFluctuationCalculator(_CellAverageCalculator):
