@@ -12,9 +12,11 @@ $defs:
   method:
     type: string
     description: >
-      a registered method, or discrete-displacement (the discrete solve with the paper's
-      displacement boundary, eqn 10: granmod.study.grid.METHOD_VARIANTS)
-    enum: [discrete, discrete-displacement, uniform, local, sc, cluster, krylov]
+      a registered method, or a variant (granmod.study.grid.METHOD_VARIANTS):
+      discrete-displacement (the discrete solve with the paper's displacement boundary,
+      eqn 10), discrete-prestress and uniform-prestress (with the geometric stiffness of
+      the contact forces of a Hertz-Mindlin scene)
+    enum: [discrete, discrete-displacement, discrete-prestress, uniform, uniform-prestress, local, sc, cluster, krylov]
   tradeoff_method:
     type: string
     enum: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, sc_cluster1, krylov0.1, krylov0.03, krylov0.01, krylov0.001]

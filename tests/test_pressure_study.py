@@ -75,3 +75,28 @@ def test_pressure_figure_has_log_axes_units_and_walton():
     assert axZ.get_xlabel() == "pressure P (MPa)"
     labels = [t.get_text() for t in axK.get_legend().get_texts()]
     assert any("Walton" in t for t in labels)
+
+
+def test_prestress_variants_are_their_methods_with_prestress():
+    """``discrete-prestress`` and ``uniform-prestress`` run on the scene's own packing: the
+    registered method with ``prestress=true``, labelled, and drawn dashed."""
+    from granmod.calculators import compute_moduli
+    from granmod.generate import SizeDistribution
+    from granmod.pressure import compress_to_pressure
+    from granmod.study import run_job
+    from granmod.styles import method_linestyle
+
+    p = compress_to_pressure(
+        SizeDistribution.uniform(0.4, 0.6, 40), pressure=0.02, young=1e3, poisson=0.2, seed=1
+    )
+    law = {"law": "hertz-mindlin", "young": 1e3, "poisson": 0.2}
+    for method, base in (("discrete-prestress", "discrete"), ("uniform-prestress", "uniform")):
+        got = run_job(p, scene="s", seed=1, ks_kn=1.0, method=method, kn=1.0,
+                      stiffness_unit="N/m", fields=False, law=law)  # fmt: skip
+        ref = compute_moduli(p, base, fields=False, prestress=True, **law)
+        plain = compute_moduli(p, base, fields=False, **law)
+        np.testing.assert_array_equal(got["stiffness"].values, ref["stiffness"].values)
+        assert not np.array_equal(got["stiffness"].values, plain["stiffness"].values)
+        assert got.attrs["method"] == method
+        assert got.attrs["calculator"] == base
+        assert method_linestyle(method) == "--"

@@ -14,11 +14,7 @@ studies:
     scenes:
       spheres:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 3}}
-        methods: [discrete, uniform, sc, krylov]
-      spheres-prestress:
-        packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 3}}
-        methods: [discrete, uniform]
-        options: {discrete: {prestress: true}, uniform: {prestress: true}}
+        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov]
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}
@@ -31,11 +27,7 @@ studies:
     scenes:
       disks:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 2}}
-        methods: [discrete, uniform, sc, krylov]
-      disks-prestress:
-        packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 2}}
-        methods: [discrete, uniform]
-        options: {discrete: {prestress: true}, uniform: {prestress: true}}
+        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov]
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}

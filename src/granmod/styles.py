@@ -7,7 +7,8 @@ workflow config), but the defaults live here only.
 
 Method keys are the registered method names (:data:`granmod.calculators.METHODS`), the
 study's method variants (:data:`granmod.study.grid.METHOD_VARIANTS`: ``discrete-displacement``,
-the discrete solve with the paper's displacement boundary, eqn 10) and the variants of the
+the discrete solve with the paper's displacement boundary, eqn 10; ``discrete-prestress`` and
+``uniform-prestress``, with the geometric stiffness of the contact forces) and the variants of the
 speed/accuracy study: ``cluster<k>`` (cluster estimate of order ``k``),
 ``sc_cluster<k>`` (self-consistent over order-``k`` cluster tensors) and ``krylov<rtol>``
 (the Krylov estimate to the relative tolerance ``rtol``).
@@ -32,7 +33,9 @@ __all__ = [
 METHOD_LABELS: dict[str, str] = {
     "discrete": "discrete (computer simulation)",
     "discrete-displacement": "discrete, displacement boundary (eqn 10)",
+    "discrete-prestress": "discrete with prestress",
     "uniform": "uniform strain",
+    "uniform-prestress": "uniform strain with prestress",
     "local": "local fluctuation",
     "sc": "self-consistent (present)",
     "cluster": "cluster estimate",
@@ -42,7 +45,9 @@ METHOD_LABELS: dict[str, str] = {
 METHOD_COLORS: dict[str, str] = {
     "discrete": "black",
     "discrete-displacement": "tab:brown",
+    "discrete-prestress": "dimgray",
     "uniform": "tab:red",
+    "uniform-prestress": "lightcoral",
     "local": "tab:green",
     "sc": "tab:blue",
     "cluster": "tab:olive",
@@ -61,7 +66,9 @@ METHOD_COLORS: dict[str, str] = {
 METHOD_MARKERS: dict[str, str] = {
     "discrete": "D",
     "discrete-displacement": "v",
+    "discrete-prestress": "d",
     "uniform": "s",
+    "uniform-prestress": "s",
     "local": "^",
     "sc": "o",
     "cluster": "p",
@@ -70,6 +77,8 @@ METHOD_MARKERS: dict[str, str] = {
 #: Line styles (matplotlib); every other method draws solid lines.
 METHOD_LINESTYLES: dict[str, str] = {
     "discrete-displacement": "--",
+    "discrete-prestress": "--",
+    "uniform-prestress": "--",
 }
 _FALLBACK_COLOR = "gray"
 _FALLBACK_MARKER = "x"

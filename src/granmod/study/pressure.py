@@ -20,7 +20,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
-from ..styles import METHOD_COLORS, METHOD_LABELS, method_marker
+from ..styles import METHOD_COLORS, METHOD_LABELS, method_linestyle, method_marker
 from ..walton import walton_moduli
 
 __all__ = ["base_scene", "pressure_exponents", "pressure_figure", "pressure_table"]
@@ -143,9 +143,9 @@ def pressure_figure(
 ) -> Figure:
     """K(P), G(P), G/K(P) on log axes with Walton's forms, and z(P), for one dimension.
 
-    Colours by method, line styles by base scene (e.g. with and without prestress), black
-    for Walton's closed forms (at each packing's ``z``, ``phi``; dotted: the other base
-    scenes' copies of the same packings are not repeated).
+    Colours by method; line styles by method variant (dashed: with prestress) and, for the
+    other methods, by base scene; black for Walton's closed forms (at each packing's ``z``
+    and ``phi``, drawn once, from the first base scene).
     """
     colors = {**METHOD_COLORS, **dict(style.get("colors", {}))}
     labels = {**METHOD_LABELS, **dict(style.get("labels", {}))}
@@ -163,8 +163,9 @@ def pressure_figure(
                 .mean(numeric_only=True)
             )
             label = f"{labels.get(method, method)} ({base})"
+            own = method_linestyle(method)
             kw = {"color": colors.get(method, f"C{i}"), "marker": method_marker(method),
-                  "ls": ls, "ms": 5, "label": label}  # fmt: skip
+                  "ls": own if own != "-" else ls, "ms": 5, "label": label}  # fmt: skip
             axK.plot(g["pressure"], g["K"], **kw)
             axG.plot(g["pressure"], g["G"], **kw)
             axR.plot(g["pressure"], g["G"] / g["K"], **kw)
