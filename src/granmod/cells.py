@@ -378,8 +378,7 @@ def _moment_columns(
     return [ks * l[:, i] for i in range(l.shape[1])] + [w * c for c in n3]
 
 
-# C901, PLR0915: waived: the batched eqn 28 pipeline in one function
-def cell_tensors(  # noqa: C901, PLR0915
+def cell_tensors(
     packing: Packing,
     law: LinearContactLaw,
     *,
@@ -431,79 +430,20 @@ def cell_tensors(  # noqa: C901, PLR0915
         raise ParameterError(f"relax must be 'none', 'translation' or 'rotation', got {relax!r}")
     if not (np.isfinite(pinv_rtol) and 0 <= pinv_rtol < 1):
         raise ParameterError(f"pinv_rtol must be in [0, 1), got {pinv_rtol}")
-    d, n = packing.dim, packing.n_particles
-    d2 = d * d
+    n = packing.n_particles
     kn, ks = law.per_contact(packing)  # warns on Ks/Kn > 1
-    if volumes is None:
-        vol = cell_volumes(packing, cell_volume)
-    else:
-        vol = np.asarray(volumes, dtype=float)
-        if vol.shape != (n,) or np.any(~np.isfinite(vol)) or np.any(vol <= 0):
-            raise ParameterError(f"volumes must be {n} positive numbers, got shape {vol.shape}")
-    l = packing.branch_vectors
-    inc = _incidence(packing, signed=False)
-    counts = np.bincount(packing.contacts.ravel(), minlength=n)
-    void = counts == 0
+    vol = checked_cell_volumes(packing, cell_volume, volumes)
+    void = np.bincount(packing.contacts.ravel(), minlength=n) == 0
     half_v = 0.5 / vol
-    _, l2_map = _sym_moments(np.zeros((0, d)), 2)
-    _, n3_map = _sym_moments(np.zeros((0, d)), 3)
-    _, n4_map = _sym_moments(np.zeros((0, d)), 4)
-    n2s, n3s, n4s = len(l2_map), len(n3_map), len(n4_map)
-    r = 0 if relax != "rotation" else (1 if d == 2 else 3)
-    nq = d + r
-    arms = _rotation_arms(packing) if relax == "rotation" else None
-
-    def even_columns(sl: slice) -> list:
-        cols = _moment_columns(l[sl], kn[sl], ks[sl], 4)
-        if relax != "none":
-            cols += _moment_columns(l[sl], kn[sl], ks[sl], 2)
-        if arms is not None:
-            jr, k_ = arms[sl], ks[sl]
-            cols += list(np.einsum("c,cjs,cjr->src", k_, jr, jr).reshape(r * r, -1))
-            cols += list(np.einsum("c,ci,cjr->ijrc", k_, l[sl], jr).reshape(d * d * r, -1))
-        return cols
-
-    n_even = n2s + n4s + (0 if relax == "none" else 1 + n2s) + r * r + d2 * r
-    E = _per_particle(inc, even_columns, n_even)
-    S2, Q4 = E[:n2s], E[n2s : n2s + n4s]
-    ie = n2s + n4s
-    F = np.zeros((d2, d2, n))
-    for i, j, k, m_ in itertools.product(range(d), repeat=4):
-        v = Q4[n4_map[tuple(sorted((i, j, k, m_)))]]
-        if j == m_:
-            v = v + S2[l2_map[tuple(sorted((i, k)))]]
-        F[i * d + j, k * d + m_] = v
+    moments = _ParticleMoments(packing, kn, ks, relax)
+    F = moments.affine_tensor()
     affine = np.ascontiguousarray(np.moveaxis(F * half_v, -1, 0))
     if relax == "none":
-        zero = np.zeros((n, d, d2))
+        zero = np.zeros((n, packing.dim, packing.dim**2))
         return CellTensors(
             affine, affine, vol, zero, relax, void.copy(), void, kn, ks, packing.radii.copy()
         )
-    s0, N2 = E[ie], E[ie + 1 : ie + 1 + n2s]
-    ie += 1 + n2s
-    A = np.zeros((nq, nq, n))
-    for j, r_ in itertools.product(range(d), repeat=2):
-        A[j, r_] = N2[l2_map[tuple(sorted((j, r_)))]] + (s0 if j == r_ else 0.0)
-
-    def odd_columns(sl: slice) -> list:
-        cols = _moment_columns(l[sl], kn[sl], ks[sl], 3)
-        if arms is not None:
-            cols += list(np.moveaxis(ks[sl, None, None] * arms[sl], 0, -1).reshape(d * r, -1))
-        return cols
-
-    O = _per_particle(_incidence(packing, signed=True), odd_columns, d + n3s + d * r)
-    m1, O3 = O[:d], O[d : d + n3s]
-    T = np.zeros((d2, nq, n))
-    for i, j, r_ in itertools.product(range(d), repeat=3):
-        v = O3[n3_map[tuple(sorted((i, j, r_)))]]
-        T[i * d + j, r_] = v + m1[i] if j == r_ else v
-    if arms is not None:
-        Auw = O[d + n3s :].reshape(d, r, n)
-        A[:d, d:] = Auw
-        A[d:, :d] = np.swapaxes(Auw, 0, 1)
-        A[d:, d:] = E[ie : ie + r * r].reshape(r, r, n)
-        ie += r * r
-        T[:, d:] = E[ie : ie + d2 * r].reshape(d2, r, n)
+    A, T = moments.relaxation_blocks()
     Ainv, singular = bl_pinv_psd(A, pinv_rtol)
     G = bl_matmul(Ainv, np.swapaxes(T, 0, 1))  # (nq, d², N)
     C = (F - bl_matmul(T, G)) * half_v
@@ -520,6 +460,108 @@ def cell_tensors(  # noqa: C901, PLR0915
         ks,
         packing.radii.copy(),
     )
+
+
+def checked_cell_volumes(
+    packing: Packing, cell_volume: Literal["paper", "laguerre"], volumes: ArrayLike | None
+) -> NDArray[np.float64]:
+    """(N,) cell volumes: the explicit ``volumes`` (checked), else :func:`cell_volumes`."""
+    if volumes is None:
+        return cell_volumes(packing, cell_volume)
+    n = packing.n_particles
+    vol = np.asarray(volumes, dtype=float)
+    if vol.shape != (n,) or np.any(~np.isfinite(vol)) or np.any(vol <= 0):
+        raise ParameterError(f"volumes must be {n} positive numbers, got shape {vol.shape}")
+    return vol
+
+
+class _ParticleMoments:
+    """The contact moments of eqn 28 summed per particle, and the blocks built from them.
+
+    The even moments (``sum Ks l l``, ``sum (Kn - Ks) |l|^2 nnnn``, ``sum Ks``, ``sum (Kn -
+    Ks) n n`` and the rotation-arm terms) go through the unsigned incidence, the odd ones
+    (``sum s Ks l``, ``sum s (Kn - Ks) |l| nnn``, ``sum s Ks j``) through the signed one, each
+    in one sparse product over the distinct components of the symmetric moments.
+    """
+
+    def __init__(
+        self,
+        packing: Packing,
+        kn: NDArray[np.float64],
+        ks: NDArray[np.float64],
+        relax: str,
+    ) -> None:
+        d = packing.dim
+        self.packing, self.kn, self.ks, self.relax, self.d = packing, kn, ks, relax, d
+        self.l = packing.branch_vectors
+        self.maps = {k: _sym_moments(np.zeros((0, d)), k)[1] for k in (2, 3, 4)}
+        self.r = 0 if relax != "rotation" else (1 if d == 2 else 3)
+        self.arms = _rotation_arms(packing) if relax == "rotation" else None
+        n2s, n4s, r = len(self.maps[2]), len(self.maps[4]), self.r
+        n_even = n2s + n4s + (0 if relax == "none" else 1 + n2s) + r * r + d * d * r
+        self.even = _per_particle(_incidence(packing, signed=False), self._even_columns, n_even)
+
+    def _even_columns(self, sl: slice) -> list[NDArray[np.float64]]:
+        l, kn, ks, d, r = self.l[sl], self.kn[sl], self.ks[sl], self.d, self.r
+        cols = _moment_columns(l, kn, ks, 4)
+        if self.relax != "none":
+            cols += _moment_columns(l, kn, ks, 2)
+        if self.arms is not None:
+            jr = self.arms[sl]
+            cols += list(np.einsum("c,cjs,cjr->src", ks, jr, jr).reshape(r * r, -1))
+            cols += list(np.einsum("c,ci,cjr->ijrc", ks, l, jr).reshape(d * d * r, -1))
+        return cols
+
+    def _odd_columns(self, sl: slice) -> list[NDArray[np.float64]]:
+        cols = _moment_columns(self.l[sl], self.kn[sl], self.ks[sl], 3)
+        if self.arms is not None:
+            arm_k = self.ks[sl, None, None] * self.arms[sl]
+            cols += list(np.moveaxis(arm_k, 0, -1).reshape(self.d * self.r, -1))
+        return cols
+
+    def affine_tensor(self) -> NDArray[np.float64]:
+        """(d², d², N) ``F_ijkl = d_jl sum Ks l_i l_k + sum (Kn - Ks) |l|^2 n_i n_j n_k n_l``."""
+        d, n = self.d, self.packing.n_particles
+        n2s, n4s = len(self.maps[2]), len(self.maps[4])
+        S2, Q4 = self.even[:n2s], self.even[n2s : n2s + n4s]
+        F = np.zeros((d * d, d * d, n))
+        for i, j, k, m_ in itertools.product(range(d), repeat=4):
+            v = Q4[self.maps[4][tuple(sorted((i, j, k, m_)))]]
+            if j == m_:
+                v = v + S2[self.maps[2][tuple(sorted((i, k)))]]
+            F[i * d + j, k * d + m_] = v
+        return F
+
+    def relaxation_blocks(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``A`` (nq, nq, N), each particle's own stiffness, and ``T`` (d², nq, N), its coupling.
+
+        Over the particle's translation (and rotation) unknowns, ``nq = d + r``; ``T`` couples
+        them to the strain.
+        """
+        d, r, n = self.d, self.r, self.packing.n_particles
+        n2s, n3s, n4s = len(self.maps[2]), len(self.maps[3]), len(self.maps[4])
+        ie = n2s + n4s
+        s0, N2 = self.even[ie], self.even[ie + 1 : ie + 1 + n2s]
+        ie += 1 + n2s
+        nq = d + r
+        A = np.zeros((nq, nq, n))
+        for j, r_ in itertools.product(range(d), repeat=2):
+            A[j, r_] = N2[self.maps[2][tuple(sorted((j, r_)))]] + (s0 if j == r_ else 0.0)
+        signed = _incidence(self.packing, signed=True)
+        O = _per_particle(signed, self._odd_columns, d + n3s + d * r)
+        m1, O3 = O[:d], O[d : d + n3s]
+        T = np.zeros((d * d, nq, n))
+        for i, j, r_ in itertools.product(range(d), repeat=3):
+            v = O3[self.maps[3][tuple(sorted((i, j, r_)))]]
+            T[i * d + j, r_] = v + m1[i] if j == r_ else v
+        if self.arms is not None:
+            Auw = O[d + n3s :].reshape(d, r, n)
+            A[:d, d:] = Auw
+            A[d:, :d] = np.swapaxes(Auw, 0, 1)
+            A[d:, d:] = self.even[ie : ie + r * r].reshape(r, r, n)
+            ie += r * r
+            T[:, d:] = self.even[ie : ie + d * d * r].reshape(d * d, r, n)
+        return A, T
 
 
 # ------------------------------------------------------------------------ contact fields

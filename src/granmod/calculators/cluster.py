@@ -69,7 +69,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from ..cells import CellAverage, cell_volumes
+from ..cells import CellAverage, checked_cell_volumes
 from ..errors import ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
 from ..network import ContactNetwork, contact_fields
@@ -199,15 +199,52 @@ class ClusterCells(CellAverage):
         return int(self.void.sum())
 
 
-def _block_system(packing, kn, ks, p):
-    """Per-particle diagonal blocks, merged pair blocks and affine forces of the network."""
-    net = ContactNetwork.from_packing(packing, rotations=p > packing.dim)
-    K = contact_stiffness_tensors(net.normals, kn, ks)
-    Sa, Sb = net.arm_maps()
-    blocks = net.particle_blocks(K)
-    pptr = np.searchsorted(blocks.pair_lo, np.arange(packing.n_particles + 1))
-    return (K, Sa, Sb, net.affine_map(), blocks.diag, blocks.rhs, blocks.pair, blocks.pair_lo,
-            blocks.pair_hi, pptr)  # fmt: skip
+@dataclass(frozen=True)
+class _ScaledNetwork:
+    """The network's blocks, Jacobi-scaled once (a cluster's diagonal is the network's).
+
+    ``K`` (M, d, d) contact stiffnesses, ``Sa``/``Sb`` (M, d, p) arm maps and ``aff``
+    (M, d, d²) the affine map (unscaled: they act on the unscaled solution); ``Kd``
+    (N, p, p) diagonal blocks, ``P`` (P, p, p) pair blocks ``lo < hi`` with CSR pointers
+    ``pptr`` over ``lo``, ``rhs`` (N, p, d²) affine forces, all scaled by ``sdof``.
+    """
+
+    K: NDArray[np.float64]
+    Sa: NDArray[np.float64]
+    Sb: NDArray[np.float64]
+    aff: NDArray[np.float64]
+    Kd: NDArray[np.float64]
+    rhs: NDArray[np.float64]
+    P: NDArray[np.float64]
+    phi: NDArray[np.int64]
+    pptr: NDArray[np.int64]
+    sdof: NDArray[np.float64]
+
+    @classmethod
+    def build(
+        cls, packing: Packing, kn: NDArray[np.float64], ks: NDArray[np.float64], p: int
+    ) -> _ScaledNetwork:
+        """The blocks of ``packing`` with ``p`` unknowns per particle."""
+        net = ContactNetwork.from_packing(packing, rotations=p > packing.dim)
+        K = contact_stiffness_tensors(net.normals, kn, ks)
+        Sa, Sb = net.arm_maps()
+        blocks = net.particle_blocks(K)
+        pptr = np.searchsorted(blocks.pair_lo, np.arange(packing.n_particles + 1))
+        dg = np.einsum("nii->ni", blocks.diag)
+        sdof = np.where(dg > 0, 1.0 / np.sqrt(np.where(dg > 0, dg, 1.0)), 1.0)  # (N, p)
+        lo, hi = blocks.pair_lo, blocks.pair_hi
+        return cls(
+            K=K,
+            Sa=Sa,
+            Sb=Sb,
+            aff=net.affine_map(),
+            Kd=blocks.diag * sdof[:, :, None] * sdof[:, None, :],
+            rhs=blocks.rhs * sdof[:, :, None],
+            P=blocks.pair * sdof[lo][:, :, None] * sdof[hi][:, None, :],
+            phi=hi,
+            pptr=pptr,
+            sdof=sdof,
+        )
 
 
 def _expand(ptr: NDArray[np.int64], rows: NDArray[np.int64]):
@@ -244,8 +281,8 @@ def _chunks(sizes_sorted: NDArray[np.int64], p: int, chunk_bytes: int) -> Iterat
         i = lo
 
 
-# PLR0913, PLR0915: waived: one batched pipeline over all clusters
-def cluster_cell_tensors(  # noqa: PLR0913, PLR0915
+# PLR0913: the estimate's options as keywords
+def cluster_cell_tensors(  # noqa: PLR0913
     packing: Packing,
     law: LinearContactLaw,
     k: int = 1,
@@ -302,25 +339,12 @@ def cluster_cell_tensors(  # noqa: PLR0913, PLR0915
     d, n, m_c = packing.dim, packing.n_particles, packing.n_contacts
     d2 = d * d
     kn, ks = law.per_contact(packing)
-    if volumes is None:
-        vol = cell_volumes(packing, cell_volume)
-    else:
-        vol = np.asarray(volumes, dtype=float)
-        if vol.shape != (n,) or np.any(~np.isfinite(vol)) or np.any(vol <= 0):
-            raise ParameterError(f"volumes must be {n} positive numbers, got shape {vol.shape}")
+    vol = checked_cell_volumes(packing, cell_volume, volumes)
     rot = bool(relax_rotation) and bool(np.any(ks > 0))
     p = d + ((1 if d == 2 else 3) if rot else 0)
     reach = cluster_members(packing, k)
     sizes = np.diff(reach.indptr)
-    K, Sa, Sb, aff, Kd, rhs, P, plo, phi, pptr = _block_system(packing, kn, ks, p)
-    # Jacobi scaling, once: the diagonal of every cluster matrix is that of the network's
-    dg = np.einsum("nii->ni", Kd)
-    sdof = np.where(dg > 0, 1.0 / np.sqrt(np.where(dg > 0, dg, 1.0)), 1.0)  # (N, p)
-    Kd = Kd * sdof[:, :, None] * sdof[:, None, :]
-    P = P * sdof[plo][:, :, None] * sdof[phi][:, None, :]
-    rhs = rhs * sdof[:, :, None]
-    ip = np.broadcast_to(np.arange(p)[:, None], (p, p))  # row offsets inside a block
-    l = packing.branch_vectors
+    net = _ScaledNetwork.build(packing, kn, ks, p)
     con = packing.contacts
     # contact ends grouped by particle: end e = 2 c + (0 at a, 1 at b)
     ends = np.argsort(con.ravel(), kind="stable")
@@ -332,64 +356,27 @@ def cluster_cell_tensors(  # noqa: PLR0913, PLR0915
     max_res = 0.0
     with single_threaded_blas():
         for sl in _chunks(sizes[order], p, chunk_bytes):
-            rows = order[sl]
-            c = rows.size
-            smax = int(sizes[rows].max())
-            mdof = smax * p
-            owner, flat, loc = _expand(reach.indptr, rows)
-            member = reach.indices[flat]
-            keys = owner.astype(np.int64) * n + member  # sorted: rows, then sorted columns
-            # one scatter of the (Jacobi-scaled) blocks into the padded dense systems:
-            # diagonal blocks and the pair blocks with both ends in the cluster (each
-            # position written once)
-            o2, fl2, _ = _expand(pptr, member)
-            own2 = owner[o2]
-            key2 = own2.astype(np.int64) * n + phi[fl2]
-            hit = np.minimum(np.searchsorted(keys, key2), keys.size - 1)
-            found = keys[hit] == key2
-            own2, la, pb = own2[found], loc[o2[found]], fl2[found]
-            lb = loc[hit[found]]
-            blk_o = np.concatenate([owner, own2, own2])
-            blk_r = np.concatenate([loc, la, lb])
-            blk_c = np.concatenate([loc, lb, la])
-            vals = np.concatenate([Kd[member], P[pb], np.swapaxes(P[pb], 1, 2)])
-            base = (blk_o * smax + blk_r) * (p * mdof) + blk_c * p  # entry (0, 0) of a block
-            flat = np.zeros(c * mdof * mdof)
-            flat[base[:, None, None] + ip[None] * mdof + ip.T[None]] = vals
-            A = flat.reshape(c, mdof, mdof)
-            B = np.zeros((c, smax, p, d2))
-            B[owner, loc] = rhs[member]
-            X, res = _solve_batch(A, B.reshape(c, mdof, d2), tether, max_refine)
-            X = X.reshape(c, smax, p, d2)
-            X[owner, loc] *= sdof[member][:, :, None]  # undo the Jacobi scaling
+            chunk = _Chunk.of(reach, order[sl], n)
+            A, B = chunk.padded_systems(net)
+            X, res = _solve_batch(A, B, tether, max_refine)
             max_res = max(max_res, res)
-            X = X.reshape(c, smax, p, d2)
-            # own fluctuation
-            cl = np.searchsorted(keys, np.arange(c, dtype=np.int64) * n + rows)
-            G[rows] = X[owner[cl], loc[cl]]
-            # the cell's own contacts at the cluster minimum
-            o3, fl3, _ = _expand(eptr, rows)
+            X = X.reshape(chunk.n_clusters, chunk.smax, p, d2)
+            X[chunk.owner, chunk.loc] *= net.sdof[chunk.member][:, :, None]  # unscaled
+            G[chunk.rows] = chunk.own_fluctuation(X)
+            o3, fl3, _ = _expand(eptr, chunk.rows)
             if o3.size == 0:
                 continue
             e = ends[fl3]
-            cc = e // 2
-            Xe = []
-            for end in (0, 1):
-                kq = o3.astype(np.int64) * n + con[cc, end]
-                h = np.minimum(np.searchsorted(keys, kq), keys.size - 1)
-                f = keys[h] == kq
-                x = np.zeros((cc.size, p, d2))
-                x[f] = X[o3[f], loc[h[f]]]
-                Xe.append(x)
-            D = aff[cc] + Sb[cc] @ Xe[1] - Sa[cc] @ Xe[0]  # (E, d, d²)
-            KD = K[cc] @ D
+            D = chunk.contact_displacements(X, net, con, o3, e // 2)  # (E, d, d²)
+            KD = net.K[e // 2] @ D
             if form == "stress":
-                W = (l[cc][:, :, None, None] * KD[:, None, :, :]).reshape(-1, d2, d2)
+                l = packing.branch_vectors[e // 2]
+                W = (l[:, :, None, None] * KD[:, None, :, :]).reshape(-1, d2, d2)
             else:
                 W = np.einsum("eja,ejb->eab", D, KD, optimize=True)
-            Cs = np.zeros((c, d2, d2))
+            Cs = np.zeros((chunk.n_clusters, d2, d2))
             np.add.at(Cs, o3, W)
-            C[rows] = Cs / (2.0 * vol[rows, None, None])
+            C[chunk.rows] = Cs / (2.0 * vol[chunk.rows, None, None])
             if Dend is not None:
                 Dend[e] = D
     if form == "energy":
@@ -409,6 +396,99 @@ def cluster_cell_tensors(  # noqa: PLR0913, PLR0915
         radii=packing.radii.copy(),
         void=np.diff(eptr) == 0,
     )
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """A batch of clusters solved together: their members, padded to ``smax`` particles.
+
+    ``rows`` (c,) the cells whose clusters these are; per member entry: ``owner`` (its
+    cluster's position in the chunk), ``loc`` (its place in the cluster), ``member`` (the
+    particle) and ``keys = owner * N + member`` (sorted: clusters, then members).
+    """
+
+    rows: NDArray[np.int64]
+    owner: NDArray[np.int64]
+    loc: NDArray[np.int64]
+    member: NDArray[np.int64]
+    keys: NDArray[np.int64]
+    smax: int
+    n_particles: int
+
+    @classmethod
+    def of(cls, reach: sp.csr_matrix, rows: NDArray[np.int64], n: int) -> _Chunk:
+        """The chunk of the clusters ``reach[rows]`` of a network of ``n`` particles."""
+        owner, flat, loc = _expand(reach.indptr, rows)
+        member = reach.indices[flat]
+        smax = int(np.diff(reach.indptr)[rows].max())
+        keys = owner.astype(np.int64) * n + member
+        return cls(rows, owner, loc, member, keys, smax, n)
+
+    @property
+    def n_clusters(self) -> int:
+        """Number of clusters in the chunk."""
+        return int(self.rows.size)
+
+    def find(self, owner: NDArray[np.int64], particle: NDArray[np.int64]):
+        """(position, found) of the member entries ``(owner, particle)``."""
+        kq = owner.astype(np.int64) * self.n_particles + particle
+        hit = np.minimum(np.searchsorted(self.keys, kq), self.keys.size - 1)
+        return hit, self.keys[hit] == kq
+
+    def padded_systems(
+        self, net: _ScaledNetwork
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(c, m, m) matrices and (c, m, d²) affine forces of the clusters, ``m = smax p``.
+
+        One scatter of the scaled blocks: the diagonal blocks of the members and the pair
+        blocks with both ends in the cluster, each position written once.
+        """
+        c, smax, p = self.n_clusters, self.smax, net.Kd.shape[1]
+        mdof = smax * p
+        o2, fl2, _ = _expand(net.pptr, self.member)
+        hit, found = self.find(self.owner[o2], net.phi[fl2])
+        own2, la, pb, lb = (
+            self.owner[o2][found],
+            self.loc[o2[found]],
+            fl2[found],
+            self.loc[hit[found]],
+        )
+        blk_o = np.concatenate([self.owner, own2, own2])
+        blk_r = np.concatenate([self.loc, la, lb])
+        blk_c = np.concatenate([self.loc, lb, la])
+        vals = np.concatenate([net.Kd[self.member], net.P[pb], np.swapaxes(net.P[pb], 1, 2)])
+        base = (blk_o * smax + blk_r) * (p * mdof) + blk_c * p  # entry (0, 0) of a block
+        ip = np.broadcast_to(np.arange(p)[:, None], (p, p))  # row offsets inside a block
+        flat = np.zeros(c * mdof * mdof)
+        flat[base[:, None, None] + ip[None] * mdof + ip.T[None]] = vals
+        B = np.zeros((c, smax, p, net.rhs.shape[2]))
+        B[self.owner, self.loc] = net.rhs[self.member]
+        return flat.reshape(c, mdof, mdof), B.reshape(c, mdof, -1)
+
+    def own_fluctuation(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(c, p, d²) each cell's own unknowns at its cluster's minimum."""
+        cl, _ = self.find(np.arange(self.n_clusters), self.rows)
+        return X[self.owner[cl], self.loc[cl]]
+
+    def contact_displacements(
+        self,
+        X: NDArray[np.float64],
+        net: _ScaledNetwork,
+        con: NDArray[np.int64],
+        o3: NDArray[np.int64],
+        cc: NDArray[np.int64],
+    ) -> NDArray[np.float64]:
+        """(E, d, d²) relative displacements of the cells' own contacts ``cc`` (cluster ``o3``).
+
+        Ends outside the cluster (none, for a cell's own contacts) would stay affine.
+        """
+        Xe = []
+        for end in (0, 1):
+            h, f = self.find(o3, con[cc, end])
+            x = np.zeros((cc.size, *X.shape[2:]))
+            x[f] = X[o3[f], self.loc[h[f]]]
+            Xe.append(x)
+        return net.aff[cc] + net.Sb[cc] @ Xe[1] - net.Sa[cc] @ Xe[0]
 
 
 def _lower_inverse(L: NDArray[np.float64]) -> NDArray[np.float64]:
