@@ -180,8 +180,7 @@ def _enthalpy_minimise(
     return x, lam, total
 
 
-# PLR0915: waived: the compression stages in order, each with its checks
-def compress_to_pressure(  # noqa: PLR0915
+def compress_to_pressure(
     sizes: SizeDistribution,
     *,
     pressure: float,
@@ -238,40 +237,12 @@ def compress_to_pressure(  # noqa: PLR0915
         raise GenerationError(f"pressure must be positive and finite, got {pressure!r}")
     rng = np.random.default_rng(int(seed))
     radii = sizes.sample(rng)
-    n = radii.size
     D = 2.0 * float(radii.mean())
-    p_red = target / (law.estar * D ** (3 - dim))
-    if p_red < MIN_REDUCED_PRESSURE:
-        raise GenerationError(
-            f"pressure {target!r} {young_unit} is P/E* = {p_red:.3g} (E* = {law.estar:.6g}), "
-            f"below {MIN_REDUCED_PRESSURE:g}: overlaps ~ (P/E*)^(2/3) D are not resolved"
-        )
-    # refuse before any work what is far beyond Hertz theory: the mean contact force of a
-    # packing at solid fraction ~phi_J with z ~ 2d contacts is F ~ p pi / (phi z) (D = 1),
-    # with overlap delta = (3 F / 2)^(2/3) for R* = 1/4
-    f_est = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
-    rel_est = 4.0 * (1.5 * f_est) ** (2.0 / 3.0)
-    if rel_est > 2.0 * MAX_HERTZ_OVERLAP:
-        raise GenerationError(
-            f"pressure {target!r} {young_unit} is out of reach: P/E* = {p_red:.3g} gives "
-            f"overlaps of ~{rel_est:.2g} R*, above {MAX_HERTZ_OVERLAP} R* (outside Hertz's "
-            "small-contact theory)"
-        )
+    p_red = _reduced_pressure(target, law, D, dim)
     r = radii / D
-    vs = float(np.sum(np.pi * r**2 if dim == 2 else 4.0 / 3.0 * np.pi * r**3))
-    phi = _START_PHI[dim]
-    L0 = (vs / phi) ** (1.0 / dim)
-    box0 = np.full(dim, L0)
-    x0 = rng.random((n, dim)) * box0
-    perm = _spatial_order(x0, box0)
-    soft = _System(x0[perm], r[perm], box0, _SKIN)
-    _fire_minimise(soft, 1e-7, 1e-12, 20000)
-    x = np.empty_like(soft.x)
-    x[perm] = soft.x
-    x -= np.floor(x / box0) * box0
+    x, box0 = _soft_start(r, dim, rng)
     report = progress or (lambda f: None)
     report(0.1)
-
     # the minimum of the enthalpy U + P V over the centres and the cell's scale is the
     # packing in equilibrium at the pressure P; F ~ pi p / (phi z) sets the force scale
     f_scale = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
@@ -280,30 +251,12 @@ def compress_to_pressure(  # noqa: PLR0915
     final = _Hertz(r, box0 * lam)
     final.build(x_now)
     p_now, _ = final.pressure(x_now)
+    achieved = p_now * law.estar * D ** (3 - dim)
     if not abs(p_now / p_red - 1.0) <= PRESSURE_RTOL:
         raise GenerationError(
-            f"pressure {target!r} {young_unit}: reached {p_now * law.estar * D ** (3 - dim):.6g}"
-            f" at the enthalpy minimum, not within {PRESSURE_RTOL:g} (no jammed state at "
-            "this pressure?)"
+            f"pressure {target!r} {law.unit}: reached {achieved:.6g} at the enthalpy minimum, "
+            f"not within {PRESSURE_RTOL:g} (no jammed state at this pressure?)"
         )
-
-    # the packing in the user's lengths: contacts are the overlapping pairs
-    sys = _Hertz(r, box0 * lam)
-    sys.build(x_now)
-    _, _, delta = sys.overlaps(x_now)
-    on = delta > 0
-    rstar = reduced_radii(r[sys.a], r[sys.b])
-    rel = float((delta[on] / rstar[on]).max()) if on.any() else 0.0
-    if rel > MAX_HERTZ_OVERLAP:
-        raise GenerationError(
-            f"pressure {target!r} {young_unit} is out of reach: overlaps up to {rel:.3g} R*, "
-            f"above {MAX_HERTZ_OVERLAP} R* (outside Hertz's small-contact theory)"
-        )
-    L = box0 * lam * D
-    con = np.stack([sys.a[on], sys.b[on]], axis=1)
-    shifts = sys.s[on]
-    order = np.lexsort((*shifts.T[::-1], con[:, 1], con[:, 0]))
-    achieved = p_now * law.estar * D ** (3 - dim)
     params = {
         "sizes": sizes.as_dict(),
         "pressure": target,
@@ -321,21 +274,91 @@ def compress_to_pressure(  # noqa: PLR0915
         "target_pressure": target,
         "pressure": achieved,
         "pressure_unit": young_unit if dim == 3 else f"{young_unit}*mm",
-        "max_relative_overlap": rel,
         "minimiser_iterations": iters,
     }
+    p = _overlap_packing(final, x_now, D, radii, attrs)
+    report(1.0)
+    return p
+
+
+def _reduced_pressure(target: float, law: HertzMindlinLaw, D: float, dim: int) -> float:
+    """``P / (E* D^(3-d))``, refused before any work where Hertz theory cannot reach it.
+
+    Too low: overlaps ``~ (P/E*)^(2/3) D`` below the centres' round-off. Too high: the mean
+    contact force of a packing at solid fraction ``~phi_J`` with ``z ~ 2d`` contacts is
+    ``F ~ p pi / (phi z)`` (``D = 1``), with overlap ``delta = (3 F / 2)^(2/3)`` for
+    ``R* = 1/4``, above :data:`MAX_HERTZ_OVERLAP` (twice, to leave the final check its
+    margin).
+    """
+    p_red = target / (law.estar * D ** (3 - dim))
+    if p_red < MIN_REDUCED_PRESSURE:
+        raise GenerationError(
+            f"pressure {target!r} {law.unit} is P/E* = {p_red:.3g} (E* = {law.estar:.6g}), "
+            f"below {MIN_REDUCED_PRESSURE:g}: overlaps ~ (P/E*)^(2/3) D are not resolved"
+        )
+    f_est = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
+    rel_est = 4.0 * (1.5 * f_est) ** (2.0 / 3.0)
+    if rel_est > 2.0 * MAX_HERTZ_OVERLAP:
+        raise GenerationError(
+            f"pressure {target!r} {law.unit} is out of reach: P/E* = {p_red:.3g} gives "
+            f"overlaps of ~{rel_est:.2g} R*, above {MAX_HERTZ_OVERLAP} R* (outside Hertz's "
+            "small-contact theory)"
+        )
+    return p_red
+
+
+def _soft_start(
+    r: NDArray[np.float64], dim: int, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """A jammed soft-sphere state (FIRE) of radii ``r`` at :data:`_START_PHI`, and its box."""
+    n = r.size
+    vs = float(np.sum(np.pi * r**2 if dim == 2 else 4.0 / 3.0 * np.pi * r**3))
+    box0 = np.full(dim, (vs / _START_PHI[dim]) ** (1.0 / dim))
+    x0 = rng.random((n, dim)) * box0
+    perm = _spatial_order(x0, box0)
+    soft = _System(x0[perm], r[perm], box0, _SKIN)
+    _fire_minimise(soft, 1e-7, 1e-12, 20000)
+    x = np.empty_like(soft.x)
+    x[perm] = soft.x
+    return x - np.floor(x / box0) * box0, box0
+
+
+def _overlap_packing(
+    final: _Hertz,
+    x: NDArray[np.float64],
+    D: float,
+    radii: NDArray[np.float64],
+    attrs: dict[str, Any],
+) -> Packing:
+    """The packing in the user's lengths (mm): contacts are the overlapping pairs of ``final``.
+
+    Refused where an overlap exceeds :data:`MAX_HERTZ_OVERLAP` ``R*``; ``attrs`` gain
+    ``max_relative_overlap`` and the packing's summary (void ratio, coordination, rattlers).
+    """
+    _, _, delta = final.overlaps(x)
+    on = delta > 0
+    rstar = reduced_radii(final.r[final.a], final.r[final.b])
+    rel = float((delta[on] / rstar[on]).max()) if on.any() else 0.0
+    if rel > MAX_HERTZ_OVERLAP:
+        raise GenerationError(
+            f"pressure {attrs['target_pressure']!r} {attrs['young_unit']} is out of reach: "
+            f"overlaps up to {rel:.3g} R*, above {MAX_HERTZ_OVERLAP} R* (outside Hertz's "
+            "small-contact theory)"
+        )
+    con = np.stack([final.a[on], final.b[on]], axis=1)
+    shifts = final.s[on]
+    order = np.lexsort((*shifts.T[::-1], con[:, 1], con[:, 0]))
     p = Packing(
-        x_now * D,
+        x * D,
         radii,
-        np.diag(L),
+        np.diag(final.box * D),
         con[order],
         shifts[order],
         gap_tolerance=max(0.25, 2.0 * rel),
         length_unit="mm",
-        attrs=attrs,
+        attrs={**attrs, "max_relative_overlap": rel},
     )
     summary = p.summary()
     for key in ("void_ratio", "coordination", "n_rattlers", "coordination_without_rattlers"):
         p.attrs[key] = summary[key]
-    report(1.0)
     return p
