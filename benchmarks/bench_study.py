@@ -77,7 +77,8 @@ def main() -> None:
         n *= len(st["grid"]["vary"]["coordination"])
         wall, cpu = snakemake(work, cfg, "--cores", "2")
         counts = {"computed": 0, "reused": 0}
-        for f in (work / "results" / "many" / "jobs").rglob("batch.json"):
+        jobs = work / "results" / "many" / "jobs"
+        for f in [*jobs.rglob("batch.json"), *jobs.rglob("scene.json")]:
             m = json.loads(f.read_text())
             counts = {k: counts[k] + m[k] for k in counts}
         print(

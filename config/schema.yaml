@@ -201,6 +201,14 @@ $defs:
         type: [number, "null"]
         minimum: 0
         default: null
+      batch:
+        description: >
+          packing: one packing job and one batch of solves per (scene, seed), each solve in
+          its own job file; scene: one job per scene builds every seed's packing and solves
+          it, each packing's solves in one file jobs/<scene>/seed<seed>/solves.json (for
+          studies of many small packings; moduli only: field_ks_kn must be null)
+        enum: [packing, scene]
+        default: packing
 
 properties:
   results:

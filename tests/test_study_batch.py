@@ -183,3 +183,88 @@ def test_hertz_scene_batch_equals_compute_moduli(tmp_path):
     off = compute_moduli(pressed, "discrete", fields=False, **HERTZ)
     got = io.read_result(its[0].path)
     assert float(got["bulk_modulus"]) < float(off["bulk_modulus"])  # prestress was on
+
+
+# ------------------------------------------------- one solves file per packing (SolveStore)
+def store_batch(packing, its, path, **kw):
+    store = jobs.SolveStore(path)
+    report = batch(packing, its, store=store, **kw)
+    store.write(its, jobs.packing_digest(packing), packing_key="pk")
+    return report
+
+
+def test_solves_file_holds_the_job_files_datasets(packing, tmp_path):
+    """The store keeps what the job files hold: same variables, dtypes, values, attributes."""
+    import xarray as xr
+
+    its = items(tmp_path / "files", field_ks=None)
+    batch(packing, its)
+    path = tmp_path / "solves.json"
+    report = store_batch(packing, its, path)
+    assert len(report.computed) == len(its)
+    assert not any(Path(it.path).exists() for it in items(tmp_path / "none", field_ks=None))
+    records = jobs.read_solves(path)
+    assert [(r.attrs["ks_kn"], r.attrs["method"]) for r in records] == [
+        (it.ks_kn, it.method) for it in its
+    ]
+    timing = [n for n in records[0].data_vars if n == "wall_time" or n.startswith("time_")]
+    for it, rec in zip(its, records, strict=True):
+        got = rec.to_dataset()
+        ref = io.read_result(it.path)
+        ref.attrs.pop("granmod_file")
+        drop = [n for n in ref.data_vars if n == "wall_time" or n.startswith("time_")]
+        assert list(got.variables) == list(ref.variables)
+        for name, var in ref.variables.items():
+            assert got[name].dtype == var.dtype, name
+        xr.testing.assert_allclose(got.drop_vars(drop), ref.drop_vars(drop), rtol=1e-8)
+        assert got.attrs.keys() == ref.attrs.keys()
+        assert rec["stiffness"].shape == ref["stiffness"].shape
+    assert timing
+
+
+def test_solves_file_reuses_by_key_and_computes_only_what_is_new(packing, tmp_path):
+    path = tmp_path / "solves.json"
+    its = items(tmp_path, methods=["uniform", "sc"], field_ks=None)
+    store_batch(packing, its, path)
+    again = store_batch(packing, its, path)
+    assert len(again.reused) == len(its)
+    assert not again.computed
+    assert jobs.SolveStore(path).packing_key == "pk"
+    new = items(tmp_path, methods=["uniform", "sc"], ks=[0.5], field_ks=None)
+    report = store_batch(packing, its + new, path)
+    assert report.computed == new
+    assert len(report.reused) == len(its)
+    assert len(jobs.read_solves(path)) == len(its) + len(new)
+    # another packing under the same keys: recomputed
+    other = sources.make_packing({"preset": "A", "overrides": {"n": 72}}, 4)
+    store = jobs.SolveStore(path)
+    assert jobs.run_batch(other, scene="s", seed=3, items=new, store=store, **LAW).computed == new
+    # a dropped grid value leaves the file with the batch's solves only
+    store_batch(packing, new, path)
+    assert len(jobs.read_solves(path)) == len(new)
+
+
+def test_unreadable_solves_file_is_recomputed_and_named_by_read_solves(packing, tmp_path):
+    from granmod.errors import ReadError
+
+    path = tmp_path / "solves.json"
+    path.write_text('{"granmod_file": "solves", "solves": [')  # a truncated write
+    its = items(tmp_path, methods=["uniform"], ks=[0.1], field_ks=None)
+    assert store_batch(packing, its, path).computed == its
+    path.write_text('{"granmod_file": "result"}')
+    with pytest.raises(ReadError, match="not a granmod solves file"):
+        jobs.read_solves(path)
+
+
+def test_combine_of_records_equals_combine_of_datasets(packing, tmp_path):
+    import xarray as xr
+
+    from granmod.study import dataset
+
+    its = items(tmp_path, field_ks=None)
+    path = tmp_path / "solves.json"
+    store_batch(packing, its, path)
+    records = jobs.read_solves(path)
+    a = dataset.combine(records, study="t")
+    b = dataset.combine([r.to_dataset() for r in records], study="t")
+    xr.testing.assert_identical(a, b)

@@ -15,7 +15,8 @@ rule aggregate:
         study_name=lambda wc: wc.study,
         jobs=lambda wc: job_files(wc.study),
         config=lambda wc: {"study": wc.study, "config": study_of(wc), "scenes": SCENES[wc.study]},
-        packing_keys=lambda wc: packing_keys(wc.study),
+        packing_keys=lambda wc: aggregate_packing_keys(wc.study),
+        solves=lambda wc: solves_files(wc.study),
         loads=lambda wc: {name: sc["load"] for name, sc in SCENES[wc.study].items()},
         scenes=lambda wc: SCENES[wc.study],
     log:

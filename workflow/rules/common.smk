@@ -71,6 +71,9 @@ PATHS = {
     "packing": RESULTS + "/{study}/packings/{scene}/seed{seed}.nc",
     "job": RESULTS + "/{study}/jobs/{scene}/seed{seed}/ks_kn{ks_kn}/{method}.nc",
     "batch": RESULTS + "/{study}/jobs/{scene}/seed{seed}/batch.json",
+    # a study with `batch: scene`: one job per scene (its manifest), one solves file per packing
+    "scene_batch": RESULTS + "/{study}/jobs/{scene}/scene.json",
+    "solves": RESULTS + "/{study}/jobs/{scene}/seed{seed}/solves.json",
     "study": RESULTS + "/{study}/study.nc",
     "table_csv": RESULTS + "/{study}/table2_fourier.csv",
     "table_md": RESULTS + "/{study}/table2_fourier.md",
@@ -197,6 +200,48 @@ def batch_params(wildcards):
     }
 
 
+def batch_by(study):
+    """How a study's solves are batched: ``packing`` (a job per packing) or ``scene``."""
+    return config["studies"][study].get("batch", "packing")
+
+
+def scene_batch_params(wildcards):
+    """A scene job's slice: the packing source, the law, the options, and per seed its
+    packing file, packing key, solves file and solves (with their keys)."""
+    study, scene = wildcards.study, wildcards.scene
+    sc = SCENES[study][scene]
+    seeds = scene_seeds(study, scene)
+    return {
+        "scene": scene,
+        "source": sc["packing"],
+        "kn": float(sc["law"]["kn"]),
+        "stiffness_unit": sc["law"]["stiffness_unit"],
+        "options": {m: sc["options"].get(m, {}) for m in sc["methods"]},
+        "law": gs.law_parameters(sc["law"]),
+        "packings": [
+            {
+                "seed": int(seed),
+                "packing": path("packing", study=study, scene=scene, seed=seed),
+                "packing_key": packing_key(study, scene, seed),
+                "solves": path("solves", study=study, scene=scene, seed=seed),
+                "items": [{"ks_kn": j.ks_kn, "method": j.method, "fields": j.fields,
+                           "path": job_path(study, j), "key": job_key(study, j)}
+                          for j in packing_jobs(study, scene, seed)],
+            }
+            for seed in seeds
+        ],
+    }
+
+
+def solves_files(study):
+    """A `batch: scene` study's solves files and the (Ks/Kn, method) each holds, in grid order."""
+    if batch_by(study) != "scene":
+        return []
+    return [[path("solves", study=study, scene=sc, seed=seed),
+             [[j.ks_kn, j.method] for j in packing_jobs(study, sc, seed)]]
+            for sc, seed in packing_keys(study)]
+
+
 def figure_style():
     """The figures' slice of the config (colours, labels, bins, dpi)."""
     return config["figures"]
@@ -211,21 +256,40 @@ def field_methods(study, scene, kind):
 
 
 # ---------------------------------------------------------------- inputs
+_PACKINGS = {}
+
+
 def packing_keys(study):
     """(scene, seed) of every packing of a study, in grid order."""
-    return list(dict.fromkeys((j.scene, j.seed) for j in JOBS[study]))
+    if study not in _PACKINGS:
+        _PACKINGS[study] = list(dict.fromkeys((j.scene, j.seed) for j in JOBS[study]))
+    return _PACKINGS[study]
+
+
+def scene_seeds(study, scene):
+    """The seeds of ``scene``'s packings, in grid order."""
+    return [seed for s, seed in packing_keys(study) if s == scene]
+
+
+def aggregate_packing_keys(study):
+    """The packings the aggregate reads (none for a `batch: scene` study: moduli only)."""
+    return [] if batch_by(study) == "scene" else packing_keys(study)
 
 
 def packing_files(study):
-    return [path("packing", study=study, scene=sc, seed=seed) for sc, seed in packing_keys(study)]
+    return [path("packing", study=study, scene=sc, seed=seed)
+            for sc, seed in aggregate_packing_keys(study)]
 
 
 def batch_files(study):
+    if batch_by(study) == "scene":
+        scenes = dict.fromkeys(sc for sc, _ in packing_keys(study))
+        return [path("scene_batch", study=study, scene=sc) for sc in scenes]
     return [path("batch", study=study, scene=sc, seed=seed) for sc, seed in packing_keys(study)]
 
 
 def job_files(study):
-    return [job_path(study, j) for j in JOBS[study]]
+    return [] if batch_by(study) == "scene" else [job_path(study, j) for j in JOBS[study]]
 
 
 def field_jobs(study, scene, methods=None, seed=None):
@@ -320,7 +384,7 @@ def job_cpu_s(kind, dim, n):
 
 
 def _kind(rule, wildcards):
-    if rule == "solve":
+    if rule in ("solve", "scene_batch"):
         return "discrete" if "discrete" in scene_of(wildcards)["methods"] else "sc"
     return RULE_KIND[rule]
 
@@ -329,6 +393,8 @@ def mem_mb(wildcards, attempt=1, rule="packing"):
     """``(mem_mb_margin + mem_safety · fitted peak) · attempt``, MB (fit in MiB: 1 MiB < 1.05 MB)."""
     r = _res()
     peak = job_peak_mib(_kind(rule, wildcards), estimated_dim(wildcards), estimated_n(wildcards))
+    if rule == "scene_batch":  # the generator and the solves, one after the other
+        peak = max(peak, job_peak_mib("packing", estimated_dim(wildcards), estimated_n(wildcards)))
     return int(math.ceil((r["mem_mb_margin"] + r["mem_safety"] * peak * 1.048576) * attempt))
 
 
@@ -346,6 +412,11 @@ def runtime_min(wildcards, attempt=1, rule="packing", threads=1):
     cpu = job_cpu_s(_kind(rule, wildcards), estimated_dim(wildcards), estimated_n(wildcards))
     if rule == "solve":  # one batch runs every solve of its packing, one after the other
         cpu *= _n_solves(wildcards)
+    elif rule == "scene_batch":  # every seed's packing and solves, one after the other
+        seeds = scene_seeds(wildcards.study, wildcards.scene)
+        n_solves = sum(len(packing_jobs(wildcards.study, wildcards.scene, s)) for s in seeds)
+        dim, n = estimated_dim(wildcards), estimated_n(wildcards)
+        cpu = len(seeds) * job_cpu_s("packing", dim, n) + max(1, n_solves) * cpu
     return int(math.ceil((r["runtime_margin"] + r["runtime_safety"] * cpu / 60 / threads) * attempt))
 
 
@@ -355,7 +426,7 @@ def rule_resources(rule):
         return mem_mb(wildcards, attempt, rule)
 
     def runtime(wildcards, attempt):
-        threads = batch_threads(wildcards) if rule == "solve" else 1
+        threads = batch_threads(wildcards) if rule in ("solve", "scene_batch") else 1
         return runtime_min(wildcards, attempt, rule, threads)
 
     return {"mem_mb": mem, "runtime": runtime}

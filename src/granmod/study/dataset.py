@@ -30,6 +30,7 @@ from .grid import (
     REFERENCE,
     ordered_methods,
 )
+from .jobs import ResultRecord
 from .provenance import provenance
 from .variants import DISPLACEMENT_REFERENCE
 
@@ -66,8 +67,12 @@ def _scalar(value: Any) -> Any:
     return value
 
 
+#: A job result: the dataset, or its record read from a packing's solves file.
+Result = xr.Dataset | ResultRecord
+
+
 def combine(
-    results: Iterable[xr.Dataset],
+    results: Iterable[Result],
     *,
     packings: Mapping[tuple[str, int], Packing] | None = None,
     loads: str | Mapping[str, str] = "paper",
@@ -79,9 +84,10 @@ def combine(
 
     Parameters
     ----------
-    results : iterable of Dataset
+    results : iterable of Dataset or ResultRecord
         Job datasets from :func:`run_job` (attributes ``scene``, ``seed``, ``ks_kn``,
-        ``method``). Grid points missing from the jobs are NaN.
+        ``method``), or their records from solves files
+        (:func:`granmod.study.jobs.read_solves`). Grid points missing from the jobs are NaN.
     packings : mapping, optional
         ``(scene, seed) -> Packing``, needed for the eqn 75 coefficients of the jobs that
         carry fields (2D only).
@@ -149,7 +155,7 @@ class _Grid:
         return (len(self.scenes), len(self.seeds), len(self.ks), len(self.methods))
 
     @classmethod
-    def of(cls, results: list[xr.Dataset]) -> _Grid:
+    def of(cls, results: list[Result]) -> _Grid:
         keys = [
             (
                 str(r.attrs["scene"]),
@@ -171,7 +177,7 @@ class _Grid:
         return cls(keys, scenes, seeds, ks, methods, index)
 
 
-def _skeleton(g: _Grid, first: xr.Dataset) -> xr.Dataset:
+def _skeleton(g: _Grid, first: Result) -> xr.Dataset:
     """The empty study dataset: grid coordinates and the tensor index coordinates."""
     coords: dict[str, Any] = {
         "scene": g.scenes,
@@ -187,7 +193,7 @@ def _skeleton(g: _Grid, first: xr.Dataset) -> xr.Dataset:
     return out
 
 
-def _add_tensors(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+def _add_tensors(out: xr.Dataset, g: _Grid, results: list[Result]) -> None:
     """Stiffness tensors and moduli on the grid (NaN at missing grid points)."""
     first, shape, index, keys = results[0], g.shape, g.index, g.keys
     tensor_vars = ["stiffness", "stiffness_voigt", *MODULI, "poisson_ratio"]
@@ -199,7 +205,7 @@ def _add_tensors(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
         out[name] = xr.DataArray(arr, dims=GRID_DIMS + var.dims, attrs=dict(var.attrs))
 
 
-def _add_diagnostics(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+def _add_diagnostics(out: xr.Dataset, g: _Grid, results: list[Result]) -> None:
     """Diagnostics: the union over methods; numbers as float (NaN where absent)."""
     shape, index, keys = g.shape, g.index, g.keys
     diag_names: dict[str, str] = {}
@@ -250,7 +256,7 @@ def _add_modulus_ratio(out: xr.Dataset, reference: str = REFERENCE, suffix: str 
     )
 
 
-def _add_boundary(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+def _add_boundary(out: xr.Dataset, g: _Grid, results: list[Result]) -> None:
     """Coordinate ``boundary`` (scene, method): each discrete solve's boundary condition."""
     arr = np.full((len(g.scenes), len(g.methods)), "", dtype=object)
     for r, k in zip(results, g.keys, strict=True):
@@ -289,7 +295,7 @@ def _add_presets(out: xr.Dataset, g: _Grid, scenes: Mapping[str, Mapping[str, An
     )
 
 
-def _add_packing_measures(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) -> None:
+def _add_packing_measures(out: xr.Dataset, g: _Grid, results: list[Result]) -> None:
     """Packing measures per (scene, seed), from the job attributes."""
     shape, index, keys = g.shape, g.index, g.keys
     measures = PACKING_MEASURES
@@ -306,7 +312,7 @@ def _add_packing_measures(out: xr.Dataset, g: _Grid, results: list[xr.Dataset]) 
 def _add_fourier(
     out: xr.Dataset,
     g: _Grid,
-    results: list[xr.Dataset],
+    results: list[Result],
     packings: Mapping[tuple[str, int], Packing],
     loads: str | Mapping[str, str],
 ) -> None:
@@ -337,7 +343,8 @@ def _add_fourier(
         for r, k in field_jobs:
             i, s, _, m = index[k]
             load = loads if isinstance(loads, str) else loads.get(k[0], "paper")
-            arr[i, s, m] = fourier_dataarray(packings[(k[0], k[1])], r, load).values
+            ds = r.to_dataset() if isinstance(r, ResultRecord) else r
+            arr[i, s, m] = fourier_dataarray(packings[(k[0], k[1])], ds, load).values
         length = first.attrs.get("length_unit", "")
         out["fourier"] = xr.DataArray(
             arr,

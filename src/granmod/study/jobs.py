@@ -240,6 +240,201 @@ def _self_consistent_chain(packing, law_of, item, options, history):
     return calc.compute(packing, fields=item.fields).result
 
 
+# ------------------------------------------------------------- one file per packing
+#: ``granmod_file`` marker of a packing's solves file (:func:`write_solves`).
+SOLVES_FORMAT = "solves"
+
+
+def _plain(value: Any) -> Any:
+    """Attributes as JSON values (numpy scalars and arrays as Python numbers and lists)."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _variable_record(var: xr.Variable) -> dict[str, Any]:
+    return {
+        "dims": list(var.dims),
+        "dtype": var.dtype.str,
+        "data": var.values.tolist(),
+        "attrs": _plain(dict(var.attrs)),
+    }
+
+
+def result_record(ds: xr.Dataset) -> dict[str, Any]:
+    """A result dataset as plain data (JSON): its coordinates, variables and attributes.
+
+    :meth:`ResultRecord.to_dataset` turns it back into the identical dataset (same
+    variables, order, dtypes, values and attributes). Built from ``Dataset.variables``
+    (no DataArray per variable): about a millisecond for a moduli-only result.
+    """
+    from ..io import _netcdf_attrs
+
+    coords = set(ds.coords)
+    return {
+        "attrs": _plain(_netcdf_attrs(dict(ds.attrs), "result")),
+        "coords": {str(n): _variable_record(v) for n, v in ds.variables.items() if n in coords},
+        "data_vars": {
+            str(n): _variable_record(v) for n, v in ds.variables.items() if n not in coords
+        },
+    }
+
+
+@dataclass(frozen=True)
+class RecordVariable:
+    """One variable of a :class:`ResultRecord`: dims, values and attributes."""
+
+    dims: tuple[str, ...]
+    values: np.ndarray
+    attrs: dict[str, Any]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of the values."""
+        return tuple(self.values.shape)
+
+
+class ResultRecord:
+    """A result read back from a solves file, without building an :class:`xarray.Dataset`.
+
+    What :func:`granmod.study.dataset.combine` reads of a result: ``attrs``,
+    ``record[name]`` (``dims``, ``values``, ``attrs``), ``name in record`` and
+    ``data_vars``. :meth:`to_dataset` gives the dataset itself.
+    """
+
+    def __init__(self, record: Mapping[str, Any]):
+        self.attrs: dict[str, Any] = dict(record["attrs"])
+        self._coords = {n: self._variable(v) for n, v in record["coords"].items()}
+        self.data_vars = {n: self._variable(v) for n, v in record["data_vars"].items()}
+
+    @staticmethod
+    def _variable(v: Mapping[str, Any]) -> RecordVariable:
+        return RecordVariable(
+            tuple(v["dims"]), np.asarray(v["data"], dtype=v["dtype"]), dict(v["attrs"])
+        )
+
+    def __getitem__(self, name: str) -> RecordVariable:
+        return self.data_vars[name] if name in self.data_vars else self._coords[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.data_vars or name in self._coords
+
+    def to_dataset(self) -> xr.Dataset:
+        """The result dataset (one constructor call)."""
+
+        def triple(v: RecordVariable) -> tuple[tuple[str, ...], np.ndarray, dict[str, Any]]:
+            return (v.dims, v.values, dict(v.attrs))
+
+        return xr.Dataset(
+            {n: triple(v) for n, v in self.data_vars.items()},
+            coords={n: triple(v) for n, v in self._coords.items()},
+            attrs=dict(self.attrs),
+        )
+
+
+def write_solves(
+    path: str | Path, records: Sequence[Mapping[str, Any]], *, packing_key: str = ""
+) -> Path:
+    """Write a packing's solves (:func:`result_record` each) to one JSON file, atomically.
+
+    ``packing_key``: the key of the packing the solves were computed on (the workflow's
+    packing key), so that a rerun can reuse the packing file too.
+    """
+    from ..io import atomic_write, deferred_interrupt
+
+    path = Path(path)
+    text = json.dumps(
+        {"granmod_file": SOLVES_FORMAT, "packing_key": packing_key, "solves": list(records)}
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as (tmp,), deferred_interrupt():
+        tmp.write_text(text)
+    return path
+
+
+def _read_solves_file(path: Path) -> dict[str, Any]:
+    from ..errors import ReadError
+
+    try:
+        content = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ReadError(f"{path}: cannot read the solves file ({exc})") from None
+    if not isinstance(content, dict) or content.get("granmod_file") != SOLVES_FORMAT:
+        raise ReadError(f"{path}: not a granmod solves file (granmod_file != {SOLVES_FORMAT!r})")
+    return content
+
+
+def read_solves(path: str | Path) -> list[ResultRecord]:
+    """The solves of a solves file (:func:`write_solves`), in the order written.
+
+    ``[r.to_dataset() for r in read_solves(path)]`` are the result datasets.
+    """
+    return [ResultRecord(r) for r in _read_solves_file(Path(path))["solves"]]
+
+
+class SolveStore:
+    """A packing's solves kept in one file: the ``store`` of :func:`run_batch`.
+
+    Opens the file at ``path`` if there is one (an unreadable one counts as empty: its
+    solves are recomputed); :meth:`is_current` reuses a solve whose key and packing digest
+    match, :meth:`put` keeps a computed one, :meth:`write` writes the solves of the batch
+    (and only those) in the batch's order.
+    """
+
+    def __init__(self, path: str | Path):
+        from ..errors import ReadError
+
+        self.path = Path(path)
+        self.packing_key = ""
+        self.records: dict[str, dict[str, Any]] = {}
+        if self.path.is_file():
+            try:
+                content = _read_solves_file(self.path)
+            except ReadError:
+                return
+            self.packing_key = str(content.get("packing_key", ""))
+            for r in content["solves"]:
+                self.records[str(r["attrs"].get(KEY_ATTR, ""))] = r
+
+    def is_current(self, item: BatchItem, digest: str) -> bool:
+        """Whether the file holds ``item``'s solve, with its key, on the packing ``digest``."""
+        return f"{item.key}:{digest}" in self.records
+
+    def put(self, item: BatchItem, ds: xr.Dataset) -> None:
+        """Keep the computed result ``ds`` of ``item`` (tagged with its key)."""
+        self.records[str(ds.attrs[KEY_ATTR])] = result_record(ds)
+
+    def write(
+        self,
+        items: Sequence[BatchItem | Mapping[str, Any]],
+        digest: str,
+        packing_key: str = "",
+    ) -> Path:
+        """Write the solves of ``items`` that are current (computed or reused)."""
+        keys = [f"{it.key}:{digest}" for it in _batch_items(items)]
+        return write_solves(
+            self.path,
+            [self.records[k] for k in keys if k in self.records],
+            packing_key=packing_key,
+        )
+
+
+def _reusable(item: BatchItem, digest: str, store: SolveStore | None) -> bool:
+    """Whether ``item``'s result is current in ``store`` or (no store) in its job file."""
+    if store is not None:
+        return store.is_current(item, digest)
+    target = Path(item.path)
+    for stale in target.parent.glob(f".{target.name}.*.tmp"):  # a killed write's leftover
+        stale.unlink(missing_ok=True)
+    return _is_current(item, digest)
+
+
 def _batch_items(items: Sequence[BatchItem | Mapping[str, Any]]) -> list[BatchItem]:
     """The batch's solves as :class:`BatchItem` (one per Ks/Kn and method, else an error)."""
     out = [it if isinstance(it, BatchItem) else BatchItem(**it) for it in items]
@@ -272,6 +467,7 @@ def run_batch(  # noqa: C901, PLR0913
     options: Mapping[str, Mapping[str, Any]] | None = None,
     progress: Callable[[str], None] | None = None,
     law: Mapping[str, Any] | None = None,
+    store: SolveStore | None = None,
 ) -> BatchReport:
     """Every solve one packing's scene asks for, each written to its job file.
 
@@ -296,6 +492,10 @@ def run_batch(  # noqa: C901, PLR0913
         The scene's :func:`granmod.study.grid.law_parameters`: for a Hertz-Mindlin scene
         every solve is :func:`run_job` with that law (``kn`` and the items' Ks/Kn do not
         apply; one Ks/Kn per method, so nothing is swept or warm-started).
+    store : SolveStore, optional
+        Where the results go and which are current: by default each item's own job file
+        at its ``path`` (:func:`granmod.io.write_result`); a :class:`SolveStore` keeps them
+        in memory instead (one file per packing, :func:`write_solves`).
 
     Returns
     -------
@@ -330,10 +530,13 @@ def run_batch(  # noqa: C901, PLR0913
             job_attrs(packing, scene=scene, seed=seed, ks_kn=it.ks_kn, kn=kn, fields=it.fields)
         )
         ds.attrs[KEY_ATTR] = f"{it.key}:{digest}"
-        Path(it.path).parent.mkdir(parents=True, exist_ok=True)
-        write_result(ds, it.path)
+        if store is not None:
+            store.put(it, ds)
+        else:
+            Path(it.path).parent.mkdir(parents=True, exist_ok=True)
+            write_result(ds, it.path)
         report.computed.append(it)
-        say(f"computed {where(it)} in {seconds:.3f} s -> {it.path}")
+        say(f"computed {where(it)} in {seconds:.3f} s -> {store.path if store else it.path}")
 
     def fail(it: BatchItem, exc: BaseException) -> None:
         report.failed.append((it, exc))
@@ -341,12 +544,9 @@ def run_batch(  # noqa: C901, PLR0913
 
     todo: dict[str, list[BatchItem]] = {}
     for it in items:
-        target = Path(it.path)
-        for stale in target.parent.glob(f".{target.name}.*.tmp"):  # a killed write's leftover
-            stale.unlink(missing_ok=True)
-        if _is_current(it, digest):
+        if _reusable(it, digest, store):
             report.reused.append(it)
-            say(f"reused {where(it)} <- {it.path}")
+            say(f"reused {where(it)} <- {store.path if store is not None else it.path}")
         else:
             todo.setdefault(it.method, []).append(it)
     hertz = bool(law) and dict(law or {}).get("law", "linear") != "linear"

@@ -20,8 +20,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import xarray as xr
-
 from .grid import PRIMARY_MODULUS, REFERENCE
 
 
@@ -230,7 +228,7 @@ def provenance(
     study: str,
     config: Mapping[str, Any] | None,
     seeds: Sequence[int],
-    first: xr.Dataset | None = None,
+    first: Any = None,
 ) -> dict[str, Any]:
     """Global attributes of the study dataset: who computed it, from what."""
     from .. import __version__
