@@ -78,7 +78,7 @@ def main() -> None:
         wall, cpu = snakemake(work, cfg, "--cores", "2")
         counts = {"computed": 0, "reused": 0}
         jobs = work / "results" / "many" / "jobs"
-        for f in [*jobs.rglob("batch.json"), *jobs.rglob("scene.json")]:
+        for f in [*jobs.rglob("batch.json"), *jobs.glob("scenes*.json")]:
             m = json.loads(f.read_text())
             counts = {k: counts[k] + m[k] for k in counts}
         print(

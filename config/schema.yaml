@@ -209,6 +209,13 @@ $defs:
           studies of many small packings; moduli only: field_ks_kn must be null)
         enum: [packing, scene]
         default: packing
+      scenes_per_job:
+        description: >
+          batch: scene only: scenes per job (each job pays one process start-up, numba's
+          included, for all their packings)
+        type: integer
+        minimum: 1
+        default: 1
 
 properties:
   results:

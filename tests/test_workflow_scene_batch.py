@@ -20,7 +20,7 @@ SCENES = {"bi": {"packing": {"generator": {
 METHODS = ["discrete", "uniform", "sc"]
 
 
-def study(batch, ks=(0.1, 1.0)):
+def study(batch, ks=(0.1, 1.0), per_job=1):
     return {
         "results": "results",
         "studies": {
@@ -30,6 +30,7 @@ def study(batch, ks=(0.1, 1.0)):
                 "grid": {"seeds": [1, 2], "ks_kn": list(ks), "vary": {"coordination": [4.4, 4.6]}},
                 "field_ks_kn": None,
                 "batch": batch,
+                **({"scenes_per_job": per_job} if batch == "scene" else {}),
             }
         },
     }
@@ -88,14 +89,15 @@ def test_new_grid_value_computes_only_that_value(scene_run, tmp_path):
     packings = {
         p: p.stat().st_mtime_ns for p in (work / "results" / "m" / "packings").rglob("*.nc")
     }
-    new = write_config(tmp_path / "new.yaml", study("scene", ks=(0.1, 0.5, 1.0)))
+    # and the two scenes in one job: one process for both
+    new = write_config(tmp_path / "new.yaml", study("scene", ks=(0.1, 0.5, 1.0), per_job=2))
     counts = job_counts(snakemake(work, "-n", "--configfile", str(new)).stdout)
-    assert counts["scene_batch"] == 2
+    assert counts["scene_batch"] == 1
     snakemake(work, "--cores", "2", "--configfile", str(new))
-    logs = list((work / "results" / "m" / "logs" / "scene_batch").glob("*.log"))
-    text = "".join(p.read_text() for p in logs)
+    text = (work / "results" / "m" / "logs" / "scene_batch" / "group1.log").read_text()
     assert text.count("computed") == 2 * 2 * len(METHODS), text
     assert text.count("Ks/Kn 0.5") == 2 * 2 * len(METHODS), text
+    assert text.count("reused scene") == 2 * 2 * 2 * len(METHODS), text
     assert text.count("reused packing") == 4, text
     assert {p: p.stat().st_mtime_ns for p in packings} == packings  # packings not rebuilt
     with xr.open_dataset(work / "results" / "m" / "study.nc") as ds:

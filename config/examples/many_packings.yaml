@@ -1,9 +1,10 @@
 # A many-packing study: 10 void ratios x 10 coordination numbers x 10 seeds = 1000 packings
 # of a 200-disk bidisperse mixture (radii 0.105 and 0.21 mm in the proportions of the
 # paper's packing A, 83 + 117), each solved at 7 Ks/Kn by the four methods of the paper
-# (28 000 solves). `batch: scene`: one job per scene (grid point) builds its 10 packings and
-# computes their 28 solves each (granmod.study.jobs.run_batch), each packing's solves in one
-# file jobs/<scene>/seed<seed>/solves.json. Moduli only: no fields, no figures.
+# (28 000 solves). `batch: scene`, `scenes_per_job: 10`: each of 10 jobs builds the 10
+# packings of 10 scenes (grid points) and computes their 28 solves each
+# (granmod.study.jobs.run_batch), each packing's solves in one file
+# jobs/<scene>/seed<seed>/solves.json. Moduli only: no fields, no figures.
 #   snakemake --cores 2 --configfile config/examples/many_packings.yaml
 # Measured in docs/benchmarks.md ("Many-packing study").
 results: results
@@ -30,3 +31,4 @@ studies:
         coordination: [4.1, 4.2, 4.3, 4.4, 4.5, 4.6, 4.7, 4.8, 4.9, 5.0]
     field_ks_kn: null
     batch: scene
+    scenes_per_job: 10

@@ -71,8 +71,9 @@ PATHS = {
     "packing": RESULTS + "/{study}/packings/{scene}/seed{seed}.nc",
     "job": RESULTS + "/{study}/jobs/{scene}/seed{seed}/ks_kn{ks_kn}/{method}.nc",
     "batch": RESULTS + "/{study}/jobs/{scene}/seed{seed}/batch.json",
-    # a study with `batch: scene`: one job per scene (its manifest), one solves file per packing
-    "scene_batch": RESULTS + "/{study}/jobs/{scene}/scene.json",
+    # a study with `batch: scene`: one job per group of `scenes_per_job` scenes (its
+    # manifest), one solves file per packing
+    "scene_batch": RESULTS + "/{study}/jobs/scenes{group}.json",
     "solves": RESULTS + "/{study}/jobs/{scene}/seed{seed}/solves.json",
     "study": RESULTS + "/{study}/study.nc",
     "table_csv": RESULTS + "/{study}/table2_fourier.csv",
@@ -116,6 +117,7 @@ wildcard_constraints:
     seed=r"\d+",
     ks_kn=r"[0-9.e+-]+",
     method="[a-z][a-z-]*",
+    group=r"\d+",
 
 
 # ---------------------------------------------------------------- config slices (params)
@@ -205,8 +207,43 @@ def batch_by(study):
     return config["studies"][study].get("batch", "packing")
 
 
+def scene_groups(study):
+    """A `batch: scene` study's scenes in groups of ``scenes_per_job``, in grid order."""
+    scenes = list(dict.fromkeys(sc for sc, _ in packing_keys(study)))
+    k = int(config["studies"][study].get("scenes_per_job", 1))
+    return [scenes[i:i + k] for i in range(0, len(scenes), k)]
+
+
+def group_scenes(wildcards):
+    """The scenes of the `scene_batch` job ``wildcards.group`` (1-based)."""
+    return scene_groups(wildcards.study)[int(wildcards.group) - 1]
+
+
+class _SceneWildcards:
+    """Wildcards of one scene of a group (what the scene-keyed helpers read)."""
+
+    def __init__(self, study, scene):
+        self.study, self.scene = study, scene
+
+
+def group_packing_inputs(wildcards):
+    """The CSV files of the group's scenes (none for generated packings)."""
+    return [f for sc in group_scenes(wildcards)
+            for f in packing_inputs(_SceneWildcards(wildcards.study, sc))]
+
+
+def group_threads(wildcards):
+    return max(batch_threads(_SceneWildcards(wildcards.study, sc)) for sc in group_scenes(wildcards))
+
+
+def group_batch_params(wildcards):
+    """A `scene_batch` job's slice: each scene of the group (:func:`scene_batch_params`)."""
+    return {"scenes": [scene_batch_params(_SceneWildcards(wildcards.study, sc))
+                       for sc in group_scenes(wildcards)]}
+
+
 def scene_batch_params(wildcards):
-    """A scene job's slice: the packing source, the law, the options, and per seed its
+    """One scene's slice: the packing source, the law, the options, and per seed its
     packing file, packing key, solves file and solves (with their keys)."""
     study, scene = wildcards.study, wildcards.scene
     sc = SCENES[study][scene]
@@ -283,8 +320,8 @@ def packing_files(study):
 
 def batch_files(study):
     if batch_by(study) == "scene":
-        scenes = dict.fromkeys(sc for sc, _ in packing_keys(study))
-        return [path("scene_batch", study=study, scene=sc) for sc in scenes]
+        groups = range(1, len(scene_groups(study)) + 1)
+        return [path("scene_batch", study=study, group=g) for g in groups]
     return [path("batch", study=study, scene=sc, seed=seed) for sc, seed in packing_keys(study)]
 
 
@@ -421,12 +458,19 @@ def runtime_min(wildcards, attempt=1, rule="packing", threads=1):
 
 
 def rule_resources(rule):
-    """``resources:`` keywords (mem_mb, runtime) of ``rule``, scaled with its scene's N."""
+    """``resources:`` keywords (mem_mb, runtime) of ``rule``, scaled with its scene's N
+    (``scene_batch``: the largest memory of its scenes, the sum of their runtimes)."""
     def mem(wildcards, attempt):
+        if rule == "scene_batch":
+            return max(mem_mb(_SceneWildcards(wildcards.study, sc), attempt, rule)
+                       for sc in group_scenes(wildcards))
         return mem_mb(wildcards, attempt, rule)
 
     def runtime(wildcards, attempt):
-        threads = batch_threads(wildcards) if rule in ("solve", "scene_batch") else 1
+        if rule == "scene_batch":
+            each = [_SceneWildcards(wildcards.study, sc) for sc in group_scenes(wildcards)]
+            return sum(runtime_min(w, attempt, rule, batch_threads(w)) for w in each)
+        threads = batch_threads(wildcards) if rule == "solve" else 1
         return runtime_min(wildcards, attempt, rule, threads)
 
     return {"mem_mb": mem, "runtime": runtime}

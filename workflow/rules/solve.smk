@@ -24,24 +24,25 @@ rule solve:
         "../scripts/solve.py"
 
 
-# A study with `batch: scene` (many small packings): one job per scene builds each seed's
-# packing (reused while its key matches) and runs its batch of solves, all in one process
-# (one start-up for the scene's packings); each packing's solves go to one solves file,
-# reused solve by solve by key as above. The job's output is the scene's manifest.
+# A study with `batch: scene` (many small packings): one job per group of `scenes_per_job`
+# scenes builds each seed's packing (reused while its key matches) and runs its batch of
+# solves, all in one process (one start-up, numba's included, for all those packings); each
+# packing's solves go to one solves file, reused solve by solve by key as above. The job's
+# output is the group's manifest.
 
 
 rule scene_batch:
     input:
-        unpack(packing_inputs),
+        group_packing_inputs,
     output:
         batch=PATHS["scene_batch"],
     params:
         granmod_source=rule_fingerprint("scene_batch.py"),
-        batch=scene_batch_params,
-    threads: batch_threads
+        batch=group_batch_params,
+    threads: group_threads
     resources:
         **rule_resources("scene_batch"),
     log:
-        log_pattern("scene_batch", "scene"),
+        log_pattern("scene_batch", "group"),
     script:
         "../scripts/scene_batch.py"

@@ -1,4 +1,4 @@
-"""A scene's packings and their solves in one process (a study with ``batch: scene``).
+"""A group of scenes' packings and their solves in one process (``batch: scene``).
 
 For each seed: the packing (read back when the packing file and the solves file carry its
 current key, else built and written), then its batch of solves
@@ -41,42 +41,48 @@ def packing_of(source, pk, store):
     return packing
 
 
-def main(input, output, *, batch):
-    """Every seed of the scene: packing, batch of solves, solves file; then the manifest."""
-    counts = {"computed": 0, "reused": 0}
-    failures = []
-    for pk in batch["packings"]:
+def run_scene(scene, counts, failures):
+    """Every seed of one scene: packing, batch of solves, solves file."""
+    for pk in scene["packings"]:
         store = jobs.SolveStore(pk["solves"])
-        packing = packing_of(batch["source"], pk, store)
+        packing = packing_of(scene["source"], pk, store)
         try:
             report = jobs.run_batch(
                 packing,
-                scene=batch["scene"],
+                scene=scene["scene"],
                 seed=pk["seed"],
-                kn=batch["kn"],
-                stiffness_unit=batch["stiffness_unit"],
+                kn=scene["kn"],
+                stiffness_unit=scene["stiffness_unit"],
                 items=pk["items"],
-                options=batch["options"],
-                law=batch["law"],
+                options=scene["options"],
+                law=scene["law"],
                 progress=progress,
                 store=store,
             )
         except jobs.BatchError as exc:  # the others still run; reported at the end
             failures.append(exc)
         else:
-            counts = {
-                "computed": counts["computed"] + len(report.computed),
-                "reused": counts["reused"] + len(report.reused),
-            }
+            counts["computed"] += len(report.computed)
+            counts["reused"] += len(report.reused)
         finally:
             store.write(pk["items"], jobs.packing_digest(packing), pk["packing_key"])
+
+
+def main(input, output, *, batch):
+    """Every scene of the group, then the manifest (a failure: after all the others ran)."""
+    counts = {"computed": 0, "reused": 0}
+    failures = []
+    for scene in batch["scenes"]:
+        run_scene(scene, counts, failures)
     if failures:
         failed = [f for exc in failures for f in exc.failures]
         raise jobs.BatchError("\n".join(str(exc) for exc in failures), failed)
     manifest = {
-        "scene": batch["scene"],
+        "scenes": [scene["scene"] for scene in batch["scenes"]],
         "solves": {
-            pk["solves"]: {it["path"]: it["key"] for it in pk["items"]} for pk in batch["packings"]
+            pk["solves"]: {it["path"]: it["key"] for it in pk["items"]}
+            for scene in batch["scenes"]
+            for pk in scene["packings"]
         },
         **counts,
     }
