@@ -245,3 +245,28 @@ def test_auto_preconditioner_by_tolerance(rtol, expected):
     below (docs/benchmarks.md, "Krylov error estimate")."""
     ds = krylov(PACKINGS["2d"](), 0.3, rtol=rtol)
     assert str(ds["preconditioner"].values) == expected
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("ks_kn", [0.0, 0.3])
+def test_two_level_coarse_from_the_strained_rows_is_the_full_coarse(name, ks_kn):
+    """Forming P^T K P from the rows a rigid box motion strains (iterative.strained_rows:
+    contacts between boxes, to own images, of the pin) gives the same preconditioner as
+    from every row of W."""
+    from granmod.calculators.discrete import assemble_system, reduce_network
+    from granmod.iterative import box_aggregates, strained_rows, two_level
+    from granmod.network import ContactNetwork
+
+    p = PACKINGS[name]()
+    kn, ks = law(ks_kn).per_contact(p)
+    net = ContactNetwork.from_packing(p, rotations=bool((ks > 0).any()))
+    system = assemble_system(net, reduce_network(net, ks > 0), kn, ks, assemble=False)
+    frac = (p.positions @ np.linalg.inv(p.cell).T) % 1.0
+    agg = box_aggregates(frac, 16.0)
+    rows = strained_rows(system.core, agg, system.dof)
+    assert 0 < rows.size < system.energy_operator.shape[0]  # some rows are skipped
+    args = (system.diagonal_blocks(), system.dof, system.energy_operator, frac @ p.cell.T,
+            p.radii, net.rotations, agg)  # fmt: skip
+    r = np.random.default_rng(0).standard_normal((system.ndof, 3))
+    full, skipped = two_level(*args)(r), two_level(*args, strained_rows=rows)(r)
+    np.testing.assert_allclose(skipped, full, rtol=0, atol=1e-9 * np.abs(full).max())

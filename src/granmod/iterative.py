@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from .cells import batched_pinv_psd
 from .errors import ParameterError
+from .network import ContactNetwork
 
 #: Preconditioners by name.
 PRECONDITIONERS = ("jacobi", "two-level", "amg", "none")
@@ -29,6 +30,8 @@ GRID_SHIFT = (np.sqrt(5.0) - 1.0) / 2.0
 #: A search block of at most this condition number is orthonormalised by one Cholesky-QR
 #: pass (loss of orthogonality ~ 1e-16 x 1e2² = 1e-12); a worse one by the SVD.
 ONE_PASS_CONDITION = 1e2
+#: Coarse problems of ``"two-level"`` up to this many unknowns are factorised dense.
+DENSE_COARSE = 4000
 
 
 # -------------------------------------------------------------------- preconditioners
@@ -128,6 +131,22 @@ def box_aggregates(fractional: NDArray[np.float64], per_box: float) -> NDArray[n
     return np.ravel_multi_index(box.T, (g + 1,) * d)
 
 
+def strained_rows(
+    net: ContactNetwork, aggregates: NDArray[np.int64], dof: NDArray[np.int64]
+) -> NDArray[np.int64]:
+    """Rows of ``net``'s energy operator that a rigid motion of an aggregate can strain.
+
+    A rigid motion of a box of particles strains only the contacts that leave it, those to
+    a particle's own image (``shifts != 0``) and those of particles with held components
+    (``dof < 0``: the pin of a periodic piece, whose rigid motion is not a motion of the
+    unknowns); every contact has ``d`` rows, in contact order.
+    """
+    held: NDArray[np.bool_] = np.asarray((dof < 0).any(axis=1))
+    cross = (aggregates[net.tail] != aggregates[net.head]) | (net.shifts != 0).any(axis=1)
+    cross |= held[net.tail] | held[net.head]
+    return (np.flatnonzero(cross)[:, None] * net.dim + np.arange(net.dim)).ravel()
+
+
 def two_level(
     blocks: NDArray[np.float64],
     dof: NDArray[np.int64],
@@ -136,14 +155,17 @@ def two_level(
     radii: NDArray[np.float64],
     rotations: bool,
     aggregates: NDArray[np.int64],
+    strained_rows: NDArray[np.int64] | None = None,
 ) -> Operator:
     """Block Jacobi plus an exact coarse correction on the rigid motions of aggregates.
 
     ``M r = J r + P (P^T K P)^-1 P^T r`` (additive two-level, symmetric positive definite):
     ``J`` the block-Jacobi inverse (:func:`block_jacobi`), ``P`` the rigid-body motions
     (:func:`rigid_body_modes`) of every aggregate of particles, about its own centre, and
-    ``P^T K P = (W P)^T (W P)`` factorised once. The coarse space carries the long waves
-    that block Jacobi alone resolves only over many iterations (plateaus of the energy).
+    ``P^T K P = (W P)^T (W P)`` factorised once: dense Cholesky up to
+    :data:`DENSE_COARSE` coarse unknowns, else the sparse factor of
+    :func:`granmod.solvers.factorize`. The coarse space carries the long waves that block
+    Jacobi alone resolves only over many iterations (plateaus of the energy).
 
     Parameters
     ----------
@@ -157,6 +179,10 @@ def two_level(
     rotations : bool
     aggregates : (N,) int array
         Aggregate of every particle (e.g. :func:`box_aggregates`).
+    strained_rows : int array, optional
+        The rows of ``W`` that a rigid motion of an aggregate can strain
+        (:func:`strained_rows`); the others, inside one aggregate, are zero in ``W P`` and
+        are skipped in forming ``P^T K P``. Default: all.
     """
     from . import solvers
 
@@ -174,13 +200,22 @@ def two_level(
     cols = (owner[:, None] * nm + np.arange(nm)).ravel()
     P = sp.csr_matrix((local.ravel(), (rows, cols)), shape=(local.shape[0], labels.size * nm))
     P = P[:, np.flatnonzero(np.asarray(abs(P).sum(axis=0)).ravel() > 0)].tocsr()
-    WP = (W @ P).tocsr()
+    Ws = W if strained_rows is None else W[strained_rows]
+    WP = (Ws @ P).tocsr()
     coarse = (WP.T @ WP).tocsr()
-    coarse = coarse + sp.diags(1e-10 * coarse.diagonal() + np.finfo(float).tiny)
-    # SuperLU while small, PARDISO above (a 3D coarse problem fills in: measured,
-    # docs/benchmarks.md "Krylov estimate")
-    factor = solvers.factorize(sp.triu(coarse, format="csr"))
+    shift = 1e-10 * coarse.diagonal() + np.finfo(float).tiny
     PT = P.T.tocsr()
+    if coarse.shape[0] <= DENSE_COARSE:
+        # small: dense Cholesky (a 3D coarse problem is nearly dense: every aggregate
+        # touches its 26 neighbours), no fill-in analysis
+        import scipy.linalg as sla
+
+        dense = coarse.toarray()
+        dense[np.diag_indices_from(dense)] += shift
+        cho = sla.cho_factor(dense, lower=True, check_finite=False)
+        return lambda r: jacobi(r) + P @ sla.cho_solve(cho, PT @ r, check_finite=False)
+    # SuperLU while small, PARDISO above (docs/benchmarks.md "Krylov estimate")
+    factor = solvers.factorize(sp.triu(coarse + sp.diags(shift), format="csr"))
     return lambda r: jacobi(r) + P @ factor.solve(PT @ r)
 
 
@@ -206,6 +241,9 @@ class NetworkOperators:
         Every particle's diagonal block (``"jacobi"``, ``"two-level"``; from ``K`` if absent).
     aggregates : (N,) int array, optional
         Aggregate of every particle (``"two-level"``).
+    strained_rows : int array, optional
+        Rows of ``W`` that can strain an aggregate's rigid motion (``"two-level"``,
+        :func:`two_level`).
     """
 
     dof: NDArray[np.int64]
@@ -216,6 +254,7 @@ class NetworkOperators:
     W: sp.csr_matrix | None = None
     blocks: NDArray[np.float64] | None = None
     aggregates: NDArray[np.int64] | None = None
+    strained_rows: NDArray[np.int64] | None = None
 
     def diagonal_blocks(self) -> NDArray[np.float64]:
         """The diagonal blocks, given or taken from ``K``."""
@@ -235,7 +274,7 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
             raise ParameterError("preconditioner='two-level' needs W and the aggregates")
         return two_level(
             ops.diagonal_blocks(), ops.dof, ops.W, ops.positions, ops.radii, ops.rotations,
-            ops.aggregates,
+            ops.aggregates, ops.strained_rows,
         )  # fmt: skip
     if name == "amg":
         if ops.K is None:
@@ -275,58 +314,62 @@ def block_conjugate_gradients(
     deflation_rtol: float = 1e-13,
     energy_rtol: float = 1e-14,
     factor: sp.csr_matrix | None = None,
-) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]]:
-    """Iterates ``(X_k, R_k, W X_k)`` (k = 1, 2, ...) of preconditioned block CG for ``K X = B``.
+) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
+    """Iterates ``(X_k, R_k, D_k)`` (k = 1, 2, ...) of preconditioned block CG for ``K X = B``.
 
-    A generator: yields the iterate, its residual ``B - K X_k`` and, when ``K = W^T W`` is
-    given by its ``factor`` ``W`` (then ``K`` may be None), ``W X_k`` (else None), after
-    every iteration (``X_0 = 0`` is not yielded). Products with ``K = W^T W`` go through
-    ``W``, whose image of the search block also updates ``W X`` (the energy factor of the
-    iterate) at no further cost. Search directions are ``P_{k+1} = orth(Z_{k+1} + P_k
-    beta_k)``, ``Z = M R`` (breakdown-free: directions with singular values at most
-    ``deflation_rtol`` times the norm of the first block are dropped, and so are directions
-    of the block whose energy ``p^T K p`` is at most ``energy_rtol`` times the largest: zero
-    modes of a singular consistent ``K``); it ends when none is left (the Krylov space is
-    invariant: ``X`` solves the system) or after ``max_iter``. The yielded arrays are
-    updated in place by the next iteration (copy what is to be kept).
+    A generator: yields the iterate, its (recursively updated) residual ``B - K X_k`` and
+    the decrease ``D_k = E_{k-1} - E_k`` (q, q) of the energy form ``E(X) = X^T K X - X^T B
+    - B^T X`` over the step, positive semi-definite by construction (``D_k = Y^T Y``), after
+    every iteration (``X_0 = 0`` is not yielded). With ``K = W^T W`` given by its ``factor``
+    ``W`` (then ``K`` may be None), products with ``K`` go through ``W``. Search directions
+    are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A
+    = P^T Q`` (breakdown-free: directions with singular values at most ``deflation_rtol``
+    times the norm of the first block are dropped, and so are the eigen-directions of ``A``
+    whose energy is at most ``energy_rtol`` times the largest: zero modes of a singular
+    consistent ``K``, by the pseudo-inverse ``A^+`` on the others); it ends when none is left
+    (the Krylov space is invariant: ``X`` solves the system) or after ``max_iter``. The
+    step is ``alpha = A^+ P^T R`` and ``D_k = (P^T R)^T A^+ (P^T R)``, all in ``q x q``
+    matrices: no rotation of the block. The yielded ``X`` and ``R`` are updated in place by
+    the next iteration (copy what is to be kept).
     """
     if K is None and factor is None:
         raise ParameterError("block_conjugate_gradients needs K or its factor W")
     WT = factor.T.tocsr() if factor is not None else None
     X = np.zeros_like(B)
-    WX = np.zeros((factor.shape[0], B.shape[1])) if factor is not None else None
     R = B.copy()
     Z = M(R)
     floor = deflation_rtol * max(float(np.linalg.norm(Z, 2)), np.finfo(float).tiny)
     P = _orthonormal_block(Z, floor)
+    step = np.empty_like(B)  # P alpha, then Q alpha (one buffer, no allocation per step)
     for _ in range(max_iter):
         if P.shape[1] == 0:
             return
         if factor is not None and WT is not None:
-            WP = factor @ P
-            Q = WT @ WP
+            Q = WT @ (factor @ P)
         else:
             assert K is not None
-            WP, Q = None, K(P)
-        # K-conjugate basis of the block; directions of zero energy (floppy modes of a
-        # consistent semi-definite system) are dropped: they do not change the energy
-        w, V = np.linalg.eigh(P.T @ Q)
+            Q = K(P)
+        A = P.T @ Q
+        w, V = np.linalg.eigh(0.5 * (A + A.T))
         keep = w > energy_rtol * max(float(w.max()), 0.0)
         if not keep.any():
             return
-        V, w = V[:, keep], w[keep]
-        P, Q = P @ V, Q @ V
-        alpha = (P.T @ R) / w[:, None]
-        X += P @ alpha
-        R -= Q @ alpha
-        if WX is not None and WP is not None:
-            WX += WP @ (V @ alpha)
-        yield X, R, WX
+        # A^+ on the directions of positive energy: V_k diag(1/w) V_k^T = S S^T
+        S = V[:, keep] / np.sqrt(w[keep])
+        Y = S.T @ (P.T @ R)
+        alpha = S @ Y
+        X += np.matmul(P, alpha, out=step)
+        R -= np.matmul(Q, alpha, out=step)
+        yield X, R, Y.T @ Y
         Z = M(R)
-        P = _orthonormal_block(Z - P @ ((Q.T @ Z) / w[:, None]), floor)
+        if Z is R:  # the identity preconditioner: R is updated in place
+            Z = R.copy()
+        Z -= P @ (S @ (S.T @ (Q.T @ Z)))
+        P = _orthonormal_block(Z, floor)
 
 
 __all__ = [
+    "DENSE_COARSE",
     "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
     "NetworkOperators",
@@ -337,5 +380,6 @@ __all__ = [
     "preconditioner",
     "rigid_body_modes",
     "smoothed_aggregation",
+    "strained_rows",
     "two_level",
 ]

@@ -42,8 +42,11 @@ Options: ``rtol`` (stop when the estimated relative error is at most ``rtol``; d
 of particles; ``"amg"``: one V-cycle of pyamg's smoothed aggregation with the rigid-body
 motions as near-null space; ``"none"``; ``"auto"``: what was measured fastest at an honest
 error estimate, docs/benchmarks.md), ``max_iter``. Products with the stiffness go through
-the energy operator ``W`` (``K = W^T W``, :attr:`FluctuationSystem.energy_operator`), which
-also updates the Gram form of every iterate; the matrix is assembled only for ``"amg"``.
+the energy operator ``W`` (``K = W^T W``, :attr:`FluctuationSystem.energy_operator`); the
+stiffness of the intermediate iterates (for the error estimate) follows from the energy
+decrease of every step (``q x q``, :func:`granmod.iterative.block_conjugate_gradients`), the
+reported one is the Gram form of the final iterate; the matrix is assembled only for
+``"amg"``.
 With :func:`granmod.progress.reporting` installed (the CLI's progress bar), every iteration
 reports its number and estimated error.
 """
@@ -88,6 +91,11 @@ MAX_CONTRACTION = 0.999
 ESTIMATE_SAFETY = 3.0
 #: Particles per aggregate of the ``"two-level"`` coarse space, by dimension.
 AGGREGATE_SIZE: dict[int, float] = {2: 32.0, 3: 64.0}
+#: Most aggregates of ``"two-level"``, by dimension (larger packings get larger aggregates):
+#: in 3D every aggregate couples to its 26 neighbours and the coarse problem is nearly
+#: dense, so it is kept small enough for a dense factor (docs/benchmarks.md, "Krylov
+#: estimate").
+MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 512.0}
 #: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
 PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
 
@@ -156,8 +164,9 @@ class KrylovCalculator(Calculator):
     """
 
     name: ClassVar[str] = "krylov"
-    #: Voigt stiffness ``C_k`` of every iterate of the last :meth:`compute` (raw Gram form,
-    #: before the zero modes are cleaned): ``[C_0 (uniform), C_0 of the core, C_1, ...]``.
+    #: Voigt stiffness ``C_k`` of every iterate of the last :meth:`compute` (raw, before the
+    #: zero modes are cleaned; ``C_k = C_{k-1} - D_k / V`` from the energy decrease of each
+    #: step): ``[C_0 (uniform), C_0 of the core, C_1, ...]``.
     history: list[NDArray[np.float64]]
     #: ``preconditioner="auto"``: ``two-level`` (the fastest measured at rtol 1e-3 to 1e-1,
     #: where its error estimate held in all but one of 60 replayed stops, 1.35x), and below
@@ -276,18 +285,17 @@ class KrylovCalculator(Calculator):
             return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
         K = system.stiffness_matrix() if system.upper is not None else None
         M = self._preconditioner(system, K, packing, preconditioner, length_scale)
-        # products with K = W^T W through W, which also updates the energy factor W x
-        G0 = system.energy_factor(x, P)
+        # products with K = W^T W through W; the Gram form of the iterate from the energy
+        # decrease of each step (q x q): C_k = C_{k-1} - unit D_k
+        G0 = system.fixed_energy_factor @ P
         history = [C0, unit * (G0.T @ G0)]
         limit = int(fixed) if fixed is not None else int(prm["max_iter"])
         k, est = 0, float("nan")
         iterates = iterative.block_conjugate_gradients(
             None, M, system.rhs @ P, limit, factor=system.energy_operator
         )
-        for k, (x, _residual, Wx) in enumerate(iterates, start=1):  # noqa: B007 - used after
-            assert Wx is not None  # the iteration runs on the factor W
-            G = G0 + Wx
-            history.append(unit * (G.T @ G))
+        for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
+            history.append(history[-1] - unit * decrease)
             est = relative_error_estimate(history[-1], tail_estimate(history[1:]))
             progress.report(f"iteration {k}, estimated error {est:.2g} (rtol {prm['rtol']:g})")
             if fixed is None and est <= prm["rtol"]:
@@ -311,10 +319,14 @@ class KrylovCalculator(Calculator):
         length_scale: float,
     ) -> iterative.Operator:
         blocks = system.diagonal_blocks() if name in ("jacobi", "two-level") else None
+        strained = None
         if name == "two-level":
+            d = packing.dim
             frac = (packing.positions @ np.linalg.inv(packing.cell).T) % 1.0
             y = frac @ packing.cell.T / length_scale  # wrapped: consistent within a box
-            aggregates = iterative.box_aggregates(frac, AGGREGATE_SIZE[packing.dim])
+            per_box = max(AGGREGATE_SIZE[d], packing.n_particles / MAX_AGGREGATES[d])
+            aggregates = iterative.box_aggregates(frac, per_box)
+            strained = iterative.strained_rows(system.core, aggregates, system.dof)
         else:
             y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
             aggregates = None
@@ -327,6 +339,7 @@ class KrylovCalculator(Calculator):
             W=system.energy_operator,
             blocks=blocks,
             aggregates=aggregates,
+            strained_rows=strained,
         )
         return iterative.preconditioner(name, ops)
 
