@@ -12,7 +12,10 @@ Examples
 python benchmarks/bench_krylov.py --dim 2 --n 10000 100000
 python benchmarks/bench_krylov.py --dim 3 --n 10000 --ks-kn 0.01 0.1
 python benchmarks/bench_krylov.py --dim 3 --n 10000 --generated   # a generated jammed packing
+python benchmarks/bench_krylov.py --dim 3 --n 100000 --generated --save p.nc --ks-kn 0.1
+python benchmarks/bench_krylov.py --dim 3 --packing p.nc --ks-kn 0.01 1   # the same packing
 python benchmarks/bench_krylov.py --honesty    # the error estimate against the true error
+python benchmarks/bench_krylov.py --packing p.nc --stages --preconditioner jacobi   # CPU by stage
 
 ``--honesty`` runs every preconditioner to ``rtol = 1e-9`` on 2D and 3D networks over
 Ks/Kn = 1e-3 ... 1, keeps the iterates ``C_k`` and replays the stopping rule for ``rtol`` =
@@ -25,14 +28,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 import warnings
 
 import numpy as np
 
 
-def make_packing(n: int, dim: int, generated: bool):
-    """A synthetic network (default) or a generated jammed packing (``--generated``)."""
+def make_packing(n: int, dim: int, generated: bool, path: str | None = None):
+    """A synthetic network, a generated jammed packing (``--generated``) or a file.
+
+    ``path`` (``--packing``): a packing file, e.g. a generated packing saved once with
+    ``--save``.
+    """
+    if path is not None:
+        from granmod.io import read_packing
+
+        return read_packing(path)
     if not generated:
         from granmod.synthetic import lattice_network
 
@@ -53,6 +65,8 @@ def run(
     preconditioners: list[str],
     generated: bool = False,
     reference: str = "discrete",
+    path: str | None = None,
+    save: str | None = None,
 ) -> list:
     from granmod.calculators.discrete import DiscreteCalculator
     from granmod.calculators.krylov import KrylovCalculator
@@ -60,9 +74,13 @@ def run(
     from granmod.laws import LinearContactLaw
 
     t = time.perf_counter()
-    packing = make_packing(n, dim, generated)
-    print(json.dumps({"packing": packing.n_particles, "generated": generated,
+    packing = make_packing(n, dim, generated, path)
+    print(json.dumps({"packing": packing.n_particles, "generated": generated, "file": path,
                       "time": time.perf_counter() - t}), flush=True)  # fmt: skip
+    if save is not None:
+        from granmod.io import write_packing
+
+        write_packing(packing, save)
     law = LinearContactLaw.from_ratio(1.0, ks_kn)
     rows = []
     with warnings.catch_warnings():
@@ -88,7 +106,7 @@ def run(
                 Ck = ds["stiffness_voigt"].values
                 rows.append(
                     {
-                        "dim": dim,
+                        "dim": packing.dim,
                         "n": packing.n_particles,
                         "ks_kn": ks_kn,
                         "preconditioner": pc,
@@ -105,8 +123,9 @@ def run(
                         "speedup": t_discrete / wall,
                         "time_sc": t_sc,
                         "sc_error": sc_error,
-                        "generated": generated,
+                        "generated": generated or path is not None,
                         "reference": reference,
+                        "load_average": os.getloadavg()[0],
                     }
                 )
                 print(json.dumps(rows[-1]), flush=True)
@@ -173,6 +192,64 @@ def honesty(sizes: dict[int, list[int]], preconditioners: list[str]) -> None:
         )
 
 
+def stages(packing, ks_kn: float, preconditioner: str, iterations: int = 10) -> None:
+    """CPU time (one thread) of every set-up stage and of ``iterations`` block-CG steps."""
+    from collections import defaultdict
+
+    from granmod import iterative
+    from granmod.calculators.discrete import assemble_system, reduce_network
+    from granmod.calculators.krylov import KrylovCalculator
+    from granmod.laws import LinearContactLaw
+    from granmod.network import ContactNetwork
+    from granmod.tensors import voigt_to_full
+
+    kn, ks = LinearContactLaw.from_ratio(1.0, ks_kn).per_contact(packing)
+    R0 = float(packing.radii.mean())
+    T: dict[str, float] = defaultdict(float)
+    clock = time.process_time
+
+    def timed(name, f, *args):
+        t = clock()
+        out = f(*args)
+        T[name] += clock() - t
+        return out
+
+    net = timed("network", lambda: ContactNetwork.from_packing(packing, rotations=True,
+                                                               length_scale=R0))  # fmt: skip
+    red = timed("reduce", reduce_network, net, ks > 0)
+    sys_ = timed("assemble W", lambda: assemble_system(net, red, kn / kn.mean(), ks / kn.mean(),
+                                                        assemble=False))  # fmt: skip
+    M = timed("preconditioner", KrylovCalculator._preconditioner, sys_, None, packing,
+              preconditioner, R0)  # fmt: skip
+    W = sys_.energy_operator
+    WT = timed("W^T (CSR)", lambda: W.T.tocsr())
+    B = sys_.rhs @ voigt_to_full(packing.dim)
+    X, R = np.zeros_like(B), B.copy()
+    P = iterative._orthonormal_block(M(R), 1e-13)
+    step = np.empty_like(B)
+    for _ in range(iterations):
+        WP = timed("W P", lambda: W @ P)
+        Q = timed("W^T (W P)", lambda: WT @ WP)
+        t = clock()
+        A = P.T @ Q
+        w, V = np.linalg.eigh(0.5 * (A + A.T))
+        S = V[:, w > 0] / np.sqrt(w[w > 0])
+        alpha = S @ (S.T @ (P.T @ R))
+        T["P^T Q, P^T R, alpha"] += clock() - t
+        t = clock()
+        X += np.matmul(P, alpha, out=step)
+        R -= np.matmul(Q, alpha, out=step)
+        T["X, R updates"] += clock() - t
+        Z = timed("M R", M, R)
+        t = clock()
+        Z -= P @ (S @ (S.T @ (Q.T @ Z)))
+        T["projection"] += clock() - t
+        P = timed("orthonormalisation", iterative._orthonormal_block, Z, 1e-13)
+    print(json.dumps({"stages_cpu_s": {k: round(v, 3) for k, v in T.items()},
+                      "iterations": iterations, "n": packing.n_particles, "ndof": sys_.ndof,
+                      "load_average": os.getloadavg()[0]}))  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dim", type=int, default=2)
@@ -185,14 +262,23 @@ def main() -> None:
         "--reference", choices=["discrete", "krylov"], default="discrete",
         help="the exact solve, or krylov at rtol 1e-4 where the exact solve is too costly",
     )  # fmt: skip
+    ap.add_argument("--packing", help="read the packing from this file (ignores --n, --dim)")
+    ap.add_argument("--save", help="write the (generated) packing to this file, for --packing")
     ap.add_argument("--honesty", action="store_true", help="replay the stopping rule")
+    ap.add_argument("--stages", action="store_true", help="CPU time of the stages, one run")
     args = ap.parse_args()
     if args.honesty:
         honesty({2: [500, 2000, 8000], 3: [500, 2000]}, args.preconditioner)
         return
+    if args.stages:
+        for pc in args.preconditioner:
+            stages(make_packing(args.n[0], args.dim, args.generated, args.packing),
+                   args.ks_kn[0], pc)  # fmt: skip
+        return
     for n in args.n:
         for r in args.ks_kn:
-            run(n, args.dim, r, args.rtol, args.preconditioner, args.generated, args.reference)
+            run(n, args.dim, r, args.rtol, args.preconditioner, args.generated, args.reference,
+                args.packing, args.save)  # fmt: skip
 
 
 if __name__ == "__main__":

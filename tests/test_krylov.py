@@ -270,3 +270,21 @@ def test_two_level_coarse_from_the_strained_rows_is_the_full_coarse(name, ks_kn)
     r = np.random.default_rng(0).standard_normal((system.ndof, 3))
     full, skipped = two_level(*args)(r), two_level(*args, strained_rows=rows)(r)
     np.testing.assert_allclose(skipped, full, rtol=0, atol=1e-9 * np.abs(full).max())
+
+
+def test_two_level_with_few_large_aggregates_converges_to_discrete(monkeypatch):
+    """The cap on the number of 3D aggregates (larger boxes, a small dense coarse problem)
+    keeps the preconditioner exact at convergence and the estimate honest."""
+    from granmod.calculators import krylov as krylov_module
+    from granmod.iterative import box_aggregates
+    from granmod.synthetic import lattice_network
+
+    p = lattice_network(2000, 3, seed=1)
+    frac = (p.positions @ np.linalg.inv(p.cell).T) % 1.0
+    assert np.unique(box_aggregates(frac, krylov_module.AGGREGATE_SIZE[3])).size > 8
+    monkeypatch.setitem(krylov_module.MAX_AGGREGATES, 3, 1.0)  # 1 box per side + ends: 8
+    C = voigt(discrete(p))
+    ds = krylov(p, rtol=1e-10, preconditioner="two-level")
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
+    ds = krylov(p, rtol=1e-2, preconditioner="two-level")
+    assert np.linalg.norm(voigt(ds) - C) / np.linalg.norm(C) <= 1e-2

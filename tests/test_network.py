@@ -89,7 +89,8 @@ def test_affine_map_is_the_transposed_gradient_times_the_branch(dim):
 def test_assembled_energy_is_the_sum_of_contact_energies(dim, rotations):
     net = network(dim, rotations=rotations)
     rng = np.random.default_rng(2)
-    K = contact_stiffness_tensors(net.normals, rng.uniform(0.5, 2, net.n_contacts), 0.3)
+    kn = rng.uniform(0.5, 2, net.n_contacts)
+    K = contact_stiffness_tensors(net.normals, kn, 0.3)
     x = rng.normal(size=(net.n_particles, net.dofs_per_particle, 1))
     zero = np.zeros((net.n_contacts, dim, 1))
     delta = net.relative_displacements(x, zero)[:, :, 0]
@@ -111,6 +112,9 @@ def test_assembled_energy_is_the_sum_of_contact_energies(dim, rotations):
         dense[hi * p : (hi + 1) * p, lo * p : (lo + 1) * p] += blk.T
     perm = dof.ravel()
     np.testing.assert_allclose(dense, full.toarray()[np.ix_(perm, perm)], atol=1e-12)
+    # and so do the diagonal blocks from the energy operator's end maps
+    sqrt_k = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(0.3))
+    np.testing.assert_allclose(net.diagonal_blocks(sqrt_k), pb.diag, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -198,3 +202,20 @@ def test_subset_keeps_the_selected_contacts():
         contact_stiffness_tensors(sub.normals, 1.0, 0.5),
         np.ones(sub.n_particles, bool), np.ones(sub.n_particles, bool),
     )[0])  # fmt: skip
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 3)])
+def test_diagonal_blocks_with_bonds_to_own_images(shape):
+    """A one-particle-wide lattice bonds particles to their own images: the diagonal blocks
+    hold the cross terms of those bonds, as the assembled matrix does."""
+    from granmod.iterative import diagonal_blocks_of
+    from granmod.lattices import hexagonal
+
+    net = ContactNetwork.from_packing(hexagonal(*shape), rotations=True)
+    assert (net.tail == net.head).any()
+    kn, ks = np.linspace(0.5, 2.0, net.n_contacts), 0.4
+    every = np.ones(net.n_particles, bool)
+    upper, dof = net.assemble_upper(contact_stiffness_tensors(net.normals, kn, ks), every, every)
+    expected = diagonal_blocks_of(solvers.full_from_upper(upper), dof)
+    sqrt_k = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(ks))
+    np.testing.assert_allclose(net.diagonal_blocks(sqrt_k), expected, rtol=0, atol=1e-12)

@@ -95,7 +95,7 @@ AGGREGATE_SIZE: dict[int, float] = {2: 32.0, 3: 64.0}
 #: in 3D every aggregate couples to its 26 neighbours and the coarse problem is nearly
 #: dense, so it is kept small enough for a dense factor (docs/benchmarks.md, "Krylov
 #: estimate").
-MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 512.0}
+MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 216.0}
 #: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
 PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
 
