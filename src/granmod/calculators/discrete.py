@@ -458,9 +458,11 @@ class FluctuationSystem:
         Affine forces ``f`` of the unit strains.
     force_scale : (d²,) array
         Norm of the contact forces of the affine field of each load case (residual scale).
-    energy_operator : scipy.sparse.csr_matrix
+    energy_operator : scipy.sparse.csr_matrix or None
         (Mc d, ndof) ``W`` of the core (:meth:`ContactNetwork.energy_operator`): ``K = W^T
-        W``, and ``G_0 + W x`` is the energy factor of the unknowns ``x``.
+        W``, and ``G_0 + W x`` is the energy factor of the unknowns ``x``. None where only
+        the factorised matrix is used (the direct discrete solve: not kept through the
+        factorisation, whose peak memory it would raise).
     fixed_energy_factor : (Mc d, d²) array
         ``G_0 = K^1/2 D_0`` of the affine (plus prescribed) part of the field; ``f = -W^T
         G_0``.
@@ -482,10 +484,17 @@ class FluctuationSystem:
     dof: NDArray[np.int64]
     rhs: NDArray[np.float64]
     force_scale: NDArray[np.float64]
-    energy_operator: sp.csr_matrix
+    energy_operator: sp.csr_matrix | None
     fixed_energy_factor: NDArray[np.float64]
     prescribed: NDArray[np.float64] | None = None
     geometric: NDArray[np.float64] | None = None
+
+    @property
+    def matrix_free_operator(self) -> sp.csr_matrix:
+        """:attr:`energy_operator`, or a :class:`~granmod.errors.SolverError` if not kept."""
+        if self.energy_operator is None:
+            raise SolverError("discrete: the fluctuation system was built without its W")
+        return self.energy_operator
 
     @property
     def assembled_upper(self) -> sp.csr_matrix:
@@ -517,13 +526,13 @@ class FluctuationSystem:
         strains each is made of (default: the ``d²`` unit strains themselves).
         """
         g0 = self.fixed_energy_factor if load is None else self.fixed_energy_factor @ load
-        return np.asarray(g0 + self.energy_operator @ x)
+        return np.asarray(g0 + self.matrix_free_operator @ x)
 
     def stiffness_matrix(self) -> sp.csr_matrix:
         """The full symmetric ``K`` (from :attr:`upper`, or ``W^T W`` if not assembled)."""
         if self.upper is not None:
             return solvers.full_from_upper(self.upper)
-        W = self.energy_operator
+        W = self.matrix_free_operator
         return (W.T @ W).tocsr()
 
     def diagonal_blocks(self) -> NDArray[np.float64]:
@@ -543,14 +552,18 @@ def assemble_system(
     prescribed: NDArray[np.float64] | None = None,
     *,
     assemble: bool = True,
+    keep_energy_operator: bool = True,
 ) -> FluctuationSystem:
     """Stiffness and affine forces of the core network for (M,) scaled ``kn``, ``ks``.
 
     ``prescribed`` (N, p, d²): values of the components that are not unknowns (zero where
     they are); its contact forces join the affine ones on the right-hand side. With
     ``assemble=False`` the sparse matrix is not built (matrix-free products through
-    :attr:`FluctuationSystem.energy_operator`).
+    :attr:`FluctuationSystem.energy_operator`); with ``keep_energy_operator=False`` (the
+    discrete solve) ``W`` serves the right-hand side only and is not kept.
     """
+    if not (assemble or keep_energy_operator):
+        raise ValueError("assemble_system: a system without its matrix needs its W")
     ci = np.flatnonzero(reduction.core_c)
     core = net.subset(ci)
     K = contact_stiffness_tensors(core.normals, kn[ci], ks[ci])
@@ -576,7 +589,7 @@ def assemble_system(
         dof=dof,
         rhs=np.asarray(-(W.T @ G0)),
         force_scale=np.sqrt(np.einsum("ciq,ciq->q", faff, faff)),
-        energy_operator=W,
+        energy_operator=W if keep_energy_operator else None,
         fixed_energy_factor=G0,
         prescribed=prescribed,
     )
@@ -1091,7 +1104,9 @@ class DiscreteCalculator(Calculator):
             reduction = reduce_network(net, tang, fixed, fixed_rotation=hold_rot)
         else:
             reduction = reduce_network(net, tang)
-        system = assemble_system(net, reduction, kn_s, ks_s, prescribed)
+        system = assemble_system(
+            net, reduction, kn_s, ks_s, prescribed, keep_energy_operator=False
+        )
         if prm["prestress"]:
             system = add_prestress(system, self.law.contact_forces(packing) / (k0 * R0))
         t1 = time.perf_counter()

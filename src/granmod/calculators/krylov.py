@@ -292,7 +292,7 @@ class KrylovCalculator(Calculator):
         limit = int(fixed) if fixed is not None else int(prm["max_iter"])
         k, est = 0, float("nan")
         iterates = iterative.block_conjugate_gradients(
-            None, M, system.rhs @ P, limit, factor=system.energy_operator
+            None, M, system.rhs @ P, limit, factor=system.matrix_free_operator
         )
         for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
             history.append(history[-1] - unit * decrease)
@@ -336,7 +336,7 @@ class KrylovCalculator(Calculator):
             radii=packing.radii / length_scale,
             rotations=system.network.rotations,
             K=K,
-            W=system.energy_operator,
+            W=system.matrix_free_operator,
             blocks=blocks,
             aggregates=aggregates,
             strained_rows=strained,
