@@ -114,6 +114,7 @@ def test_interrupt_while_writing_removes_the_temporary_and_keeps_the_old_file(
     target = tmp_path / "p.nc"
     gio.write_packing(square(1, 1), target)
     before = target.read_bytes()
+    handler = signal.getsignal(signal.SIGINT)  # SIG_IGN in a job started in the background
     real = xr.Dataset.to_netcdf
     reached = []
 
@@ -128,7 +129,7 @@ def test_interrupt_while_writing_removes_the_temporary_and_keeps_the_old_file(
     assert reached, "the interrupt was not raised inside the write"
     assert target.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is handler  # the caller's handler is back
 
 
 def test_interrupt_through_exec_of_a_string_still_exits_130(tmp_path):
