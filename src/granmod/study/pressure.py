@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 from matplotlib.figure import Figure
-from matplotlib.ticker import NullFormatter
+from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
 from ..styles import METHOD_COLORS, METHOD_LABELS, method_linestyle, method_marker
 from ..walton import walton_moduli
@@ -192,8 +192,11 @@ def pressure_figure(
         ax.set_xlabel(f"pressure P ({unit})")
         ax.grid(True, which="both", alpha=0.3)
         ax.xaxis.set_minor_formatter(NullFormatter())  # decades only: no crowded labels
-    for ax in (axK, axG, axR):
+    for ax in (axK, axG):
         ax.yaxis.set_minor_formatter(NullFormatter())
+    # G/K often spans less than a decade, with no power of ten inside: label the minor ticks
+    axR.yaxis.set_minor_locator(LogLocator(subs=np.arange(1.0, 10.0)))
+    axR.yaxis.set_minor_formatter(FormatStrFormatter("%.2g"))
     axK.legend(fontsize=7, loc="upper left")
     axZ.legend(fontsize=8, loc="lower right")
     fig.suptitle(f"{'spheres' if dim == 3 else 'disks'} ({dim}D): moduli against pressure")
