@@ -62,6 +62,12 @@ def run(work, cfg, *args):
     )
 
 
+def _default_sigint():
+    # a job started in the background inherits SIGINT ignored (SIG_IGN), and so would the
+    # study: give it the handling of a study run from a terminal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start(work, cfg, *args):
     return subprocess.Popen(
         command(work, cfg, *args),
@@ -69,6 +75,7 @@ def start(work, cfg, *args):
         stderr=subprocess.DEVNULL,
         env=env(),
         start_new_session=True,
+        preexec_fn=_default_sigint,
     )
 
 

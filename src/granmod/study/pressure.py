@@ -195,7 +195,7 @@ def pressure_figure(
     for ax in (axK, axG):
         ax.yaxis.set_minor_formatter(NullFormatter())
     # G/K often spans less than a decade, with no power of ten inside: label the minor ticks
-    axR.yaxis.set_minor_locator(LogLocator(subs=np.arange(1.0, 10.0)))
+    axR.yaxis.set_minor_locator(LogLocator(subs=tuple(float(k) for k in range(1, 10))))
     axR.yaxis.set_minor_formatter(FormatStrFormatter("%.2g"))
     axK.legend(fontsize=7, loc="upper left")
     axZ.legend(fontsize=8, loc="lower right")
