@@ -171,8 +171,14 @@ def test_cli_option_boundary_displacement(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("rotation", ["free", "affine"])
-def test_factorised_and_iterative_solves_agree(rotation):
+@pytest.mark.parametrize("preconditioner", ["amg", "two-level"])
+def test_factorised_and_iterative_solves_agree(rotation, preconditioner):
+    """The held layer (its prescribed rotations on the right-hand side, its particles out of
+    the unknowns) is the same problem for the factor and for either iterative route."""
     pk = lattice_network(400, seed=3)
     direct = stiffness(run(pk, 0.1, boundary_rotation=rotation, **DISP))
-    iterative = stiffness(run(pk, 0.1, boundary_rotation=rotation, solver="iterative", **DISP))
+    iterative = stiffness(
+        run(pk, 0.1, boundary_rotation=rotation, solver="iterative",
+            preconditioner=preconditioner, max_iterations=2000, **DISP)
+    )  # fmt: skip
     assert np.abs(direct - iterative).max() <= 1e-9 * np.abs(direct).max()

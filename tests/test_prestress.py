@@ -231,3 +231,19 @@ def test_prestress_needs_recorded_forces():
         calc.compute(hexagonal(2, 2))
     with pytest.raises(ParameterError, match="prestress"):
         DiscreteCalculator(LinearContactLaw(1.0, 0.5), prestress="maybe")
+
+
+@pytest.mark.parametrize("preconditioner", ["jacobi", "amg"])
+def test_prestressed_iterative_solve_equals_the_factorised_one(small_pressed, preconditioner):
+    """With prestress the system is more than W^T W (the geometric stiffness): the iterative
+    route multiplies by the assembled matrix and reaches the factor's stiffness."""
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    direct = DiscreteCalculator(linear, prestress=True).compute(contacts, fields=False)
+    it = DiscreteCalculator(
+        linear, prestress=True, solver="iterative", preconditioner=preconditioner,
+        max_iterations=2000,
+    ).compute(contacts, fields=False)  # fmt: skip
+    C = direct.stiffness_voigt
+    np.testing.assert_allclose(it.stiffness_voigt, C, rtol=0, atol=1e-9 * np.abs(C).max())
+    assert float(it.result["max_residual"]) <= 1e-10

@@ -10,7 +10,10 @@ every iteration) and by ``discrete`` with ``solver="iterative"`` (to discrete's 
 
 from __future__ import annotations
 
+import itertools
+import os
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +37,114 @@ ONE_PASS_CONDITION = 1e2
 DENSE_COARSE = 4000
 
 
+#: Particles per aggregate of the ``"two-level"`` coarse space, by dimension.
+AGGREGATE_SIZE: dict[int, float] = {2: 32.0, 3: 64.0}
+#: Most aggregates of ``"two-level"``, by dimension (larger packings get larger aggregates):
+#: in 3D every aggregate couples to its 26 neighbours and the coarse problem is nearly
+#: dense, so it is kept small enough for a dense factor (docs/benchmarks.md, "Krylov
+#: estimate").
+MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 216.0}
+#: Fewest non-zeros of a row block of a threaded product: smaller products run on one
+#: thread (the start-up of the threads would cost more than it saves).
+MIN_THREAD_NNZ = 1_000_000
+
+
+# ------------------------------------------------------------------- threaded products
+def worker_threads() -> int:
+    """Threads of the sparse products.
+
+    The cores this process may run on, capped by ``OMP_NUM_THREADS`` where it is set (the
+    thread budget a scheduler gave the job).
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    budget = os.environ.get("OMP_NUM_THREADS", "")
+    cap = int(budget) if budget.isdigit() and int(budget) > 0 else None
+    return max(1, min(cores or 1, cap or cores or 1))
+
+
+def _row_blocks(A: sp.csr_matrix, n: int) -> list[sp.csr_matrix]:
+    """``A`` as ``n`` row blocks of about equal non-zeros (views of its arrays, no copy)."""
+    targets = np.linspace(0, A.nnz, n + 1)[1:-1]
+    cuts = np.concatenate([[0], np.searchsorted(A.indptr, targets), [A.shape[0]]])
+    blocks = []
+    for a, b in itertools.pairwise(cuts):
+        lo, hi = A.indptr[a], A.indptr[b]
+        blocks.append(
+            sp.csr_matrix(
+                (A.data[lo:hi], A.indices[lo:hi], A.indptr[a : b + 1] - lo),
+                shape=(int(b - a), A.shape[1]),
+                copy=False,
+            )
+        )
+    return blocks
+
+
+class GramProduct:
+    """``P -> W^T (W P)``: products with ``K = W^T W`` through the energy operator ``W``.
+
+    ``W`` is cut into row blocks of about equal non-zeros (at least
+    :data:`MIN_THREAD_NNZ` each, at most :func:`worker_threads` of them); each thread
+    forms ``W_i^T (W_i P)`` of its block, with no exchange between the two products, and
+    the parts are summed (``K = sum_i W_i^T W_i``). scipy's sparse products release the
+    interpreter lock, so the threads run in parallel.
+
+    Parameters
+    ----------
+    W : (m, n) sparse matrix
+    threads : int, optional
+        Most threads (default :func:`worker_threads`).
+    """
+
+    def __init__(self, W: sp.csr_matrix, threads: int | None = None) -> None:
+        W = sp.csr_matrix(W)
+        most = worker_threads() if threads is None else max(1, int(threads))
+        n = max(1, min(most, W.nnz // MIN_THREAD_NNZ))
+        self.blocks = [(Wi, Wi.T.tocsr()) for Wi in _row_blocks(W, n)]
+        self.shape = (W.shape[1], W.shape[1])
+
+    @staticmethod
+    def _part(
+        blocks: tuple[sp.csr_matrix, sp.csr_matrix], P: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        Wi, WiT = blocks
+        return np.asarray(WiT @ (Wi @ P))
+
+    def __call__(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``W^T (W P)`` of the (n, q) block ``P``."""
+        if len(self.blocks) == 1:
+            return self._part(self.blocks[0], P)
+        with ThreadPoolExecutor(len(self.blocks)) as pool:
+            parts = list(pool.map(lambda b: self._part(b, P), self.blocks))
+        total = parts[0]
+        for part in parts[1:]:
+            total += part
+        return total
+
+
+class RowBlockProduct:
+    """``X -> A X`` in row blocks of ``A`` on worker threads (as :class:`GramProduct`).
+
+    Parameters
+    ----------
+    A : (m, n) sparse matrix
+    threads : int, optional
+        Most threads (default :func:`worker_threads`).
+    """
+
+    def __init__(self, A: sp.csr_matrix, threads: int | None = None) -> None:
+        A = sp.csr_matrix(A)
+        most = worker_threads() if threads is None else max(1, int(threads))
+        self.blocks = _row_blocks(A, max(1, min(most, A.nnz // MIN_THREAD_NNZ)))
+        self.shape = A.shape
+
+    def __call__(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``A X`` of the (n, q) block ``X``."""
+        if len(self.blocks) == 1:
+            return np.asarray(self.blocks[0] @ X)
+        with ThreadPoolExecutor(len(self.blocks)) as pool:
+            return np.concatenate(list(pool.map(lambda Ai: Ai @ X, self.blocks)))
+
+
 # -------------------------------------------------------------------- preconditioners
 def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operator:
     """The inverse of every particle's diagonal block (pseudo-inverse if singular).
@@ -55,8 +166,13 @@ def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operato
     rows = np.broadcast_to(dof[:, :, None], (n, p, p))
     cols = np.broadcast_to(dof[:, None, :], (n, p, p))
     ok = (rows >= 0) & (cols >= 0)
-    M = sp.csr_matrix((inv[ok], (rows[ok], cols[ok])), shape=(ndof, ndof))
-    return lambda r: M @ r
+    r, c = rows[ok], cols[ok]
+    if np.all(np.diff(r) >= 0):  # particle-major numbering: the entries are in CSR order
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=ndof))])
+        M = sp.csr_matrix((inv[ok], c, indptr), shape=(ndof, ndof))
+    else:
+        M = sp.csr_matrix((inv[ok], (r, c)), shape=(ndof, ndof))
+    return RowBlockProduct(M)
 
 
 def diagonal_blocks_of(K: sp.csr_matrix, dof: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -317,24 +433,26 @@ def block_conjugate_gradients(
 ) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
     """Iterates ``(X_k, R_k, D_k)`` (k = 1, 2, ...) of preconditioned block CG for ``K X = B``.
 
-    A generator: yields the iterate, its (recursively updated) residual ``B - K X_k`` and
-    the decrease ``D_k = E_{k-1} - E_k`` (q, q) of the energy form ``E(X) = X^T K X - X^T B
-    - B^T X`` over the step, positive semi-definite by construction (``D_k = Y^T Y``), after
-    every iteration (``X_0 = 0`` is not yielded). With ``K = W^T W`` given by its ``factor``
-    ``W`` (then ``K`` may be None), products with ``K`` go through ``W``. Search directions
-    are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A
-    = P^T Q`` (breakdown-free: directions with singular values at most ``deflation_rtol``
-    times the norm of the first block are dropped, and so are the eigen-directions of ``A``
-    whose energy is at most ``energy_rtol`` times the largest: zero modes of a singular
-    consistent ``K``, by the pseudo-inverse ``A^+`` on the others); it ends when none is left
-    (the Krylov space is invariant: ``X`` solves the system) or after ``max_iter``. The
-    step is ``alpha = A^+ P^T R`` and ``D_k = (P^T R)^T A^+ (P^T R)``, all in ``q x q``
-    matrices: no rotation of the block. The yielded ``X`` and ``R`` are updated in place by
-    the next iteration (copy what is to be kept).
+        A generator: yields the iterate, its (recursively updated) residual ``B - K X_k`` and
+        the decrease ``D_k = E_{k-1} - E_k`` (q, q) of the energy form ``E(X) = X^T K X - X^T B
+        - B^T X`` over the step, positive semi-definite by construction (``D_k = Y^T Y``), after
+        every iteration (``X_0 = 0`` is not yielded). With ``K = W^T W`` given by its ``factor``
+        ``W`` (then ``K`` may be None), products with ``K`` go through ``W`` on worker threads
+    (:class:`GramProduct`). Search directions
+        are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A
+        = P^T Q`` (breakdown-free: directions with singular values at most ``deflation_rtol``
+        times the norm of the first block are dropped, and so are the eigen-directions of ``A``
+        whose energy is at most ``energy_rtol`` times the largest: zero modes of a singular
+        consistent ``K``, by the pseudo-inverse ``A^+`` on the others); it ends when none is left
+        (the Krylov space is invariant: ``X`` solves the system) or after ``max_iter``. The
+        step is ``alpha = A^+ P^T R`` and ``D_k = (P^T R)^T A^+ (P^T R)``, all in ``q x q``
+        matrices: no rotation of the block. The yielded ``X`` and ``R`` are updated in place by
+        the next iteration (copy what is to be kept).
     """
-    if K is None and factor is None:
+    if factor is not None:
+        K = GramProduct(factor)
+    if K is None:
         raise ParameterError("block_conjugate_gradients needs K or its factor W")
-    WT = factor.T.tocsr() if factor is not None else None
     X = np.zeros_like(B)
     R = B.copy()
     Z = M(R)
@@ -344,11 +462,7 @@ def block_conjugate_gradients(
     for _ in range(max_iter):
         if P.shape[1] == 0:
             return
-        if factor is not None and WT is not None:
-            Q = WT @ (factor @ P)
-        else:
-            assert K is not None
-            Q = K(P)
+        Q = K(P)
         A = P.T @ Q
         w, V = np.linalg.eigh(0.5 * (A + A.T))
         keep = w > energy_rtol * max(float(w.max()), 0.0)
@@ -369,10 +483,15 @@ def block_conjugate_gradients(
 
 
 __all__ = [
+    "AGGREGATE_SIZE",
     "DENSE_COARSE",
+    "MAX_AGGREGATES",
+    "MIN_THREAD_NNZ",
     "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
+    "GramProduct",
     "NetworkOperators",
+    "RowBlockProduct",
     "block_conjugate_gradients",
     "block_jacobi",
     "box_aggregates",
@@ -382,4 +501,5 @@ __all__ = [
     "smoothed_aggregation",
     "strained_rows",
     "two_level",
+    "worker_threads",
 ]

@@ -395,12 +395,18 @@ class ContactNetwork:
         """(N, p, p) diagonal blocks of the stiffness from the square-root contact stiffnesses.
 
         ``W_a^T W_a`` and ``W_b^T W_b`` of :meth:`end_maps` (``= K_aa``, ``K_bb``), summed by
-        :meth:`summed_diagonal`; no full element blocks are formed.
+        :meth:`summed_diagonal`; no full element blocks are formed. The two ends differ only
+        in the sign of the arm (``W_a = -[K^1/2, K^1/2 j]``, ``W_b = [K^1/2, -K^1/2 j]``), so
+        ``K_bb`` is ``K_aa`` with its translation-rotation blocks negated: one product.
         """
         Wa, Wb = self.end_maps(sqrt_stiffness)
         own = np.flatnonzero(self.tail == self.head)
         cross = np.einsum("cia,cib->cab", Wa[own], Wb[own])  # W_a^T W_b = K_ab
-        return self.summed_diagonal(np.swapaxes(Wa, 1, 2) @ Wa, np.swapaxes(Wb, 1, 2) @ Wb, cross)
+        Kaa = np.einsum("cia,cib->cab", Wa, Wa, optimize=True)
+        d = self.dim
+        sign = np.ones((self.dofs_per_particle,) * 2)
+        sign[:d, d:] = sign[d:, :d] = -1.0
+        return self.summed_diagonal(Kaa, Kaa * sign, cross)
 
     def particle_blocks_upper(
         self, K: NDArray[np.float64]

@@ -110,7 +110,7 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dpstrf
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-from .. import iterative, solvers
+from .. import iterative, progress, solvers
 from ..cells import cell_volumes
 from ..errors import GranmodWarning, MechanismWarning, ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
@@ -542,6 +542,54 @@ class FluctuationSystem:
     def centre_relative_displacements(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """(Mc, d, q) relative displacements of the core contacts' centres (no rotations)."""
         return centre_kinematics(self.core).relative_displacements(self.particle_field(x))
+
+
+def system_preconditioner(
+    system: FluctuationSystem,
+    packing: Packing,
+    name: str,
+    length_scale: float,
+    K: sp.csr_matrix | None = None,
+) -> iterative.Operator:
+    """The preconditioner ``name`` (:data:`granmod.iterative.PRECONDITIONERS`) of ``system``.
+
+    ``"jacobi"`` and ``"two-level"`` take the diagonal blocks of the contacts (from ``K``,
+    the full symmetric matrix, where it is given: it may hold more than ``W^T W``, e.g. the
+    geometric stiffness of prestress) and, for ``"two-level"``, box aggregates of the cell
+    (:func:`granmod.iterative.box_aggregates`, about :data:`~granmod.iterative.AGGREGATE_SIZE`
+    particles each and at most :data:`~granmod.iterative.MAX_AGGREGATES`); ``"amg"`` needs
+    ``K``. Positions are divided by ``length_scale`` (the system's length unit).
+    """
+    d = packing.dim
+    strained, aggregates = None, None
+    if name == "two-level":
+        frac = (packing.positions @ np.linalg.inv(packing.cell).T) % 1.0
+        y = frac @ packing.cell.T / length_scale  # wrapped: consistent within a box
+        per_box = max(
+            iterative.AGGREGATE_SIZE[d], packing.n_particles / iterative.MAX_AGGREGATES[d]
+        )
+        aggregates = iterative.box_aggregates(frac, per_box)
+        strained = iterative.strained_rows(system.core, aggregates, system.dof)
+    else:
+        y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
+    blocks = None
+    if name in ("jacobi", "two-level"):
+        blocks = (
+            iterative.diagonal_blocks_of(K, system.dof) if K is not None
+            else system.diagonal_blocks()
+        )  # fmt: skip
+    ops = iterative.NetworkOperators(
+        dof=system.dof,
+        positions=y,
+        radii=packing.radii / length_scale,
+        rotations=system.network.rotations,
+        K=K,
+        W=system.energy_operator,
+        blocks=blocks,
+        aggregates=aggregates,
+        strained_rows=strained,
+    )
+    return iterative.preconditioner(name, ops)
 
 
 def assemble_system(
@@ -983,9 +1031,9 @@ class DiscreteCalculator(Calculator):
     solver : {"auto", "dense", "pardiso", "superlu", "splu_default", "iterative"}
         Factorisation (:mod:`granmod.solvers`); ``"auto"``: SuperLU for small matrices
         (:data:`granmod.solvers.PARDISO_MIN_NNZ`), else PARDISO if available.
-        ``"iterative"``: no factor; block conjugate gradients preconditioned by smoothed-
-        aggregation multigrid (:mod:`granmod.iterative`) to the same residual check, at most
-        ``max_iterations`` iterations (memory linear in the network's size).
+        ``"iterative"``: no factor; block conjugate gradients (:mod:`granmod.iterative`)
+        with the ``preconditioner`` to the same residual check, at most ``max_iterations``
+        iterations (memory linear in the network's size).
     tether : float
         Relative regularisation ``tau`` of the factorised ``K + tau diag(K)`` (at least
         :data:`granmod.solvers.SINGLE_TETHER` for a single-precision factor).
@@ -1020,6 +1068,11 @@ class DiscreteCalculator(Calculator):
         relative displacements (default False: the paper's unstressed springs). C is then
         the Schur complement of the full Hessian, ``(1/V)(D^T K D + D_c^T G D_c)``
         (docs/theory.md §4.6); with ``Ks = 0`` it is the Hessian of the Hertz energy.
+    preconditioner : {"auto", "jacobi", "two-level", "amg"}
+        Of ``solver="iterative"``: the inverse of every particle's diagonal block, that plus
+        an exact coarse solve on the rigid motions of box aggregates (both matrix-free,
+        through the energy operator ``W``), or smoothed-aggregation multigrid on the
+        assembled matrix; ``"auto"``: :attr:`auto_preconditioner`.
 
     Examples
     --------
@@ -1048,6 +1101,9 @@ class DiscreteCalculator(Calculator):
     #: 1e-4 to 1; at 1e-12 the soft modes below the 1e-6 tether defeat the refinement, and
     #: with Ks = 0 (3 DOF per sphere) the factorisation is too cheap to gain).
     single_precision_min_ks_kn: ClassVar[float] = 1e-4
+    #: ``preconditioner="auto"`` of ``solver="iterative"`` (docs/benchmarks.md, "The exact
+    #: iterative route").
+    auto_preconditioner: ClassVar[str] = "amg"
     #: CG iterations a single-precision attempt may take before it is redone in double.
     single_precision_max_iterations: ClassVar[int] = 30
     default_parameters: ClassVar[dict[str, Any]] = {
@@ -1061,6 +1117,7 @@ class DiscreteCalculator(Calculator):
         "boundary_layer": None,
         "boundary_rotation": "free",
         "prestress": False,
+        "preconditioner": "auto",
     }
     option_specs: ClassVar[dict[str, Option]] = {
         "solver": Option.choice(*solvers.SOLVERS, "iterative"),
@@ -1073,6 +1130,7 @@ class DiscreteCalculator(Calculator):
         "boundary_layer": Option.number(low=0.0, low_open=True, nullable=True),
         "boundary_rotation": Option.choice(*BOUNDARY_ROTATIONS),
         "prestress": Option.boolean(),
+        "preconditioner": Option.choice("auto", "jacobi", "two-level", "amg"),
     }
 
     def calculate(
@@ -1104,17 +1162,14 @@ class DiscreteCalculator(Calculator):
             reduction = reduce_network(net, tang, fixed, fixed_rotation=hold_rot)
         else:
             reduction = reduce_network(net, tang)
-        system = assemble_system(
-            net, reduction, kn_s, ks_s, prescribed, keep_energy_operator=False
-        )
+        system = self._assemble(net, reduction, kn_s, ks_s, prescribed)
         if prm["prestress"]:
             system = add_prestress(system, self.law.contact_forces(packing) / (k0 * R0))
         t1 = time.perf_counter()
         startup0 = solvers.startup_time()  # PARDISO's library start-up, if paid in this call
 
         if prm["solver"] == "iterative":
-            y = (packing.positions + system.reduction.images @ packing.cell.T) / R0
-            sol = self._iterate(system, y, packing.radii / R0)
+            sol = self._iterate(system, packing, R0)
         else:
             softest = float(np.min(ks_s[tang] / kn_s[tang])) if net.rotations else 0.0
             sol = self._solve_directly(system, softest)
@@ -1155,6 +1210,26 @@ class DiscreteCalculator(Calculator):
         )
         return CalculationOutput(stiffness=gram.stiffness, fields=fields, diagnostics=diag)
 
+    def _assemble(
+        self,
+        net: ContactNetwork,
+        reduction: NetworkReduction,
+        kn: NDArray[np.float64],
+        ks: NDArray[np.float64],
+        prescribed: NDArray[np.float64] | None,
+    ) -> FluctuationSystem:
+        """The fluctuation system, with what its solve needs.
+
+        The matrix for a factor, multigrid or prestress; ``W`` for the matrix-free iterative
+        route (the direct solve does not keep it: peak memory).
+        """
+        prm = self.parameters
+        iterate = prm["solver"] == "iterative"
+        matrix = not iterate or prm["prestress"] or self._iterative_preconditioner() == "amg"
+        return assemble_system(
+            net, reduction, kn, ks, prescribed, assemble=matrix, keep_energy_operator=iterate
+        )
+
     def _solve_directly(self, system: FluctuationSystem, softest: float) -> _Solution:
         """The neighbouring law's factor as a preconditioner where it serves, else a factor."""
         kept = self._kept_factor
@@ -1163,44 +1238,55 @@ class DiscreteCalculator(Calculator):
             sol = self._solve_with_neighbour(system, kept)
         return sol if sol is not None else self._factorise_and_solve(system, softest)
 
-    def _iterate(
-        self, system: FluctuationSystem, positions: NDArray[np.float64], radii: NDArray[np.float64]
-    ) -> _Solution:
-        """Block conjugate gradients preconditioned by multigrid, to the solver residual.
+    def _iterate(self, system: FluctuationSystem, packing: Packing, R0: float) -> _Solution:
+        """Block conjugate gradients to the solver residual (``solver="iterative"``).
 
-        ``positions`` (unwrapped) and ``radii`` in units of ``R0`` give the rigid-body modes
-        of the multigrid's near-null space.
+        Products go through the energy operator ``W`` (:class:`granmod.iterative.GramProduct`)
+        where the system has it and ``K = W^T W`` (no prestress), else through the assembled
+        matrix; the preconditioner is :func:`system_preconditioner` of the ``preconditioner``
+        option. The recursively updated residual is iterated to :data:`ITERATIVE_RTOL` and the
+        true residual checked against ``residual_tol``.
         """
         prm = self.parameters
         ndof, q = system.ndof, system.rhs.shape[1]
         x, residual, k = np.zeros((ndof, q)), np.zeros(q), 0
-        if ndof:
-            t0 = time.perf_counter()
-            K = system.stiffness_matrix()
-            ops = iterative.NetworkOperators(
-                system.dof, positions, radii, system.network.rotations, K=K
+        if not ndof:
+            return _Solution(x, residual, 0, 0.0, "iterative", 0, "double", False, 0.0)
+        t0 = time.perf_counter()
+        name = self._iterative_preconditioner()
+        K = system.stiffness_matrix() if system.upper is not None else None
+        matrix_free = system.energy_operator is not None and system.geometric is None
+        product = (
+            iterative.GramProduct(system.matrix_free_operator)
+            if matrix_free
+            else iterative.RowBlockProduct(K if K is not None else system.stiffness_matrix())
+        )
+        M = system_preconditioner(system, packing, name, R0, K)
+        t_setup = time.perf_counter() - t0
+        scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
+        residual = np.linalg.norm(system.rhs, axis=0) / scale
+        iterates = iterative.block_conjugate_gradients(
+            product, M, system.rhs, int(prm["max_iterations"])
+        )
+        for k, (x, r, _) in enumerate(iterates, start=1):  # noqa: B007 - used after
+            residual = np.linalg.norm(r, axis=0) / scale
+            if k % 10 == 0:
+                progress.report(f"iteration {k}, residual {residual.max():.2g}")
+            if residual.max() <= ITERATIVE_RTOL:
+                break
+        residual = np.linalg.norm(system.rhs - product(x), axis=0) / scale  # true residual
+        if residual.max() > prm["residual_tol"]:
+            raise SolverError(
+                f"discrete solve (iterative, {name}): relative residual {residual.max():.3g} "
+                f"above residual_tol {prm['residual_tol']:.3g} after {k} iterations "
+                f"(max_iterations={prm['max_iterations']})"
             )
-            M = iterative.preconditioner("amg", ops)
-            t_setup = time.perf_counter() - t0
-            scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
-            residual = np.linalg.norm(system.rhs, axis=0) / scale
-            iterates = iterative.block_conjugate_gradients(
-                lambda v: K @ v, M, system.rhs, int(prm["max_iterations"])
-            )
-            for k, (x, r, _) in enumerate(iterates, start=1):  # noqa: B007 - used after
-                residual = np.linalg.norm(r, axis=0) / scale
-                if residual.max() <= ITERATIVE_RTOL:
-                    break
-            residual = np.linalg.norm(system.rhs - K @ x, axis=0) / scale  # true residual
-            if residual.max() > prm["residual_tol"]:
-                raise SolverError(
-                    f"discrete solve (iterative): relative residual {residual.max():.3g} above "
-                    f"residual_tol {prm['residual_tol']:.3g} after {k} iterations "
-                    f"(max_iterations={prm['max_iterations']})"
-                )
-        else:
-            t_setup = 0.0
         return _Solution(x, residual, k, 0.0, "iterative", 0, "double", False, t_setup)
+
+    def _iterative_preconditioner(self) -> str:
+        """The ``preconditioner`` option, ``"auto"`` resolved (:attr:`auto_preconditioner`)."""
+        name = str(self.parameters["preconditioner"])
+        return self.auto_preconditioner if name == "auto" else name
 
     def _solve_with_neighbour(
         self, system: FluctuationSystem, kept: solvers.Factorization

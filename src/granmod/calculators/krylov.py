@@ -58,11 +58,11 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from .. import iterative, progress
 from ..errors import ConvergenceError
+from ..iterative import AGGREGATE_SIZE, MAX_AGGREGATES
 from ..laws import contact_stiffness_tensors
 from ..network import ContactNetwork
 from ..packing import Packing
@@ -77,6 +77,7 @@ from .discrete import (
     network_fields,
     reconstruct,
     reduce_network,
+    system_preconditioner,
     warn_mechanisms,
 )
 from .options import FRACTION, Option
@@ -89,13 +90,6 @@ MAX_CONTRACTION = 0.999
 #: stopping rule with the multigrid preconditioner was 2.2x (docs/benchmarks.md, "Krylov
 #: error estimate"; ``python benchmarks/bench_krylov.py --honesty``).
 ESTIMATE_SAFETY = 3.0
-#: Particles per aggregate of the ``"two-level"`` coarse space, by dimension.
-AGGREGATE_SIZE: dict[int, float] = {2: 32.0, 3: 64.0}
-#: Most aggregates of ``"two-level"``, by dimension (larger packings get larger aggregates):
-#: in 3D every aggregate couples to its 26 neighbours and the coarse problem is nearly
-#: dense, so it is kept small enough for a dense factor (docs/benchmarks.md, "Krylov
-#: estimate").
-MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 216.0}
 #: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
 PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
 
@@ -284,7 +278,7 @@ class KrylovCalculator(Calculator):
         if fixed == 0 or system.ndof == 0:
             return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
         K = system.stiffness_matrix() if system.upper is not None else None
-        M = self._preconditioner(system, K, packing, preconditioner, length_scale)
+        M = system_preconditioner(system, packing, preconditioner, length_scale, K)
         # products with K = W^T W through W; the Gram form of the iterate from the energy
         # decrease of each step (q x q): C_k = C_{k-1} - unit D_k
         G0 = system.fixed_energy_factor @ P
@@ -310,43 +304,12 @@ class KrylovCalculator(Calculator):
                 )
         return _Iterate(k, x, est, history)
 
-    @staticmethod
-    def _preconditioner(
-        system: FluctuationSystem,
-        K: sp.csr_matrix | None,
-        packing: Packing,
-        name: str,
-        length_scale: float,
-    ) -> iterative.Operator:
-        blocks = system.diagonal_blocks() if name in ("jacobi", "two-level") else None
-        strained = None
-        if name == "two-level":
-            d = packing.dim
-            frac = (packing.positions @ np.linalg.inv(packing.cell).T) % 1.0
-            y = frac @ packing.cell.T / length_scale  # wrapped: consistent within a box
-            per_box = max(AGGREGATE_SIZE[d], packing.n_particles / MAX_AGGREGATES[d])
-            aggregates = iterative.box_aggregates(frac, per_box)
-            strained = iterative.strained_rows(system.core, aggregates, system.dof)
-        else:
-            y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
-            aggregates = None
-        ops = iterative.NetworkOperators(
-            dof=system.dof,
-            positions=y,
-            radii=packing.radii / length_scale,
-            rotations=system.network.rotations,
-            K=K,
-            W=system.matrix_free_operator,
-            blocks=blocks,
-            aggregates=aggregates,
-            strained_rows=strained,
-        )
-        return iterative.preconditioner(name, ops)
-
 
 __all__ = [
+    "AGGREGATE_SIZE",
     "ERROR_WINDOW",
     "ESTIMATE_SAFETY",
+    "MAX_AGGREGATES",
     "PRECONDITIONERS",
     "KrylovCalculator",
     "relative_error_estimate",
