@@ -1101,9 +1101,11 @@ class DiscreteCalculator(Calculator):
     #: 1e-4 to 1; at 1e-12 the soft modes below the 1e-6 tether defeat the refinement, and
     #: with Ks = 0 (3 DOF per sphere) the factorisation is too cheap to gain).
     single_precision_min_ks_kn: ClassVar[float] = 1e-4
-    #: ``preconditioner="auto"`` of ``solver="iterative"`` (docs/benchmarks.md, "The exact
-    #: iterative route").
-    auto_preconditioner: ClassVar[str] = "amg"
+    #: ``preconditioner="auto"`` of ``solver="iterative"``: on a 3D network of 3.2e4 spheres
+    #: (Ks/Kn 0.1, to 1e-11) two-level took 174 iterations and 79 s, amg 68 iterations and
+    #: 212 s (its V-cycle column by column), jacobi 388 iterations and 288 s
+    #: (docs/benchmarks.md, "The exact iterative route").
+    auto_preconditioner: ClassVar[str] = "two-level"
     #: CG iterations a single-precision attempt may take before it is redone in double.
     single_precision_max_iterations: ClassVar[int] = 30
     default_parameters: ClassVar[dict[str, Any]] = {
