@@ -15,6 +15,14 @@ python benchmarks/bench_discrete.py --dim 2 --n 10000 100000 1000000 --compare 1
 python benchmarks/bench_discrete.py --dim 2 --n 1000000 --sweep 1000000
 python benchmarks/bench_discrete.py --dim 3 --n 10000 100000
 python benchmarks/bench_discrete.py --dim 3 --n 10000 30000 --precision double single
+python benchmarks/bench_discrete.py --dim 3 --n 10000 30000 --solver iterative \
+    --preconditioner two-level
+python benchmarks/bench_discrete.py --packing p.nc --sweep 0 --sweep-reuse auto   # a saved packing
+
+``--packing`` reads the network from a packing file (e.g. one saved by ``bench_krylov.py
+--save``) instead of the synthetic one (``--n`` is then ignored: the sizes are the file's;
+``--sweep 0`` selects it for the sweep); ``--sweep-reuse`` picks which reuses of the sweep
+are timed (default all three).
 """
 
 from __future__ import annotations
@@ -31,7 +39,16 @@ import numpy as np
 
 
 def one_case(
-    n: int, dim: int, ks_kn: float, compare: bool, solver: str, sweep: bool, precision: str
+    n: int,
+    dim: int,
+    ks_kn: float,
+    compare: bool,
+    solver: str,
+    sweep: bool,
+    precision: str,
+    preconditioner: str = "auto",
+    packing: str | None = None,
+    sweep_reuse: tuple[str, ...] = ("analysis", "auto", "factor"),
 ) -> dict:
     from granmod import solvers
     from granmod.calculators.discrete import DiscreteCalculator
@@ -41,7 +58,13 @@ def one_case(
     warnings.simplefilter("ignore")
     solvers.pardiso_available()  # load mkl_rt once, outside the timings
     t0 = time.perf_counter()
-    p = lattice_network(n, dim, seed=1)
+    if packing is not None:
+        from granmod.io import read_packing
+
+        p = read_packing(packing)
+        dim = p.dim
+    else:
+        p = lattice_network(n, dim, seed=1)
     t_build = time.perf_counter() - t0
     law = LinearContactLaw.from_ratio(1.0, ks_kn)
     captured = {}
@@ -53,7 +76,10 @@ def one_case(
 
     solvers.solve_consistent = grab
     t0 = time.perf_counter()
-    ds = DiscreteCalculator(law, solver=solver, precision=precision).compute(p).result
+    calc = DiscreteCalculator(
+        law, solver=solver, precision=precision, preconditioner=preconditioner
+    )
+    ds = calc.compute(p, fields=False).result
     wall = time.perf_counter() - t0
     solvers.solve_consistent = orig
     out = {
@@ -82,7 +108,7 @@ def one_case(
         del ds
         laws = [LinearContactLaw.from_ratio(1.0, 10.0 ** (-3 + 0.5 * i)) for i in range(7)]
         out["sweep"] = {"ks_kn": [10.0 ** (-3 + 0.5 * i) for i in range(7)]}
-        for reuse in ("analysis", "auto", "factor"):
+        for reuse in sweep_reuse:
             t0 = time.perf_counter()
             res = sweep_stiffness(p, laws, reuse=reuse)
             out["sweep"][reuse] = {
@@ -140,6 +166,14 @@ def main() -> None:
         default=[],
         help="sizes at which a 7-law Ks/Kn sweep (sweep_stiffness) is timed, by each reuse",
     )
+    ap.add_argument("--preconditioner", default="auto", help="of --solver iterative")
+    ap.add_argument("--packing", help="a packing file instead of the synthetic network")
+    ap.add_argument(
+        "--sweep-reuse",
+        nargs="+",
+        default=["analysis", "auto", "factor"],
+        choices=("analysis", "auto", "factor"),
+    )
     ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.single:
@@ -151,11 +185,15 @@ def main() -> None:
             args.solver,
             bool(args.sweep),
             args.precision[0],
+            args.preconditioner,
+            args.packing,
+            tuple(args.sweep_reuse),
         )
         print("RESULT " + json.dumps(res))
         return
     rows = []
-    for n, precision in ((n, q) for n in args.n for q in args.precision):
+    sizes = [0] if args.packing else args.n
+    for n, precision in ((n, q) for n in sizes for q in args.precision):
         cmd = [
             sys.executable,
             __file__,
@@ -170,7 +208,13 @@ def main() -> None:
             args.solver,
             "--precision",
             precision,
+            "--preconditioner",
+            args.preconditioner,
+            "--sweep-reuse",
+            *args.sweep_reuse,
         ]
+        if args.packing:
+            cmd += ["--packing", args.packing]
         if n in args.compare:
             cmd += ["--compare", str(n)]
         if n in args.sweep:
@@ -191,7 +235,7 @@ def main() -> None:
             flush=True,
         )
         if "sweep" in r:
-            for reuse in ("analysis", "auto", "factor"):
+            for reuse in args.sweep_reuse:
                 w = r["sweep"][reuse]
                 print(
                     f"    Ks/Kn sweep (7 laws), reuse={reuse}: wall {w['wall']:.1f} s, "
