@@ -60,7 +60,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ParameterError
 from .laws import LinearContactLaw
-from .network import ContactNetwork, affine_relative_displacements
+from .network import ContactNetwork, affine_relative_displacements, end_incidence
 from .packing import Packing
 
 Relax = Literal["none", "translation", "rotation"]
@@ -295,18 +295,9 @@ class CellTensors(CellAverage):
 
 
 def _incidence(packing: Packing, signed: bool) -> sp.csc_matrix:
-    """(N, M) matrix summing a per-contact quantity over both ends (sign -1 at ``b``).
-
-    Stored column-wise (two entries per contact), which needs no sorting to build.
-    """
-    m, n = packing.n_contacts, packing.n_particles
-    ind = np.empty(2 * m, np.int64)
-    ind[0::2] = packing.contacts[:, 0]
-    ind[1::2] = packing.contacts[:, 1]
-    data = np.ones(2 * m)
-    if signed:
-        data[1::2] = -1.0
-    return sp.csc_matrix((data, ind, np.arange(0, 2 * m + 1, 2)), shape=(n, m))
+    """(N, M) matrix summing a per-contact quantity over both ends (sign -1 at ``b``)."""
+    a, b = packing.contacts[:, 0], packing.contacts[:, 1]
+    return end_incidence(a, b, packing.n_particles, signed)
 
 
 def _rotation_arms(packing: Packing) -> NDArray[np.float64]:

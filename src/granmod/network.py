@@ -518,14 +518,68 @@ def contact_fields(
     f = ks[None, :, None] * delta + ((kn - ks)[None, :] * dn)[..., None] * normals[None]
     out = {"relative_displacement": delta, "contact_force": f}
     for name, v in (("displacement", delta), ("force", f)):
-        vn = np.einsum("Lci,ci->Lc", v, normals)
-        out[f"normal_{name}"] = vn
-        if normals.shape[1] == 2:
-            t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
-            out[f"tangential_{name}"] = np.einsum("Lci,ci->Lc", v, t)
-        else:
-            out[f"tangential_{name}"] = np.linalg.norm(v - vn[..., None] * normals, axis=-1)
+        out[f"normal_{name}"], out[f"tangential_{name}"] = normal_tangential(v, normals)
     return out
+
+
+def normal_tangential(
+    v: NDArray[np.float64], normals: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(L, M) normal and tangential parts of (L, M, d) contact vectors ``v``.
+
+    The normal part is ``v . n``; the tangential part is, in 2D, the component along ``t =
+    (-n_y, n_x)`` (signed) and, in 3D, the magnitude of ``v - (v . n) n``.
+    """
+    vn = np.einsum("Lci,ci->Lc", v, normals)
+    if normals.shape[1] == 2:
+        t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
+        return vn, np.einsum("Lci,ci->Lc", v, t)
+    return vn, np.linalg.norm(v - vn[..., None] * normals, axis=-1)
+
+
+def end_incidence(
+    tail: NDArray[np.int64], head: NDArray[np.int64], n_particles: int, signed: bool = False
+) -> sp.csc_matrix:
+    """(N, M) matrix summing a per-contact quantity over both ends (sign -1 at ``head``).
+
+    Stored column-wise (two entries per contact), which needs no sorting to build.
+    """
+    m = tail.size
+    data = np.ones(2 * m)
+    if signed:
+        data[1::2] = -1.0
+    ends = np.stack([tail, head], axis=1).ravel()
+    return sp.csc_matrix((data, ends, np.arange(0, 2 * m + 1, 2)), shape=(n_particles, m))
+
+
+def contact_cell_stresses(
+    tail: NDArray[np.int64],
+    head: NDArray[np.int64],
+    branch: NDArray[np.float64],
+    forces: NDArray[np.float64],
+    volumes: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """(L, N, d, d) cell stresses of contact forces: ``sigma^n = (1/2V^n) sum l (x) f``.
+
+    Half of every contact's ``l (x) f`` goes to either end (eqn 27; a bond to a particle's
+    own image gives both halves to it).
+
+    Parameters
+    ----------
+    tail, head : (M,) int arrays
+        The two ends of every contact.
+    branch : (M, d) array
+        Branch vectors (length unit).
+    forces : (L, M, d) array
+        Contact forces of ``L`` load cases (force unit).
+    volumes : (N,) array
+        Cell volumes (length unit**d).
+    """
+    m, n = tail.size, volumes.size
+    L, d = forces.shape[0], branch.shape[1]
+    lf = (branch[None, :, :, None] * forces[:, :, None, :]).transpose(1, 0, 2, 3)
+    cell = np.asarray(end_incidence(tail, head, n) @ lf.reshape(m, -1)).reshape(n, L, d, d)
+    return cell.transpose(1, 0, 2, 3) / (2.0 * volumes[None, :, None, None])
 
 
 __all__ = [
@@ -533,7 +587,10 @@ __all__ = [
     "ParticleBlocks",
     "affine_map",
     "affine_relative_displacements",
+    "contact_cell_stresses",
     "contact_fields",
+    "end_incidence",
+    "normal_tangential",
     "rotation_arm",
     "rotation_components",
 ]

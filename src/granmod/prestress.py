@@ -21,8 +21,9 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
+
+from .network import contact_cell_stresses, normal_tangential
 
 if TYPE_CHECKING:
     from .packing import Packing
@@ -108,26 +109,15 @@ def add_geometric_forces(
     centre_displacements : (L, M, d) array
         The centres' relative displacements they come from (length unit).
     """
-    d, n, m = packing.dim, packing.n_particles, packing.n_contacts
-    L = forces.shape[0]
-    normals = packing.normals
     f = fields["contact_force"] + forces
     fields["contact_force"] = f
-    if d == 2:
-        t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
-        fields["tangential_force"] = np.einsum("Lci,ci->Lc", f, t)
-    else:
-        fn = np.einsum("Lci,ci->Lc", f, normals)
-        fields["tangential_force"] = np.linalg.norm(f - fn[..., None] * normals, axis=-1)
-    lf = packing.branch_vectors[None, :, :, None] * forces[:, :, None, :]
-    ends = np.concatenate([packing.contacts[:, 0], packing.contacts[:, 1]])
-    inc = sp.coo_matrix((np.ones(2 * m), (ends, np.tile(np.arange(m), 2))), shape=(n, m))
-    cell = (inc.tocsr() @ lf.transpose(1, 0, 2, 3).reshape(m, -1)).reshape(n, L, d, d)
-    vcell = fields["cell_volume"]
-    fields["cell_stress"] = fields["cell_stress"] + cell.transpose(1, 0, 2, 3) / (
-        2.0 * vcell[None, :, None, None]
-    )
-    fields["mean_stress"] = fields["mean_stress"] + lf.sum(axis=1) / packing.volume
+    fields["tangential_force"] = normal_tangential(f, packing.normals)[1]
+    a, b = packing.contacts[:, 0], packing.contacts[:, 1]
+    l = packing.branch_vectors
+    extra = contact_cell_stresses(a, b, l, forces, fields["cell_volume"])
+    fields["cell_stress"] = fields["cell_stress"] + extra
+    mean = np.einsum("ci,Lcj->Lij", l, forces) / packing.volume
+    fields["mean_stress"] = fields["mean_stress"] + mean
     if "energy" in fields:
         fields["energy"] = fields["energy"] + 0.5 * np.einsum(
             "Lci,Lci->L", centre_displacements, forces

@@ -114,7 +114,14 @@ from .. import iterative, progress, solvers
 from ..cells import cell_volumes
 from ..errors import GranmodWarning, MechanismWarning, ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
-from ..network import ContactNetwork, affine_map, contact_fields, rotation_components
+from ..network import (
+    ContactNetwork,
+    affine_map,
+    contact_cell_stresses,
+    contact_fields,
+    end_incidence,
+    rotation_components,
+)
 from ..packing import Packing
 from ..prestress import add_geometric_forces, geometric_energy, pair_hessian
 from ..results import CalculationOutput
@@ -884,14 +891,9 @@ def network_fields(
     out = contact_fields(net.normals, np.where(on, kn, 0.0), np.where(on, ks, 0.0), delta)
     f = out["contact_force"]
     lp = packing.branch_vectors
-    lf = lp[None, :, :, None] * f[:, :, None, :]  # (L, M, d, d)
-    inc = sp.coo_matrix(
-        (np.ones(2 * m), (np.concatenate([net.tail, net.head]), np.tile(np.arange(m), 2))),
-        shape=(n, m),
-    ).tocsr()
     vcell = cell_volumes(packing)
-    cell = (inc @ lf.transpose(1, 0, 2, 3).reshape(m, -1)).reshape(n, L, d, d)
-    cell = cell.transpose(1, 0, 2, 3) / (2.0 * vcell[None, :, None, None])
+    cell = contact_cell_stresses(net.tail, net.head, lp, f, vcell)
+    inc = end_incidence(net.tail, net.head, n)
     # cell strain: least-squares fit delta_j = eps_kj l_k over the particle's contacts,
     # eps^n = pinv(sum l l) sum l delta (exact under a uniform strain; pseudo-inverse in
     # the directions its contacts do not span, zero for a particle without contacts)
@@ -911,7 +913,7 @@ def network_fields(
             "cell_volume": vcell,
             "cell_stress": cell,
             "cell_strain": np.einsum("nki,nLij->Lnkj", fit, ld, optimize=True),
-            "mean_stress": lf.sum(axis=1) / packing.volume,
+            "mean_stress": np.einsum("ci,Lcj->Lij", lp, f) / packing.volume,
             "energy": 0.5 * np.einsum("Lci,Lci->L", delta, f),
         }
     )
