@@ -78,7 +78,8 @@ def test_pressure_figure_has_log_axes_units_and_walton():
 
 
 def test_prestress_variants_are_their_methods_with_prestress():
-    """``discrete-prestress`` and ``uniform-prestress`` run on the scene's own packing: the
+    """``discrete-prestress``, ``uniform-prestress`` and ``krylov-prestress`` run on the
+    scene's own packing: the
     registered method with ``prestress=true``, labelled, and drawn dashed."""
     from granmod.calculators import compute_moduli
     from granmod.generate import SizeDistribution
@@ -90,7 +91,9 @@ def test_prestress_variants_are_their_methods_with_prestress():
         SizeDistribution.uniform(0.4, 0.6, 40), pressure=0.02, young=1e3, poisson=0.2, seed=1
     )
     law = {"law": "hertz-mindlin", "young": 1e3, "poisson": 0.2}
-    for method, base in (("discrete-prestress", "discrete"), ("uniform-prestress", "uniform")):
+    variants = (("discrete-prestress", "discrete"), ("uniform-prestress", "uniform"),
+                ("krylov-prestress", "krylov"))  # fmt: skip
+    for method, base in variants:
         got = run_job(p, scene="s", seed=1, ks_kn=1.0, method=method, kn=1.0,
                       stiffness_unit="N/m", fields=False, law=law)  # fmt: skip
         ref = compute_moduli(p, base, fields=False, prestress=True, **law)

@@ -247,3 +247,38 @@ def test_prestressed_iterative_solve_equals_the_factorised_one(small_pressed, pr
     C = direct.stiffness_voigt
     np.testing.assert_allclose(it.stiffness_voigt, C, rtol=0, atol=1e-9 * np.abs(C).max())
     assert float(it.result["max_residual"]) <= 1e-10
+
+
+def _krylov(law, packing, fields=False, **params):
+    from granmod.calculators.krylov import KrylovCalculator
+
+    return KrylovCalculator(law, prestress=True, **params).compute(packing, fields=fields)
+
+
+def test_prestressed_krylov_starts_at_uniform_and_bounds_discrete_from_above(small_pressed):
+    """krylov with prestress: iteration 0 is uniform with prestress (stiffness and fields),
+    every iterate bounds the prestressed discrete stiffness from above as a quadratic form
+    and does not increase, and convergence reaches it."""
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    uni = UniformStrainCalculator(linear, prestress=True).compute(contacts)
+    k0 = _krylov(linear, contacts, fields=True, iterations=0)
+    scale = np.abs(uni.stiffness_voigt).max()
+    np.testing.assert_allclose(k0.stiffness_voigt, uni.stiffness_voigt, atol=1e-12 * scale)
+    for var in ("contact_force", "cell_stress", "mean_stress"):
+        ref = uni.result[var].values
+        np.testing.assert_allclose(k0.result[var].values, ref, atol=1e-10 * np.abs(ref).max())
+    C = DiscreteCalculator(linear, prestress=True).compute(contacts, fields=False).stiffness_voigt
+    previous = None
+    for k in (1, 2, 4, 8):
+        Ck = _krylov(linear, contacts, iterations=k, preconditioner="jacobi").stiffness_voigt
+        assert np.linalg.eigvalsh(Ck - C).min() >= -1e-10 * np.abs(C).max()
+        if previous is not None:
+            assert np.linalg.eigvalsh(previous - Ck).min() >= -1e-10 * np.abs(C).max()
+        previous = Ck
+    done = _krylov(linear, contacts, fields=True, rtol=1e-10)
+    np.testing.assert_allclose(done.stiffness_voigt, C, atol=1e-8 * np.abs(C).max())
+    ref = DiscreteCalculator(linear, prestress=True).compute(contacts).result["contact_force"]
+    np.testing.assert_allclose(
+        done.result["contact_force"].values, ref.values, atol=1e-6 * np.abs(ref.values).max()
+    )

@@ -1,7 +1,7 @@
 # The pressure study (issue 15): moduli of Hertz-Mindlin packings against the pressure over
 # three decades, by the discrete method and the uniform strain (= the effective medium
 # theory), each with and without the prestress of the contact forces, and by the
-# self-consistent and Krylov estimates; figures K(P), G(P), G/K with Walton's closed forms,
+# self-consistent and Krylov estimates (the latter also with prestress); figures K(P), G(P), G/K with Walton's closed forms,
 # and z(P).
 #   snakemake --cores 2 --configfile config/examples/pressure.yaml
 # Outputs per study: results/<study>/figures/pressure.png, pressure_moduli.csv,
@@ -14,7 +14,7 @@ studies:
     scenes:
       spheres:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 3}}
-        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov]
+        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov, krylov-prestress]
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}
@@ -27,7 +27,7 @@ studies:
     scenes:
       disks:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 2}}
-        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov]
+        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov, krylov-prestress]
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}

@@ -7,8 +7,9 @@ workflow config), but the defaults live here only.
 
 Method keys are the registered method names (:data:`granmod.calculators.METHODS`), the
 study's method variants (:data:`granmod.study.grid.METHOD_VARIANTS`: ``discrete-displacement``,
-the discrete solve with the paper's displacement boundary, eqn 10; ``discrete-prestress`` and
-``uniform-prestress``, with the geometric stiffness of the contact forces) and the variants of the
+the discrete solve with the paper's displacement boundary, eqn 10; ``discrete-prestress``,
+``uniform-prestress`` and ``krylov-prestress``, with the geometric stiffness of the contact
+forces) and the variants of the
 speed/accuracy study: ``cluster<k>`` (cluster estimate of order ``k``),
 ``sc_cluster<k>`` (self-consistent over order-``k`` cluster tensors) and ``krylov<rtol>``
 (the Krylov estimate to the relative tolerance ``rtol``).
@@ -40,6 +41,7 @@ METHOD_LABELS: dict[str, str] = {
     "sc": "self-consistent (present)",
     "cluster": "cluster estimate",
     "krylov": "Krylov estimate",
+    "krylov-prestress": "Krylov estimate with prestress",
 }
 #: Line and marker colours (matplotlib colour names).
 METHOD_COLORS: dict[str, str] = {
@@ -52,6 +54,7 @@ METHOD_COLORS: dict[str, str] = {
     "sc": "tab:blue",
     "cluster": "tab:olive",
     "krylov": "tab:orange",
+    "krylov-prestress": "navajowhite",
     "cluster0": "tab:olive",
     "cluster1": "tab:cyan",
     "cluster2": "tab:purple",
@@ -73,12 +76,14 @@ METHOD_MARKERS: dict[str, str] = {
     "sc": "o",
     "cluster": "p",
     "krylov": "*",
+    "krylov-prestress": "*",
 }
 #: Line styles (matplotlib); every other method draws solid lines.
 METHOD_LINESTYLES: dict[str, str] = {
     "discrete-displacement": "--",
     "discrete-prestress": "--",
     "uniform-prestress": "--",
+    "krylov-prestress": "--",
 }
 _FALLBACK_COLOR = "gray"
 _FALLBACK_MARKER = "x"

@@ -64,17 +64,21 @@ from .. import iterative, progress
 from ..errors import ConvergenceError
 from ..iterative import AGGREGATE_SIZE, MAX_AGGREGATES
 from ..laws import contact_stiffness_tensors
-from ..network import ContactNetwork
+from ..network import ContactNetwork, affine_map
 from ..packing import Packing
+from ..prestress import add_geometric_forces, geometric_energy, pair_hessian
 from ..results import CalculationOutput
-from ..tensors import voigt_to_full
+from ..tensors import symmetric_projector, voigt_to_full
 from .base import Calculator
 from .discrete import (
     FluctuationSystem,
     _clean_stiffness,
+    _prestress_energy,
+    add_prestress,
     assemble_system,
     network_diagnostics,
     network_fields,
+    prestress_fields,
     reconstruct,
     reduce_network,
     system_preconditioner,
@@ -147,6 +151,12 @@ class KrylovCalculator(Calculator):
     zero_modulus_rtol : float
         As for ``discrete``: modes of C below this fraction of the uniform-strain scale are
         mechanisms (exactly 0, :class:`MechanismWarning`).
+    prestress : bool
+        As for ``discrete``: add the geometric stiffness of the contact forces the law
+        records (law ``hertz-mindlin``); iteration 0 is then ``uniform`` with ``prestress``,
+        products go through the assembled matrix (``K`` is more than ``W^T W``), and the
+        bound holds while the prestressed network is stable (its Hessian positive
+        semi-definite on the fluctuations).
 
     Examples
     --------
@@ -175,6 +185,7 @@ class KrylovCalculator(Calculator):
         "preconditioner": "auto",
         "max_iter": 10_000,
         "zero_modulus_rtol": 1e-18,
+        "prestress": False,
     }
 
     option_specs: ClassVar[dict[str, Option]] = {
@@ -183,6 +194,7 @@ class KrylovCalculator(Calculator):
         "preconditioner": Option.choice(*PRECONDITIONERS),
         "max_iter": Option.integer(low=1),
         "zero_modulus_rtol": FRACTION,
+        "prestress": Option.boolean(),
     }
 
     def calculate(
@@ -193,7 +205,6 @@ class KrylovCalculator(Calculator):
         t0 = time.perf_counter()
         d = packing.dim
         P = voigt_to_full(d)
-        Q = np.linalg.pinv(P)  # full strain -> Voigt (engineering shear)
         kn, ks = self.law.per_contact(packing)
         R0 = float(packing.radii.mean())
         k0 = float(kn.mean())
@@ -203,34 +214,30 @@ class KrylovCalculator(Calculator):
         net = ContactNetwork.from_packing(packing, rotations=bool(tang.any()), length_scale=R0)
         reduction = reduce_network(net, tang)
         name = self._preconditioner_name(d)
-        # only multigrid needs the assembled matrix; the others run on K = W^T W
-        system = assemble_system(net, reduction, kn_s, ks_s, assemble=name == "amg")
+        # only multigrid and prestress need the assembled matrix; the rest runs on K = W^T W
+        prestress = bool(prm["prestress"])
+        system = assemble_system(net, reduction, kn_s, ks_s, assemble=name == "amg" or prestress)
+        force = self.law.contact_forces(packing) / (k0 * R0) if prestress else None
+        if force is not None:
+            system = add_prestress(system, force)
 
         # iteration 0: the affine field of the whole network (the uniform-strain estimate)
         sqK_all = contact_stiffness_tensors(net.normals, np.sqrt(kn_s), np.sqrt(ks_s))
         G0 = (sqK_all @ net.affine_map() @ P).reshape(-1, P.shape[1])
         s_ref = float(np.linalg.norm(G0, 2))
         C0 = unit * (G0.T @ G0)
+        geometric_all = None if force is None else pair_hessian(net.branch, 0.0, force)
+        if geometric_all is not None:
+            C0 += unit * (P.T @ geometric_energy(net.affine_map(), geometric_all)[0] @ P)
         t1 = time.perf_counter()
         it = self._iterate(system, packing, C0, P, unit, name, R0)
         self.history = it.history
         t2 = time.perf_counter()
 
-        if it.iterations == 0:
-            R = np.linalg.qr(G0, mode="r")
-            loaded = np.ones(net.n_contacts, bool)
-        else:
-            R = np.linalg.qr(system.energy_factor(it.x, P), mode="r")
-            loaded = reduction.core_c
-        C, mech = _clean_stiffness(R @ Q, d, prm["zero_modulus_rtol"], s_ref)
+        C, mech = self._stiffness(system, it, G0, s_ref, geometric_all)
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:
-            xp = system.particle_field(it.x @ Q)
-            if it.iterations:
-                xp = reconstruct(packing, system, xp, R0)
-            eps = np.asarray(strains, float)  # the antisymmetric part is a rigid rotation
-            eps = 0.5 * (eps + np.swapaxes(eps, 1, 2))
-            fields = network_fields(packing, system, xp, kn, ks, eps, R0, loaded=loaded)
+            fields = self._fields(packing, system, it, strains, geometric_all)
         t3 = time.perf_counter()
         warn_mechanisms(mech, d, prm["zero_modulus_rtol"])
         diag = network_diagnostics(packing, net, reduction, kn_s, ks_s, mech)
@@ -247,6 +254,62 @@ class KrylovCalculator(Calculator):
             }
         )
         return CalculationOutput(stiffness=unit * C, fields=fields, diagnostics=diag)
+
+    def _stiffness(
+        self,
+        system: FluctuationSystem,
+        it: _Iterate,
+        G0: NDArray[np.float64],
+        s_ref: float,
+        geometric_all: NDArray[np.float64] | None,
+    ) -> tuple[NDArray[np.float64], Any]:
+        """The Gram (energy) form of the final iterate (scaled), cleaned of zero modes.
+
+        Iteration 0 is the affine field of every contact, a later one the core's trial field
+        ``G_0 + W x``; with prestress the geometric energy of its centres' motion is added
+        (every contact's at iteration 0, as for ``uniform``).
+        """
+        d = system.network.dim
+        P = voigt_to_full(d)
+        Q = np.linalg.pinv(P)  # full strain -> Voigt (engineering shear)
+        G = G0 if it.iterations == 0 else system.energy_factor(it.x, P)
+        rtol = self.parameters["zero_modulus_rtol"]
+        C, mech = _clean_stiffness(np.linalg.qr(G, mode="r") @ Q, d, rtol, s_ref)
+        if geometric_all is not None and it.iterations == 0:
+            Ps = symmetric_projector(d)
+            C = C + Ps @ geometric_energy(system.network.affine_map(), geometric_all)[0] @ Ps
+        elif system.geometric is not None:
+            C = C + _prestress_energy(system, it.x @ Q, mech, d)[1]
+        return C, mech
+
+    def _fields(
+        self,
+        packing: Packing,
+        system: FluctuationSystem,
+        it: _Iterate,
+        strains: NDArray[np.float64],
+        geometric_all: NDArray[np.float64] | None,
+    ) -> dict[str, NDArray[np.float64]]:
+        """Fields of the trial field (physical units) for the (L, d, d) mean ``strains``."""
+        d = packing.dim
+        Q = np.linalg.pinv(voigt_to_full(d))
+        kn, ks = self.law.per_contact(packing)
+        k0, R0 = float(kn.mean()), float(packing.radii.mean())
+        xp = system.particle_field(it.x @ Q)
+        if it.iterations:
+            xp = reconstruct(packing, system, xp, R0)
+        eps = np.asarray(strains, float)  # the antisymmetric part is a rigid rotation
+        eps = 0.5 * (eps + np.swapaxes(eps, 1, 2))
+        loaded = np.ones(packing.n_contacts, bool) if it.iterations == 0 else None
+        fields = network_fields(packing, system, xp, kn, ks, eps, R0, loaded=loaded)
+        if geometric_all is not None and it.iterations == 0:
+            affine = affine_map(packing.branch_vectors)  # the uniform estimate's forces
+            dc = np.einsum("cjq,Lq->Lcj", affine, eps.reshape(-1, d * d), optimize=True)
+            forces = k0 * np.einsum("cij,Lcj->Lci", geometric_all, dc)
+            add_geometric_forces(fields, packing, forces, dc)
+        elif system.geometric is not None:
+            prestress_fields(fields, packing, system, xp, eps, k0, R0)
+        return fields
 
     # ------------------------------------------------------------------- stages
     def _preconditioner_name(self, dim: int) -> str:
@@ -279,15 +342,22 @@ class KrylovCalculator(Calculator):
             return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
         K = system.stiffness_matrix() if system.upper is not None else None
         M = system_preconditioner(system, packing, preconditioner, length_scale, K)
-        # products with K = W^T W through W; the Gram form of the iterate from the energy
-        # decrease of each step (q x q): C_k = C_{k-1} - unit D_k
+        # products with K = W^T W through W (the assembled K with prestress); the Gram form
+        # of the iterate from the energy decrease of each step (q x q): C_k = C_{k-1} - D_k
         G0 = system.fixed_energy_factor @ P
-        history = [C0, unit * (G0.T @ G0)]
+        core0 = G0.T @ G0
+        if system.geometric is not None:
+            centres = system.centre_relative_displacements(np.zeros((system.ndof, P.shape[0])))
+            core0 = core0 + P.T @ geometric_energy(centres, system.geometric)[0] @ P
+        history = [C0, unit * core0]
         limit = int(fixed) if fixed is not None else int(prm["max_iter"])
         k, est = 0, float("nan")
-        iterates = iterative.block_conjugate_gradients(
-            None, M, system.rhs @ P, limit, factor=system.matrix_free_operator
-        )
+        if system.geometric is not None:
+            assert K is not None
+            product: iterative.Operator = iterative.RowBlockProduct(K)
+        else:
+            product = iterative.GramProduct(system.matrix_free_operator)
+        iterates = iterative.block_conjugate_gradients(product, M, system.rhs @ P, limit)
         for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
             history.append(history[-1] - unit * decrease)
             est = relative_error_estimate(history[-1], tail_estimate(history[1:]))
