@@ -268,3 +268,54 @@ def test_combine_of_records_equals_combine_of_datasets(packing, tmp_path):
     a = dataset.combine(records, study="t")
     b = dataset.combine([r.to_dataset() for r in records], study="t")
     xr.testing.assert_identical(a, b)
+
+
+# ------------------------------------------------------- a batch restarted mid-way
+def restarted(packing, its, done, path=None):
+    """Run ``its[:done]`` (an interrupted batch), then the whole batch again."""
+    if path is None:
+        batch(packing, its[:done])
+        return batch(packing, its)
+    store_batch(packing, its[:done], path)
+    return store_batch(packing, its, path)
+
+
+@pytest.mark.parametrize("store", [False, True], ids=["job files", "solves file"])
+def test_restarted_batch_gives_the_uninterrupted_results_to_the_bit(packing, tmp_path, store):
+    """The self-consistent chain runs through the solves reused from before the interruption:
+    each solve after them starts where it would have in one go (the same iterations, warm
+    start and result), where a cold start agreed only to the tolerance."""
+    import xarray as xr
+
+    def results(tag):
+        its = items(tmp_path / tag, methods=["sc", "uniform"], ks=[0.01, 0.05, 0.2, 1.0])
+        path = tmp_path / f"{tag}.json" if store else None
+        report = restarted(packing, its, 3, path) if tag == "restart" else None
+        if report is None:
+            store_batch(packing, its, path) if store else batch(packing, its)
+        if store:
+            return [r.to_dataset() for r in jobs.read_solves(path)], report
+        return [io.read_result(it.path) for it in its], report
+
+    ref, _ = results("once")
+    got, report = results("restart")
+    assert [(it.ks_kn, it.method) for it in report.reused] == [(0.01, "sc"), (0.01, "uniform"),
+                                                               (0.05, "sc")]  # fmt: skip
+    for a, b in zip(got, ref, strict=True):
+        timing = [n for n in a.data_vars if n == "wall_time" or n.startswith("time_")]
+        a, b = a.drop_vars(timing), b.drop_vars(timing)
+        for ds in (a, b):
+            for k in ("granmod_key", "granmod_file", "created"):
+                ds.attrs.pop(k, None)
+        xr.testing.assert_identical(a, b)
+
+
+def test_solves_store_removes_a_killed_writes_temporary(packing, tmp_path):
+    path = tmp_path / "solves.json"
+    its = items(tmp_path, methods=["uniform"], ks=[0.1], field_ks=None)
+    store_batch(packing, its, path)
+    stale = tmp_path / ".solves.json.k1ll3d.tmp"
+    stale.write_text('{"granmod_file": "solves", "sol')  # SIGKILL mid-write
+    assert store_batch(packing, its, path).reused == its
+    assert not stale.exists()
+    assert len(jobs.read_solves(path)) == 1

@@ -258,6 +258,27 @@ def atomic_write(*paths: str | os.PathLike[str]) -> Iterator[list[Path]]:
                 os.unlink(tmp)
 
 
+def remove_stale_temporaries(path: str | os.PathLike[str]) -> None:
+    """Remove the temporary files an interrupted :func:`atomic_write` of ``path`` left.
+
+    A process killed outright (SIGKILL, a node lost) between the temporary file's creation
+    and its rename leaves ``.<name>.<random>.tmp`` beside the target; the next writer of
+    the target calls this first.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> target = pathlib.Path(tempfile.mkdtemp()) / "out.txt"
+    >>> _ = (target.parent / ".out.txt.k1ll3d.tmp").write_text("half")
+    >>> remove_stale_temporaries(target)
+    >>> sorted(p.name for p in target.parent.iterdir())
+    []
+    """
+    target = Path(path)
+    for stale in target.parent.glob(f".{target.name}.*.tmp"):
+        stale.unlink(missing_ok=True)
+
+
 # --------------------------------------------------------------------------- attributes
 def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
@@ -996,6 +1017,7 @@ __all__ = [
     "read_csv_packing",
     "read_packing",
     "read_result",
+    "remove_stale_temporaries",
     "result_encoding",
     "write_csv_packing",
     "write_packing",

@@ -36,6 +36,7 @@ def packing_of(source, pk, store):
             return packing
     packing = sources.make_packing(source, pk["seed"])
     path.parent.mkdir(parents=True, exist_ok=True)
+    io.remove_stale_temporaries(path)  # a killed write's leftover
     io.write_packing(packing, path)
     progress(f"built packing seed {pk['seed']} -> {path}")
     return packing

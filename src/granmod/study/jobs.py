@@ -3,8 +3,10 @@
 :func:`run_job` is one solve. :func:`run_batch` is every solve one packing's scene asks for,
 in one process: the discrete solves share one symbolic analysis of the factorisation across
 Ks/Kn (:func:`granmod.calculators.discrete.sweep_stiffness`), the self-consistent iteration
-starts from the solution at the neighbouring Ks/Kn, and a method that does not factorise
-(uniform strain, local fluctuation) never imports the sparse solver. Each solve is written
+starts from the solutions at the neighbouring Ks/Kn (reused ones included, so that a batch
+restarted after an interruption gives the results of an uninterrupted one to the bit), and
+a method that does not factorise (uniform strain, local fluctuation) never imports the
+sparse solver. Each solve is written
 to its own job file tagged with the key of what it depends on (:func:`solve_key`); a batch
 reuses every job file whose key matches, so a new Ks/Kn value computes only that value and
 a batch restarted after an interruption computes only what is missing.
@@ -194,18 +196,26 @@ def _is_current(item: BatchItem, digest: str) -> bool:
 
 
 def _discrete_sweep(packing, law_of, items, options):
-    """Discrete results of ``items`` (sorted by Ks/Kn): one analysis per fields flag."""
+    """Discrete results of ``items`` (sorted by Ks/Kn): one analysis per fields flag.
+
+    Returns the results by item and the seconds per item; no result when the sweep fails
+    (each solve on its own then names its failure).
+    """
     from ..calculators.discrete import sweep_stiffness
 
+    t0 = time.perf_counter()
     out: dict[Any, Any] = {}
-    for fields in (False, True):
-        group = [it for it in items if it.fields == fields]
-        if group:
-            results = sweep_stiffness(
-                packing, [law_of(it.ks_kn) for it in group], fields=fields, **options
-            )
-            out.update(zip(group, results, strict=True))
-    return out
+    try:
+        for fields in (False, True):
+            group = [it for it in items if it.fields == fields]
+            if group:
+                results = sweep_stiffness(
+                    packing, [law_of(it.ks_kn) for it in group], fields=fields, **options
+                )
+                out.update(zip(group, results, strict=True))
+    except Exception:  # each solve on its own names its failure
+        out = {}
+    return out, (time.perf_counter() - t0) / len(items)
 
 
 def warm_start(history: Sequence[tuple[float, Any]], ks_kn: float) -> Any:
@@ -229,6 +239,41 @@ def warm_start(history: Sequence[tuple[float, Any]], ks_kn: float) -> Any:
         return c1
     k0, c0 = history[-2]
     return c1 + (c1 - c0) * ((ks_kn - k1) / (k1 - k0))
+
+
+def _stored_stiffness(item: BatchItem, digest: str, store: SolveStore | None) -> Any:
+    """The stiffness of a reused solve (its solves record, or its job file); None if unreadable."""
+    try:
+        if store is not None:
+            record = store.records[f"{item.key}:{digest}"]["data_vars"]["stiffness"]
+            return ResultRecord._variable(record).values
+        with xr.open_dataset(item.path) as ds:
+            return ds["stiffness"].values
+    except (OSError, KeyError, ValueError, RuntimeError):
+        return None
+
+
+def _chain_through_reused(
+    history: list[tuple[float, Any]],
+    reused: list[BatchItem],
+    ks_kn: float,
+    digest: str,
+    store: SolveStore | None,
+    dim: int,
+) -> None:
+    """Put the reused solutions below ``ks_kn`` (``reused`` in increasing Ks/Kn) in ``history``.
+
+    A batch restarted after an interruption then starts each self-consistent solve from the
+    same neighbours as an uninterrupted batch, and gives the same result to the last bit.
+    An unreadable one breaks the chain, as a failed solve does.
+    """
+    while reused and reused[0].ks_kn < ks_kn:
+        done = reused.pop(0)
+        stiffness = _stored_stiffness(done, digest, store)
+        if stiffness is None:
+            history.clear()
+        else:
+            history.append((done.ks_kn, np.asarray(stiffness).reshape(dim**2, -1)))
 
 
 def _self_consistent_chain(packing, law_of, item, options, history):
@@ -382,15 +427,18 @@ class SolveStore:
     """A packing's solves kept in one file: the ``store`` of :func:`run_batch`.
 
     Opens the file at ``path`` if there is one (an unreadable one counts as empty: its
-    solves are recomputed); :meth:`is_current` reuses a solve whose key and packing digest
-    match, :meth:`put` keeps a computed one, :meth:`write` writes the solves of the batch
-    (and only those) in the batch's order.
+    solves are recomputed; the temporary file of a killed write is removed);
+    :meth:`is_current` reuses a solve whose key and packing digest match, :meth:`put` keeps
+    a computed one, :meth:`write` writes the solves of the batch (and only those) in the
+    batch's order.
     """
 
     def __init__(self, path: str | Path):
         from ..errors import ReadError
+        from ..io import remove_stale_temporaries
 
         self.path = Path(path)
+        remove_stale_temporaries(self.path)  # a killed write's leftover
         self.packing_key = ""
         self.records: dict[str, dict[str, Any]] = {}
         if self.path.is_file():
@@ -427,11 +475,11 @@ class SolveStore:
 
 def _reusable(item: BatchItem, digest: str, store: SolveStore | None) -> bool:
     """Whether ``item``'s result is current in ``store`` or (no store) in its job file."""
+    from ..io import remove_stale_temporaries
+
     if store is not None:
         return store.is_current(item, digest)
-    target = Path(item.path)
-    for stale in target.parent.glob(f".{target.name}.*.tmp"):  # a killed write's leftover
-        stale.unlink(missing_ok=True)
+    remove_stale_temporaries(item.path)  # a killed write's leftover
     return _is_current(item, digest)
 
 
@@ -543,9 +591,11 @@ def run_batch(  # noqa: C901, PLR0913
         say(f"FAILED {where(it)}: {type(exc).__name__}: {exc}")
 
     todo: dict[str, list[BatchItem]] = {}
+    reused: dict[str, list[BatchItem]] = {}
     for it in items:
         if _reusable(it, digest, store):
             report.reused.append(it)
+            reused.setdefault(it.method, []).append(it)
             say(f"reused {where(it)} <- {store.path if store is not None else it.path}")
         else:
             todo.setdefault(it.method, []).append(it)
@@ -554,21 +604,18 @@ def run_batch(  # noqa: C901, PLR0913
         group.sort(key=lambda it: it.ks_kn)
         opts = options.get(method, {})
         if base_method(method) == "discrete" and len(group) > 1 and not hertz:
-            t0 = time.perf_counter()
-            try:
-                results = _discrete_sweep(packing, law_of, group, opts)
-            except Exception:  # each solve on its own names its failure below
-                results = {}
-            per = (time.perf_counter() - t0) / len(group)
+            results, per = _discrete_sweep(packing, law_of, group, opts)
             for it in group:
                 if it in results:
                     save(it, results[it], per)
             group = [it for it in group if it not in results]
         history: list[tuple[float, Any]] = []  # solved (Ks/Kn, stiffness) of the sc chain
+        below = sorted(reused.get(method, []), key=lambda it: it.ks_kn)
         for it in group:
             t0 = time.perf_counter()
             try:
                 if base_method(method) == "sc" and not hertz:
+                    _chain_through_reused(history, below, it.ks_kn, digest, store, packing.dim)
                     ds = _self_consistent_chain(packing, law_of, it, opts, history)
                     history.append((it.ks_kn, ds["stiffness"].values.reshape(packing.dim**2, -1)))
                 else:
