@@ -91,8 +91,8 @@ def job_files(work):
     return sorted((work / "results" / "r" / "jobs").rglob("*.nc"))
 
 
-def batch_script_pids(work):
-    """Processes running a batch of this study (Snakemake's copy of solve.py)."""
+def batch_script_pids(work, script="solve.py"):
+    """Processes running a batch of this study (Snakemake's copy of ``script``)."""
     out = []
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
@@ -101,7 +101,7 @@ def batch_script_pids(work):
                 cwd = os.readlink(d / "cwd")
             except OSError:
                 continue
-            if "solve.py" in cmd and cwd == str(work):
+            if script in cmd and cwd == str(work):
                 out.append(int(d.name))
     return out
 
