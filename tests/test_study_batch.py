@@ -319,3 +319,38 @@ def test_solves_store_removes_a_killed_writes_temporary(packing, tmp_path):
     assert store_batch(packing, its, path).reused == its
     assert not stale.exists()
     assert len(jobs.read_solves(path)) == 1
+
+
+def test_job_file_read_as_a_record_is_its_dataset(packing, tmp_path):
+    """The aggregate's reader (netCDF4 directly): what read_result gives, attribute types
+    and variable order included, and the same combined study dataset."""
+    import xarray as xr
+
+    from granmod.errors import ReadError
+    from granmod.study import dataset
+
+    its = items(tmp_path)  # fields at Ks/Kn 0.2
+    batch(packing, its)
+    records = [jobs.read_job_record(it.path) for it in its]
+    datasets = [io.read_result(it.path) for it in its]
+    for rec, ds in zip(records, datasets, strict=True):
+        assert isinstance(rec, jobs.ResultRecord)
+        assert list(rec.data_vars) == list(ds.data_vars)
+        for name, var in ds.variables.items():
+            assert rec[name].values.dtype == var.dtype, name
+            assert {k: type(v) for k, v in rec[name].attrs.items()} == {
+                k: type(v) for k, v in var.attrs.items()
+            }, name
+        assert {k: type(v) for k, v in rec.attrs.items()} == {
+            k: type(v) for k, v in ds.attrs.items()
+        }
+        xr.testing.assert_identical(rec.to_dataset(), ds)
+    a = dataset.combine(records, study="t")
+    xr.testing.assert_identical(a, dataset.combine(datasets, study="t"))
+    bad = tmp_path / "bad.nc"
+    bad.write_bytes(b"CDF\x01 truncated")
+    with pytest.raises(ReadError, match="not a readable netCDF file"):
+        jobs.read_job_record(bad)
+    io.write_packing(packing, tmp_path / "p.nc")
+    with pytest.raises(ReadError, match="not a granmod result file"):
+        jobs.read_job_record(tmp_path / "p.nc")

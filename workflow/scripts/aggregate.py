@@ -1,13 +1,13 @@
 """Combine the job datasets of a study into the study dataset (atomic write).
 
 The results are the job files of a study batched per packing, or the solves files of one
-batched per scene (read as records: no dataset per solve).
+batched per scene, read as records (no dataset per solve, except those with fields).
 """
 
 from granmod import io
 from granmod.errors import ReadError
 from granmod.study import dataset
-from granmod.study.jobs import read_solves
+from granmod.study.jobs import ResultRecord, read_job_record, read_solves
 
 
 def solves_records(solves):
@@ -23,6 +23,14 @@ def solves_records(solves):
     return out
 
 
+def job_result(path):
+    """A job file as a record; one with fields as its dataset (the eqn 75 coefficients)."""
+    rec = read_job_record(path)
+    if isinstance(rec, ResultRecord) and "normal_displacement" in rec:
+        return rec.to_dataset()
+    return rec
+
+
 # PLR0913: waived: the rule's params as keywords
 def main(input, output, *, study_name, jobs, config, packing_keys, loads, scenes, solves):  # noqa: PLR0913
     """Read the job files and the solves files; write the study dataset."""
@@ -30,7 +38,7 @@ def main(input, output, *, study_name, jobs, config, packing_keys, loads, scenes
         (scene, int(seed)): io.read_packing(p)
         for (scene, seed), p in zip(packing_keys, input.packings, strict=True)
     }
-    results = [io.read_result(p) for p in jobs] + solves_records(solves)
+    results = [job_result(p) for p in jobs] + solves_records(solves)
     ds = dataset.combine(
         results, packings=packings, loads=loads, study=study_name, config=config, scenes=scenes
     )

@@ -423,6 +423,61 @@ def read_solves(path: str | Path) -> list[ResultRecord]:
     return [ResultRecord(r) for r in _read_solves_file(Path(path))["solves"]]
 
 
+#: Variable attributes that xarray decodes (masks, casts, coordinates): a job file with one
+#: of them is read through xarray (:func:`read_job_record`).
+_DECODED_ATTRS = frozenset(
+    {"_FillValue", "missing_value", "scale_factor", "add_offset", "dtype", "coordinates",
+     "_Unsigned", "_Encoding", "calendar", "bounds"}
+)  # fmt: skip
+
+
+def read_job_record(path: str | Path) -> ResultRecord | xr.Dataset:
+    """A job file (:func:`granmod.io.write_result`) read as a :class:`ResultRecord`.
+
+    What :func:`granmod.study.dataset.combine` reads of a moduli result, in less than half
+    the time of :func:`granmod.io.read_result` (netCDF4 directly, no dataset built): the
+    same variables in the same order, dtypes, values and attributes. A file whose
+    variables carry attributes that xarray decodes (fill values, scaling, coordinates), or
+    that is not marked a result file, is the dataset of :func:`granmod.io.read_result`
+    instead (its checks, its messages); an unreadable one is a ReadError.
+    """
+    import netCDF4
+
+    from ..errors import ReadError
+    from ..io import RESULT_FORMAT, read_result
+
+    path = Path(path)
+    try:
+        with netCDF4.Dataset(path) as nc:
+            nc.set_auto_maskandscale(False)
+            attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
+            variables = {}
+            for name, var in nc.variables.items():
+                var_attrs = {k: var.getncattr(k) for k in var.ncattrs()}
+                if _DECODED_ATTRS & set(var_attrs):
+                    return read_result(path)
+                values = np.asarray(var[...])
+                if name in nc.dimensions and values.dtype == object:
+                    values = values.astype(str)  # an index of labels, as xarray gives it
+                variables[name] = (list(var.dimensions), values, var_attrs)
+            dims = set(nc.dimensions)
+    except (OSError, ValueError, RuntimeError, KeyError) as exc:
+        raise ReadError(f"{path}: not a readable netCDF file ({exc})") from None
+    if attrs.get("granmod_file") != RESULT_FORMAT:
+        return read_result(path)
+
+    def entry(var: tuple[list[str], np.ndarray, dict[str, Any]]) -> dict[str, Any]:
+        return {"dims": var[0], "dtype": var[1].dtype.str, "data": var[1], "attrs": var[2]}
+
+    return ResultRecord(
+        {
+            "attrs": attrs,
+            "coords": {n: entry(v) for n, v in variables.items() if n in dims},
+            "data_vars": {n: entry(v) for n, v in variables.items() if n not in dims},
+        }
+    )
+
+
 class SolveStore:
     """A packing's solves kept in one file: the ``store`` of :func:`run_batch`.
 
