@@ -345,6 +345,8 @@ def test_job_file_read_as_a_record_is_its_dataset(packing, tmp_path):
             k: type(v) for k, v in ds.attrs.items()
         }
         xr.testing.assert_identical(rec.to_dataset(), ds)
+    for it, ds in zip(its, datasets, strict=True):
+        xr.testing.assert_identical(jobs.read_job_dataset(it.path), ds)
     a = dataset.combine(records, study="t")
     xr.testing.assert_identical(a, dataset.combine(datasets, study="t"))
     bad = tmp_path / "bad.nc"

@@ -1,12 +1,13 @@
 """Figs 4-5: frequency distributions of cell stresses or strains for one scene."""
 
-from granmod import figures, io
+from granmod import figures
+from granmod.study.jobs import read_job_dataset
 
 
 def main(input, output, *, kind, scene, load, style, jobs):
     results = {}
     for path in jobs:
-        ds = io.read_result(path)
+        ds = read_job_dataset(path)
         results.setdefault(ds.attrs["method"], []).append(ds)
     ks = next(iter(results.values()))[0].attrs["ks_kn"]
     fig = figures.cell_field_figure(

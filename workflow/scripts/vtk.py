@@ -3,6 +3,7 @@
 from pathlib import Path
 
 from granmod import io
+from granmod.study.jobs import read_job_dataset
 
 
 def main(input, output, *, scene, load, jobs):
@@ -11,7 +12,7 @@ def main(input, output, *, scene, load, jobs):
     packing = io.read_packing(input.packing)
     results = {}
     for path in jobs:
-        ds = io.read_result(path)
+        ds = read_job_dataset(path)
         results[ds.attrs["method"]] = ds
     out = Path(output[0])
     vtk.write_scene_vtk(packing, results, out, scene, load=load)
