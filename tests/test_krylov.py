@@ -292,34 +292,3 @@ def test_two_level_with_few_large_aggregates_converges_to_discrete(monkeypatch):
     np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
     ds = krylov(p, rtol=1e-2, preconditioner="two-level")
     assert np.linalg.norm(voigt(ds) - C) / np.linalg.norm(C) <= 1e-2
-
-
-@pytest.mark.parametrize("threads", [1, 2, 3])
-def test_threaded_products_equal_the_sparse_products(monkeypatch, threads):
-    """The row-block threaded products (iterative.GramProduct, RowBlockProduct) give W^T W P
-    and A X to round-off, whatever the number of blocks (one row block per thread)."""
-    from granmod import iterative
-    from granmod.calculators.discrete import assemble_system, reduce_network
-    from granmod.network import ContactNetwork
-
-    monkeypatch.setattr(iterative, "MIN_THREAD_NNZ", 1)
-    p = PACKINGS["3d"]()
-    kn, ks = law(0.3).per_contact(p)
-    net = ContactNetwork.from_packing(p, rotations=True)
-    W = assemble_system(net, reduce_network(net, ks > 0), kn, ks, assemble=False).energy_operator
-    P = np.random.default_rng(0).standard_normal((W.shape[1], 6))
-    gram = iterative.GramProduct(W, threads)
-    assert len(gram.blocks) == threads
-    ref = W.T @ (W @ P)
-    np.testing.assert_allclose(gram(P), ref, rtol=0, atol=1e-13 * np.abs(ref).max())
-    rows = iterative.RowBlockProduct(W, threads)
-    np.testing.assert_allclose(rows(P), W @ P, rtol=0, atol=1e-13 * np.abs(W @ P).max())
-
-
-def test_worker_threads_follow_omp_num_threads(monkeypatch):
-    from granmod.iterative import worker_threads
-
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")
-    assert worker_threads() == 1
-    monkeypatch.delenv("OMP_NUM_THREADS")
-    assert worker_threads() >= 1

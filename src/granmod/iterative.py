@@ -10,10 +10,7 @@ every iteration) and by ``discrete`` with ``solver="iterative"`` (to discrete's 
 
 from __future__ import annotations
 
-import itertools
-import os
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,105 +41,31 @@ AGGREGATE_SIZE: dict[int, float] = {2: 32.0, 3: 64.0}
 #: dense, so it is kept small enough for a dense factor (docs/benchmarks.md, "Krylov
 #: estimate").
 MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 216.0}
-#: Fewest non-zeros of a row block of a threaded product: smaller products run on one
-#: thread (the start-up of the threads would cost more than it saves).
-MIN_THREAD_NNZ = 1_000_000
 
 
-# ------------------------------------------------------------------- threaded products
-def worker_threads() -> int:
-    """Threads of the sparse products.
-
-    The cores this process may run on, capped by ``OMP_NUM_THREADS`` where it is set (the
-    thread budget a scheduler gave the job).
-    """
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    budget = os.environ.get("OMP_NUM_THREADS", "")
-    cap = int(budget) if budget.isdigit() and int(budget) > 0 else None
-    return max(1, min(cores or 1, cap or cores or 1))
-
-
-def _row_blocks(A: sp.csr_matrix, n: int) -> list[sp.csr_matrix]:
-    """``A`` as ``n`` row blocks of about equal non-zeros (views of its arrays, no copy)."""
-    targets = np.linspace(0, A.nnz, n + 1)[1:-1]
-    cuts = np.concatenate([[0], np.searchsorted(A.indptr, targets), [A.shape[0]]])
-    blocks = []
-    for a, b in itertools.pairwise(cuts):
-        lo, hi = A.indptr[a], A.indptr[b]
-        blocks.append(
-            sp.csr_matrix(
-                (A.data[lo:hi], A.indices[lo:hi], A.indptr[a : b + 1] - lo),
-                shape=(int(b - a), A.shape[1]),
-                copy=False,
-            )
-        )
-    return blocks
-
-
+# ---------------------------------------------------------------------- products
 class GramProduct:
     """``P -> W^T (W P)``: products with ``K = W^T W`` through the energy operator ``W``.
 
-    ``W`` is cut into row blocks of about equal non-zeros (at least
-    :data:`MIN_THREAD_NNZ` each, at most :func:`worker_threads` of them); each thread
-    forms ``W_i^T (W_i P)`` of its block, with no exchange between the two products, and
-    the parts are summed (``K = sum_i W_i^T W_i``). scipy's sparse products release the
-    interpreter lock, so the threads run in parallel.
+    ``W^T`` is kept as CSR (one transpose), so that both products run row by row. Row
+    blocks of ``W`` on two threads (scipy's sparse products release the interpreter lock)
+    were measured no faster on the 2-core machine of docs/benchmarks.md ("Krylov estimate":
+    the products are bound by memory, and the threads' CPU time grew by half), so the
+    products run on one thread.
 
     Parameters
     ----------
     W : (m, n) sparse matrix
-    threads : int, optional
-        Most threads (default :func:`worker_threads`).
     """
 
-    def __init__(self, W: sp.csr_matrix, threads: int | None = None) -> None:
-        W = sp.csr_matrix(W)
-        most = worker_threads() if threads is None else max(1, int(threads))
-        n = max(1, min(most, W.nnz // MIN_THREAD_NNZ))
-        self.blocks = [(Wi, Wi.T.tocsr()) for Wi in _row_blocks(W, n)]
-        self.shape = (W.shape[1], W.shape[1])
-
-    @staticmethod
-    def _part(
-        blocks: tuple[sp.csr_matrix, sp.csr_matrix], P: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        Wi, WiT = blocks
-        return np.asarray(WiT @ (Wi @ P))
+    def __init__(self, W: sp.csr_matrix) -> None:
+        self.W = sp.csr_matrix(W)
+        self.WT = self.W.T.tocsr()
+        self.shape = (self.W.shape[1], self.W.shape[1])
 
     def __call__(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
         """``W^T (W P)`` of the (n, q) block ``P``."""
-        if len(self.blocks) == 1:
-            return self._part(self.blocks[0], P)
-        with ThreadPoolExecutor(len(self.blocks)) as pool:
-            parts = list(pool.map(lambda b: self._part(b, P), self.blocks))
-        total = parts[0]
-        for part in parts[1:]:
-            total += part
-        return total
-
-
-class RowBlockProduct:
-    """``X -> A X`` in row blocks of ``A`` on worker threads (as :class:`GramProduct`).
-
-    Parameters
-    ----------
-    A : (m, n) sparse matrix
-    threads : int, optional
-        Most threads (default :func:`worker_threads`).
-    """
-
-    def __init__(self, A: sp.csr_matrix, threads: int | None = None) -> None:
-        A = sp.csr_matrix(A)
-        most = worker_threads() if threads is None else max(1, int(threads))
-        self.blocks = _row_blocks(A, max(1, min(most, A.nnz // MIN_THREAD_NNZ)))
-        self.shape = A.shape
-
-    def __call__(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``A X`` of the (n, q) block ``X``."""
-        if len(self.blocks) == 1:
-            return np.asarray(self.blocks[0] @ X)
-        with ThreadPoolExecutor(len(self.blocks)) as pool:
-            return np.concatenate(list(pool.map(lambda Ai: Ai @ X, self.blocks)))
+        return np.asarray(self.WT @ (self.W @ P))
 
 
 # -------------------------------------------------------------------- preconditioners
@@ -172,7 +95,7 @@ def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operato
         M = sp.csr_matrix((inv[ok], c, indptr), shape=(ndof, ndof))
     else:
         M = sp.csr_matrix((inv[ok], (r, c)), shape=(ndof, ndof))
-    return RowBlockProduct(M)
+    return lambda v: M @ v
 
 
 def diagonal_blocks_of(K: sp.csr_matrix, dof: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -437,7 +360,7 @@ def block_conjugate_gradients(
         the decrease ``D_k = E_{k-1} - E_k`` (q, q) of the energy form ``E(X) = X^T K X - X^T B
         - B^T X`` over the step, positive semi-definite by construction (``D_k = Y^T Y``), after
         every iteration (``X_0 = 0`` is not yielded). With ``K = W^T W`` given by its ``factor``
-        ``W`` (then ``K`` may be None), products with ``K`` go through ``W`` on worker threads
+        ``W`` (then ``K`` may be None), products with ``K`` go through ``W``
     (:class:`GramProduct`). Search directions
         are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A
         = P^T Q`` (breakdown-free: directions with singular values at most ``deflation_rtol``
@@ -486,12 +409,10 @@ __all__ = [
     "AGGREGATE_SIZE",
     "DENSE_COARSE",
     "MAX_AGGREGATES",
-    "MIN_THREAD_NNZ",
     "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
     "GramProduct",
     "NetworkOperators",
-    "RowBlockProduct",
     "block_conjugate_gradients",
     "block_jacobi",
     "box_aggregates",
@@ -501,5 +422,4 @@ __all__ = [
     "smoothed_aggregation",
     "strained_rows",
     "two_level",
-    "worker_threads",
 ]

@@ -1260,11 +1260,10 @@ class DiscreteCalculator(Calculator):
         name = self._iterative_preconditioner()
         K = system.stiffness_matrix() if system.upper is not None else None
         matrix_free = system.energy_operator is not None and system.geometric is None
-        product = (
-            iterative.GramProduct(system.matrix_free_operator)
-            if matrix_free
-            else iterative.RowBlockProduct(K if K is not None else system.stiffness_matrix())
-        )
+        if matrix_free:
+            product: iterative.Operator = iterative.GramProduct(system.matrix_free_operator)
+        else:
+            product = (K if K is not None else system.stiffness_matrix()).dot
         M = system_preconditioner(system, packing, name, R0, K)
         t_setup = time.perf_counter() - t0
         scale = np.where(system.force_scale > 0, system.force_scale, 1.0)

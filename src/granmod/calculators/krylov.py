@@ -354,7 +354,7 @@ class KrylovCalculator(Calculator):
         k, est = 0, float("nan")
         if system.geometric is not None:
             assert K is not None
-            product: iterative.Operator = iterative.RowBlockProduct(K)
+            product: iterative.Operator = K.dot
         else:
             product = iterative.GramProduct(system.matrix_free_operator)
         iterates = iterative.block_conjugate_gradients(product, M, system.rhs @ P, limit)
