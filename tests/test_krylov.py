@@ -292,3 +292,18 @@ def test_two_level_with_few_large_aggregates_converges_to_discrete(monkeypatch):
     np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
     ds = krylov(p, rtol=1e-2, preconditioner="two-level")
     assert np.linalg.norm(voigt(ds) - C) / np.linalg.norm(C) <= 1e-2
+
+
+def test_discrete_iterative_solver_names_its_iteration_budget():
+    """The iterative route's budget: max_iterations when given (a SolverError names the
+    residual, the preconditioner and the budget), else its own default, larger than the
+    refinement's (a large 3D network needs hundreds of iterations)."""
+    from granmod.errors import SolverError
+
+    p = PACKINGS["3d"]()
+    calc = DiscreteCalculator(law(0.3), solver="iterative", max_iterations=1)
+    with pytest.raises(SolverError, match=r"two-level.*max_iterations=1\)"):
+        calc.compute(p, fields=False)
+    auto = DiscreteCalculator(law(0.3), solver="iterative")
+    assert auto._max_iterations(iterate=True) > auto._max_iterations(iterate=False) == 200
+    assert float(auto.compute(p, fields=False).result["max_residual"]) <= 1e-10

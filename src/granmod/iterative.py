@@ -356,21 +356,20 @@ def block_conjugate_gradients(
 ) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
     """Iterates ``(X_k, R_k, D_k)`` (k = 1, 2, ...) of preconditioned block CG for ``K X = B``.
 
-        A generator: yields the iterate, its (recursively updated) residual ``B - K X_k`` and
-        the decrease ``D_k = E_{k-1} - E_k`` (q, q) of the energy form ``E(X) = X^T K X - X^T B
-        - B^T X`` over the step, positive semi-definite by construction (``D_k = Y^T Y``), after
-        every iteration (``X_0 = 0`` is not yielded). With ``K = W^T W`` given by its ``factor``
-        ``W`` (then ``K`` may be None), products with ``K`` go through ``W``
-    (:class:`GramProduct`). Search directions
-        are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A
-        = P^T Q`` (breakdown-free: directions with singular values at most ``deflation_rtol``
-        times the norm of the first block are dropped, and so are the eigen-directions of ``A``
-        whose energy is at most ``energy_rtol`` times the largest: zero modes of a singular
-        consistent ``K``, by the pseudo-inverse ``A^+`` on the others); it ends when none is left
-        (the Krylov space is invariant: ``X`` solves the system) or after ``max_iter``. The
-        step is ``alpha = A^+ P^T R`` and ``D_k = (P^T R)^T A^+ (P^T R)``, all in ``q x q``
-        matrices: no rotation of the block. The yielded ``X`` and ``R`` are updated in place by
-        the next iteration (copy what is to be kept).
+    A generator: yields the iterate, its (recursively updated) residual ``B - K X_k`` and
+    the decrease ``D_k = E_{k-1} - E_k`` (q, q) of the energy form ``E(X) = X^T K X - X^T B
+    - B^T X`` over the step, positive semi-definite by construction (``D_k = Y^T Y``), after
+    every iteration (``X_0 = 0`` is not yielded). With ``K = W^T W`` given by its ``factor``
+    ``W`` (then ``K`` may be None), products with ``K`` go through ``W``
+    (:class:`GramProduct`). Search directions are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T
+    Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A = P^T Q`` (breakdown-free: directions with
+    singular values at most ``deflation_rtol`` times the norm of the first block are dropped,
+    and so are the eigen-directions of ``A`` whose energy is at most ``energy_rtol`` times
+    the largest: zero modes of a singular consistent ``K``, by the pseudo-inverse ``A^+`` on
+    the others); it ends when none is left (the Krylov space is invariant: ``X`` solves the
+    system) or after ``max_iter``. The step is ``alpha = A^+ P^T R`` and ``D_k = (P^T R)^T
+    A^+ (P^T R)``, all in ``q x q`` matrices: no rotation of the block. The yielded ``X`` and
+    ``R`` are updated in place by the next iteration (copy what is to be kept).
     """
     if factor is not None:
         K = GramProduct(factor)

@@ -1049,8 +1049,9 @@ class DiscreteCalculator(Calculator):
         (diagnostic ``factor_precision`` says which was used).
     residual_tol : float
         Largest accepted relative residual of a load case (else :class:`SolverError`).
-    max_iterations : int
-        Largest number of conjugate-gradient refinement iterations.
+    max_iterations : int or None
+        Largest number of conjugate-gradient iterations: of the refinement of a factor, or
+        of ``solver="iterative"``; None: :attr:`default_max_iterations` of the route.
     zero_modulus_rtol : float
         Eigenvalues of C below this fraction of the largest are mechanisms (exactly 0).
     boundary : {"periodic", "displacement"}
@@ -1108,6 +1109,10 @@ class DiscreteCalculator(Calculator):
     #: 212 s (its V-cycle column by column), jacobi 388 iterations and 288 s
     #: (docs/benchmarks.md, "The exact iterative route").
     auto_preconditioner: ClassVar[str] = "two-level"
+    #: ``max_iterations=None`` by route: the CG refinement of a factor (1-6 iterations
+    #: measured, docs/benchmarks.md), and ``solver="iterative"`` (the generated 3D packing
+    #: of 10^5 spheres took 214 two-level iterations to 1e-13).
+    default_max_iterations: ClassVar[dict[str, int]] = {"refinement": 200, "iterative": 5000}
     #: CG iterations a single-precision attempt may take before it is redone in double.
     single_precision_max_iterations: ClassVar[int] = 30
     default_parameters: ClassVar[dict[str, Any]] = {
@@ -1115,7 +1120,7 @@ class DiscreteCalculator(Calculator):
         "precision": "auto",
         "tether": 1e-10,
         "residual_tol": 1e-10,
-        "max_iterations": 200,
+        "max_iterations": None,
         "zero_modulus_rtol": 1e-18,
         "boundary": "periodic",
         "boundary_layer": None,
@@ -1128,7 +1133,7 @@ class DiscreteCalculator(Calculator):
         "precision": Option.choice("auto", *solvers.PRECISIONS),
         "tether": FRACTION,
         "residual_tol": FRACTION,
-        "max_iterations": Option.integer(low=0),
+        "max_iterations": Option.integer(low=0, nullable=True),
         "zero_modulus_rtol": FRACTION,
         "boundary": Option.choice(*BOUNDARIES),
         "boundary_layer": Option.number(low=0.0, low_open=True, nullable=True),
@@ -1269,7 +1274,7 @@ class DiscreteCalculator(Calculator):
         scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
         residual = np.linalg.norm(system.rhs, axis=0) / scale
         iterates = iterative.block_conjugate_gradients(
-            product, M, system.rhs, int(prm["max_iterations"])
+            product, M, system.rhs, self._max_iterations(iterate=True)
         )
         for k, (x, r, _) in enumerate(iterates, start=1):  # noqa: B007 - used after
             residual = np.linalg.norm(r, axis=0) / scale
@@ -1282,9 +1287,16 @@ class DiscreteCalculator(Calculator):
             raise SolverError(
                 f"discrete solve (iterative, {name}): relative residual {residual.max():.3g} "
                 f"above residual_tol {prm['residual_tol']:.3g} after {k} iterations "
-                f"(max_iterations={prm['max_iterations']})"
+                f"(max_iterations={self._max_iterations(iterate=True)})"
             )
         return _Solution(x, residual, k, 0.0, "iterative", 0, "double", False, t_setup)
+
+    def _max_iterations(self, iterate: bool) -> int:
+        """The ``max_iterations`` option, ``None`` by route (:attr:`default_max_iterations`)."""
+        value = self.parameters["max_iterations"]
+        if value is not None:
+            return int(value)
+        return self.default_max_iterations["iterative" if iterate else "refinement"]
 
     def _iterative_preconditioner(self) -> str:
         """The ``preconditioner`` option, ``"auto"`` resolved (:attr:`auto_preconditioner`)."""
@@ -1304,7 +1316,7 @@ class DiscreteCalculator(Calculator):
             return None
         rep = solvers.solve_consistent(
             system.upper, kept, system.rhs, scale=system.force_scale,
-            maxiter=int(prm["max_iterations"]),
+            maxiter=self._max_iterations(iterate=False),
         )  # fmt: skip
         if rep.residual.size and np.max(rep.residual) > prm["residual_tol"]:
             return None
@@ -1404,7 +1416,7 @@ class DiscreteCalculator(Calculator):
                 continue  # single precision could not factorise: double
             # the factorisation only, not the solver library's start-up
             t_factor = time.perf_counter() - t_start - (solvers.startup_time() - startup0)
-            maxiter = int(prm["max_iterations"])
+            maxiter = self._max_iterations(iterate=False)
             if not last:
                 maxiter = min(maxiter, self.single_precision_max_iterations)
             rep = solvers.solve_consistent(
