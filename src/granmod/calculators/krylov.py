@@ -237,7 +237,7 @@ class KrylovCalculator(Calculator):
         C, mech = self._stiffness(system, it, G0, s_ref, geometric_all)
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:
-            fields = self._fields(packing, system, it, strains, geometric_all)
+            fields = self._fields(packing, system, it, (kn, ks), strains, geometric_all)
         t3 = time.perf_counter()
         warn_mechanisms(mech, d, prm["zero_modulus_rtol"])
         diag = network_diagnostics(packing, net, reduction, kn_s, ks_s, mech)
@@ -287,13 +287,17 @@ class KrylovCalculator(Calculator):
         packing: Packing,
         system: FluctuationSystem,
         it: _Iterate,
+        stiffnesses: tuple[NDArray[np.float64], NDArray[np.float64]],
         strains: NDArray[np.float64],
         geometric_all: NDArray[np.float64] | None,
     ) -> dict[str, NDArray[np.float64]]:
-        """Fields of the trial field (physical units) for the (L, d, d) mean ``strains``."""
+        """Fields of the trial field (physical units) for the (L, d, d) mean ``strains``.
+
+        ``stiffnesses`` are the contacts' ``(kn, ks)`` in the law's unit.
+        """
         d = packing.dim
         Q = np.linalg.pinv(voigt_to_full(d))
-        kn, ks = self.law.per_contact(packing)
+        kn, ks = stiffnesses
         k0, R0 = float(kn.mean()), float(packing.radii.mean())
         xp = system.particle_field(it.x @ Q)
         if it.iterations:
