@@ -23,12 +23,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .network import contact_cell_stresses, normal_tangential
+from .network import affine_map, contact_cell_stresses, normal_tangential
+from .tensors import symmetric_projector
 
 if TYPE_CHECKING:
     from .packing import Packing
 
-__all__ = ["add_geometric_forces", "geometric_energy", "pair_hessian"]
+__all__ = [
+    "add_geometric_forces",
+    "add_uniform_geometric_forces",
+    "geometric_energy",
+    "pair_hessian",
+    "uniform_geometric_energy",
+]
 
 
 def pair_hessian(branch: ArrayLike, kn: ArrayLike, force: ArrayLike) -> NDArray[np.float64]:
@@ -82,6 +89,59 @@ def geometric_energy(
     forces = geometric @ centre_displacements
     energy = np.einsum("cjq,cjp->qp", centre_displacements, forces)
     return 0.5 * (energy + energy.T), forces
+
+
+def uniform_geometric_energy(
+    branch: NDArray[np.float64], geometric: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """(d², d²) geometric part of the uniform strain's energy form, on symmetric strains.
+
+    ``P_s (sum_c A_c^T G_c A_c) P_s`` with ``A_c`` the affine map of the branch vector
+    (:func:`granmod.network.affine_map`: the centres move affinely) and ``P_s`` the
+    projector onto symmetric strains; divided by the volume it is what prestress adds to
+    the uniform-strain stiffness (docs/theory.md §4.6). In the units of ``geometric`` times
+    those of ``branch`` squared.
+
+    Parameters
+    ----------
+    branch : (M, d) array
+        Branch vectors of the contacts.
+    geometric : (M, d, d) array
+        :func:`pair_hessian` with ``kn = 0``.
+    """
+    ps = symmetric_projector(branch.shape[1])
+    return ps @ geometric_energy(affine_map(branch), geometric)[0] @ ps
+
+
+def add_uniform_geometric_forces(
+    fields: dict[str, NDArray[np.float64]],
+    packing: Packing,
+    geometric: NDArray[np.float64],
+    strains: NDArray[np.float64],
+    scale: float = 1.0,
+) -> None:
+    """Add the geometric forces of the uniform strain to a method's fields, in place.
+
+    The centres move affinely, ``delta_c = eps l`` (:func:`granmod.network.affine_map`),
+    and each pair adds ``scale G delta_c`` (:func:`add_geometric_forces`).
+
+    Parameters
+    ----------
+    fields : dict
+        As for :func:`add_geometric_forces`.
+    packing : Packing
+    geometric : (M, d, d) array
+        :func:`pair_hessian` with ``kn = 0``, in units that ``scale`` turns into force per
+        length.
+    strains : (L, d, d) array
+        The mean strains of the ``L`` load cases.
+    scale : float
+    """
+    d = packing.dim
+    affine = affine_map(packing.branch_vectors)
+    dc = np.einsum("cjq,Lq->Lcj", affine, strains.reshape(-1, d * d), optimize=True)
+    forces = scale * np.einsum("cij,Lcj->Lci", geometric, dc)
+    add_geometric_forces(fields, packing, forces, dc)
 
 
 def add_geometric_forces(

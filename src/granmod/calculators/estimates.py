@@ -35,11 +35,10 @@ from ..cells import (
     particle_fluctuations,
 )
 from ..errors import ParameterError
-from ..network import affine_map, contact_fields
+from ..network import contact_fields
 from ..packing import Packing
-from ..prestress import add_geometric_forces, geometric_energy, pair_hessian
+from ..prestress import add_uniform_geometric_forces, pair_hessian, uniform_geometric_energy
 from ..results import CalculationOutput
-from ..tensors import symmetric_projector
 from .base import Calculator
 from .options import CELL_OPTIONS, Option
 
@@ -149,16 +148,12 @@ class UniformStrainCalculator(_CellAverageCalculator):
         out = super().calculate(packing, strains)
         if not self.parameters["prestress"]:
             return out
-        d = packing.dim
-        affine = affine_map(packing.branch_vectors)  # (M, d, d²)
         G = pair_hessian(packing.branch_vectors, 0.0, self.law.contact_forces(packing))
-        energy, _ = geometric_energy(affine, G)
-        P = symmetric_projector(d)
-        stiffness = out.stiffness + P @ energy @ P / packing.volume
+        energy = uniform_geometric_energy(packing.branch_vectors, G)
+        stiffness = out.stiffness + energy / packing.volume
         fields = out.fields
         if strains is not None:
-            dc = np.einsum("cjq,Lq->Lcj", affine, strains.reshape(-1, d * d), optimize=True)
-            add_geometric_forces(fields, packing, np.einsum("cij,Lcj->Lci", G, dc), dc)
+            add_uniform_geometric_forces(fields, packing, G, strains)
         return CalculationOutput(stiffness, fields, out.diagnostics)
 
 

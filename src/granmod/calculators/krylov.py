@@ -64,11 +64,16 @@ from .. import iterative, progress
 from ..errors import ConvergenceError
 from ..iterative import AGGREGATE_SIZE, MAX_AGGREGATES
 from ..laws import contact_stiffness_tensors
-from ..network import ContactNetwork, affine_map
+from ..network import ContactNetwork
 from ..packing import Packing
-from ..prestress import add_geometric_forces, geometric_energy, pair_hessian
+from ..prestress import (
+    add_uniform_geometric_forces,
+    geometric_energy,
+    pair_hessian,
+    uniform_geometric_energy,
+)
 from ..results import CalculationOutput
-from ..tensors import symmetric_projector, voigt_to_full
+from ..tensors import voigt_to_full
 from .base import Calculator
 from .discrete import (
     FluctuationSystem,
@@ -228,7 +233,7 @@ class KrylovCalculator(Calculator):
         C0 = unit * (G0.T @ G0)
         geometric_all = None if force is None else pair_hessian(net.branch, 0.0, force)
         if geometric_all is not None:
-            C0 += unit * (P.T @ geometric_energy(net.affine_map(), geometric_all)[0] @ P)
+            C0 += unit * (P.T @ uniform_geometric_energy(net.branch, geometric_all) @ P)
         t1 = time.perf_counter()
         it = self._iterate(system, packing, C0, P, unit, name, R0)
         self.history = it.history
@@ -276,8 +281,7 @@ class KrylovCalculator(Calculator):
         rtol = self.parameters["zero_modulus_rtol"]
         C, mech = _clean_stiffness(np.linalg.qr(G, mode="r") @ Q, d, rtol, s_ref)
         if geometric_all is not None and it.iterations == 0:
-            Ps = symmetric_projector(d)
-            C = C + Ps @ geometric_energy(system.network.affine_map(), geometric_all)[0] @ Ps
+            C = C + uniform_geometric_energy(system.network.branch, geometric_all)
         elif system.geometric is not None:
             C = C + _prestress_energy(system, it.x @ Q, mech, d)[1]
         return C, mech
@@ -306,11 +310,8 @@ class KrylovCalculator(Calculator):
         eps = 0.5 * (eps + np.swapaxes(eps, 1, 2))
         loaded = np.ones(packing.n_contacts, bool) if it.iterations == 0 else None
         fields = network_fields(packing, system, xp, kn, ks, eps, R0, loaded=loaded)
-        if geometric_all is not None and it.iterations == 0:
-            affine = affine_map(packing.branch_vectors)  # the uniform estimate's forces
-            dc = np.einsum("cjq,Lq->Lcj", affine, eps.reshape(-1, d * d), optimize=True)
-            forces = k0 * np.einsum("cij,Lcj->Lci", geometric_all, dc)
-            add_geometric_forces(fields, packing, forces, dc)
+        if geometric_all is not None and it.iterations == 0:  # the uniform estimate's forces
+            add_uniform_geometric_forces(fields, packing, geometric_all, eps, scale=k0)
         elif system.geometric is not None:
             prestress_fields(fields, packing, system, xp, eps, k0, R0)
         return fields
