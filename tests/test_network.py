@@ -191,6 +191,82 @@ def test_dof_numbering_skips_held_components_and_gather_inverts_it():
     assert np.all(back[dof < 0] == 0)
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(min_value=1, max_value=30),
+    st.sampled_from([2, 3]),
+    st.integers(min_value=0, max_value=2**32 - 1),
+)
+def test_any_particle_order_numbers_each_particle_consecutively(n, dim, seed):
+    """dof_numbering in any order: unknowns 0..ndof-1, each particle's consecutive
+    (translations, then rotations), particles in the order given; numbering_order gives
+    that order back (up to particles without unknowns) and the same numbering."""
+    rng = np.random.default_rng(seed)
+    net = ContactNetwork(
+        n, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, dim)), np.zeros(0),
+        np.zeros((0, dim), np.int64), True,
+    )  # fmt: skip
+    has_t, has_r = rng.random(n) < 0.8, rng.random(n) < 0.6
+    order = rng.permutation(n)
+    dof = net.dof_numbering(has_t, has_r, order)
+    valid = dof[dof >= 0]
+    assert np.array_equal(np.sort(valid), np.arange(valid.size))
+    per = [row[row >= 0] for row in dof[order]]
+    assert np.array_equal(np.concatenate(per), np.arange(valid.size))  # in order, consecutive
+    again = net.numbering_order(dof)
+    assert np.array_equal(net.dof_numbering(has_t, has_r, again), dof)
+    carrying = order[(dof[order] >= 0).any(axis=1)]
+    assert np.array_equal(again[: carrying.size], carrying)
+    by_index = net.dof_numbering(has_t, has_r)
+    assert np.array_equal(by_index, net.dof_numbering(has_t, has_r, np.arange(n)))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_locality_order_is_a_permutation_that_narrows_the_matrix(dim):
+    """Reverse Cuthill-McKee of the contact graph: every particle once, and the stiffness
+    on the unknowns numbered in it has a smaller bandwidth than in index order (the particles
+    of random_packing are numbered in random order)."""
+    net = network(dim)
+    order = net.locality_order()
+    assert np.array_equal(np.sort(order), np.arange(net.n_particles))
+    K = contact_stiffness_tensors(net.normals, 1.0, 0.5)
+    every = np.ones(net.n_particles, bool)
+
+    def bandwidth(upper: sp.csr_matrix) -> int:
+        coo = upper.tocoo()
+        return int(np.abs(coo.col - coo.row).max())
+
+    by_index, _ = net.assemble_upper(K, every, every)
+    by_locality, dof = net.assemble_upper(K, every, every, order)
+    assert bandwidth(by_locality) < bandwidth(by_index)
+    # the same matrix, renumbered
+    ref, dof0 = net.assemble_upper(K, every, every)
+    full, full0 = solvers.full_from_upper(by_locality), solvers.full_from_upper(ref)
+    perm = np.empty(dof.size, np.int64)
+    perm[dof0.ravel()] = dof.ravel()
+    np.testing.assert_allclose(full.toarray()[np.ix_(perm, perm)], full0.toarray(), atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_gram_product_with_sorted_rows_is_w_transpose_w(dim):
+    from granmod.iterative import GramProduct, rows_by_first_column
+
+    net = network(dim)
+    rng = np.random.default_rng(5)
+    every = np.ones(net.n_particles, bool)
+    held = every.copy()
+    held[0] = False  # one particle's translations held: rows with fewer entries
+    dof = net.dof_numbering(held, every, net.locality_order())
+    root = contact_stiffness_tensors(net.normals, rng.uniform(0.5, 2, net.n_contacts), 0.7)
+    W = net.energy_operator(root, dof)
+    order = rows_by_first_column(W)
+    assert np.array_equal(np.sort(order), np.arange(W.shape[0]))
+    smallest = np.array([W.indices[W.indptr[r] : W.indptr[r + 1]].min() for r in order])
+    assert np.all(np.diff(smallest) >= 0)
+    P = rng.normal(size=(W.shape[1], 4))
+    np.testing.assert_allclose(GramProduct(W)(P), W.T @ (W @ P), rtol=1e-13, atol=1e-12)
+
+
 def test_subset_keeps_the_selected_contacts():
     net = network(3)
     sel = np.arange(0, net.n_contacts, 3)

@@ -47,11 +47,13 @@ MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 216.0}
 class GramProduct:
     """``P -> W^T (W P)``: products with ``K = W^T W`` through the energy operator ``W``.
 
-    ``W^T`` is kept as CSR (one transpose), so that both products run row by row. Row
-    blocks of ``W`` on two threads (scipy's sparse products release the interpreter lock)
-    were measured no faster on the 2-core machine of docs/benchmarks.md ("Krylov estimate":
-    the products are bound by memory, and the threads' CPU time grew by half), so the
-    products run on one thread.
+    ``W^T`` is kept as CSR (one transpose), so that both products run row by row, and the
+    rows of ``W`` are sorted by their first column (which leaves ``W^T W`` unchanged): with
+    unknowns numbered in locality order (:meth:`granmod.network.ContactNetwork.locality_order`)
+    neighbouring rows then read neighbouring entries of ``P``, which keeps the products in
+    cache (docs/benchmarks.md, "Krylov estimate"). Row blocks of ``W`` on two threads were
+    measured no faster on the 2-core machine of docs/benchmarks.md, so the products run on
+    one thread.
 
     Parameters
     ----------
@@ -59,13 +61,24 @@ class GramProduct:
     """
 
     def __init__(self, W: sp.csr_matrix) -> None:
-        self.W = sp.csr_matrix(W)
+        W = sp.csr_matrix(W)
+        self.shape = (W.shape[1], W.shape[1])
+        self.W = W[rows_by_first_column(W)]
         self.WT = self.W.T.tocsr()
-        self.shape = (self.W.shape[1], self.W.shape[1])
 
     def __call__(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
         """``W^T (W P)`` of the (n, q) block ``P``."""
         return np.asarray(self.WT @ (self.W @ P))
+
+
+def rows_by_first_column(W: sp.csr_matrix) -> NDArray[np.int64]:
+    """The rows of the CSR matrix ``W`` sorted by their smallest column (empty rows last)."""
+    counts = np.diff(W.indptr)
+    first = np.full(W.shape[0], W.shape[1], np.int64)
+    filled = counts > 0
+    if filled.any():
+        first[filled] = np.minimum.reduceat(W.indices, W.indptr[:-1][filled])
+    return np.argsort(first, kind="stable")
 
 
 # -------------------------------------------------------------------- preconditioners
@@ -86,15 +99,16 @@ def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operato
     blocks = np.where(held[:, :, None] | held[:, None, :], 0.0, blocks)
     blocks[:, np.arange(p), np.arange(p)] += held
     inv, _ = batched_pinv_psd(blocks)
+    # a particle's unknowns are consecutive: in the order of their first, the entries are in
+    # CSR order
+    seq = ContactNetwork.numbering_order(dof)
+    dof, inv = dof[seq], inv[seq]
     rows = np.broadcast_to(dof[:, :, None], (n, p, p))
     cols = np.broadcast_to(dof[:, None, :], (n, p, p))
     ok = (rows >= 0) & (cols >= 0)
     r, c = rows[ok], cols[ok]
-    if np.all(np.diff(r) >= 0):  # particle-major numbering: the entries are in CSR order
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=ndof))])
-        M = sp.csr_matrix((inv[ok], c, indptr), shape=(ndof, ndof))
-    else:
-        M = sp.csr_matrix((inv[ok], (r, c)), shape=(ndof, ndof))
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=ndof))])
+    M = sp.csr_matrix((inv[ok], c, indptr), shape=(ndof, ndof))
     return lambda v: M @ v
 
 
@@ -378,7 +392,8 @@ def block_conjugate_gradients(
     X = np.zeros_like(B)
     R = B.copy()
     Z = M(R)
-    floor = deflation_rtol * max(float(np.linalg.norm(Z, 2)), np.finfo(float).tiny)
+    norm_z = float(np.sqrt(max(np.linalg.eigvalsh(Z.T @ Z).max(initial=0.0), 0.0)))  # |Z|_2
+    floor = deflation_rtol * max(norm_z, np.finfo(float).tiny)
     P = _orthonormal_block(Z, floor)
     step = np.empty_like(B)  # P alpha, then Q alpha (one buffer, no allocation per step)
     for _ in range(max_iter):
@@ -418,6 +433,7 @@ __all__ = [
     "diagonal_blocks_of",
     "preconditioner",
     "rigid_body_modes",
+    "rows_by_first_column",
     "smoothed_aggregation",
     "strained_rows",
     "two_level",

@@ -158,9 +158,11 @@ def contact_stiffness_tensors(
     n = np.asarray(normals, dtype=float)
     kn = np.broadcast_to(np.asarray(kn, dtype=float), n.shape[:1])
     ks = np.broadcast_to(np.asarray(ks, dtype=float), n.shape[:1])
-    nn = n[:, :, None] * n[:, None, :]
-    eye = np.eye(n.shape[1])[None]
-    return kn[:, None, None] * nn + ks[:, None, None] * (eye - nn)
+    # Ks I + (Kn - Ks) n n: one (M, d, d) temporary
+    out = n[:, :, None] * ((kn - ks)[:, None] * n)[:, None, :]
+    idx = np.arange(n.shape[1])
+    out[:, idx, idx] += ks[:, None]
+    return out
 
 
 # ------------------------------------------------------------------ Hertz-Mindlin

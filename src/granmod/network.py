@@ -283,29 +283,63 @@ class ContactNetwork:
         return out
 
     def dof_numbering(
-        self, has_translation: NDArray[np.bool_], has_rotation: NDArray[np.bool_]
+        self,
+        has_translation: NDArray[np.bool_],
+        has_rotation: NDArray[np.bool_],
+        order: NDArray[np.int64] | None = None,
     ) -> NDArray[np.int64]:
         """(N, p) global unknown of every particle component, particle-major; -1: not an unknown.
 
-        A particle's translations come first, then its rotations.
+        A particle's translations come first, then its rotations. The particles are taken
+        in ``order`` (a permutation of them, e.g. :meth:`locality_order`; default: their
+        index).
         """
         n, d, r = self.n_particles, self.dim, self.rotation_dim
         nt = np.where(has_translation, d, 0)
         nr = np.where(has_rotation, r, 0) if r else np.zeros(n, np.int64)
-        off = np.concatenate([[0], np.cumsum(nt + nr)])
+        start = np.empty(n, np.int64)
+        seq = np.arange(n) if order is None else np.asarray(order, np.int64)
+        start[seq] = np.concatenate([[0], np.cumsum((nt + nr)[seq])[:-1]])
         dof = np.full((n, d + r), -1, np.int64)
-        dof[:, :d] = np.where(has_translation[:, None], off[:-1, None] + np.arange(d), -1)
+        dof[:, :d] = np.where(has_translation[:, None], start[:, None] + np.arange(d), -1)
         if r:
             dof[:, d:] = np.where(
-                has_rotation[:, None], off[:-1, None] + nt[:, None] + np.arange(r), -1
+                has_rotation[:, None], start[:, None] + nt[:, None] + np.arange(r), -1
             )
         return dof
+
+    @staticmethod
+    def numbering_order(dof: NDArray[np.int64]) -> NDArray[np.int64]:
+        """(N,) the particles in the order of their first unknown in ``dof`` (none: last).
+
+        The ``order`` that gives ``dof`` back through :meth:`dof_numbering`, and in which
+        the particle blocks of a matrix on these unknowns are in CSR order.
+        """
+        ndof = int(dof.max()) + 1 if dof.size else 0
+        return np.argsort(np.where(dof < 0, ndof, dof).min(axis=1, initial=ndof), kind="stable")
+
+    def locality_order(self) -> NDArray[np.int64]:
+        """(N,) the particles in reverse Cuthill–McKee order of the contact graph.
+
+        Particles in contact get nearby places in this order (the bandwidth of the graph is
+        reduced), so that unknowns numbered in it (:meth:`dof_numbering`) keep the sparse
+        products of the matrix-free solves in cache (:class:`granmod.iterative.GramProduct`).
+        """
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        n = self.n_particles
+        ones = np.ones(self.tail.size, np.int8)
+        graph = sp.coo_matrix((ones, (self.tail, self.head)), shape=(n, n)).tocsr()
+        return np.asarray(
+            reverse_cuthill_mckee((graph + graph.T).tocsr(), symmetric_mode=True), np.int64
+        )
 
     def assemble_upper(
         self,
         K: NDArray[np.float64],
         has_translation: NDArray[np.bool_],
         has_rotation: NDArray[np.bool_],
+        order: NDArray[np.int64] | None = None,
     ) -> tuple[sp.csr_matrix, NDArray[np.int64]]:
         """Upper triangle (CSR, sorted, diagonal stored) of the stiffness on the listed unknowns.
 
@@ -316,6 +350,8 @@ class ContactNetwork:
         has_translation, has_rotation : (N,) bool arrays
             Which particles carry translation and rotation unknowns (the others are held
             at zero: pinned, or without rotations).
+        order : (N,) int array, optional
+            Order in which the particles' unknowns are numbered (:meth:`dof_numbering`).
 
         Returns
         -------
@@ -324,7 +360,7 @@ class ContactNetwork:
         dof : (N, p) int array
             :meth:`dof_numbering`.
         """
-        dof = self.dof_numbering(has_translation, has_rotation)
+        dof = self.dof_numbering(has_translation, has_rotation, order)
         ndof = int(dof.max()) + 1 if dof.size else 0
         dof = dof.astype(np.int32 if ndof < 2**31 - 1 else np.int64)
         pb = self.particle_blocks_upper(K)
@@ -379,17 +415,25 @@ class ContactNetwork:
         """
         m, d, p = self.n_contacts, self.dim, self.dofs_per_particle
         ndof = int(dof.max()) + 1 if dof.size else 0
-        vals = np.concatenate(self.end_maps(sqrt_stiffness), axis=2)
+        vals = np.empty((m, d, 2 * p))  # [W_a, W_b] of end_maps, written in place
+        vals[:, :, :d] = sqrt_stiffness
+        if self.rotations:
+            np.matmul(sqrt_stiffness, self.rotation_arm, out=vals[:, :, d:p])
+            vals[:, :, p + d :] = vals[:, :, d:p]
+            vals[:, :, p + d :] *= -1.0
+        vals[:, :, p : p + d] = sqrt_stiffness
+        vals[:, :, :p] *= -1.0
         cols = np.concatenate([dof[self.tail], dof[self.head]], axis=1)  # (M, 2p)
         held = cols < 0
         per_row = np.repeat(2 * p - held.sum(axis=1), d)
         indptr = np.concatenate([[0], np.cumsum(per_row)])
-        keep = np.broadcast_to(~held[:, None, :], (m, d, 2 * p))
-        indices = np.broadcast_to(cols[:, None, :], (m, d, 2 * p))[keep]
         itype = np.int32 if max(ndof, indptr[-1]) < 2**31 - 1 else np.int64
-        return sp.csr_matrix(
-            (vals[keep], indices.astype(itype), indptr.astype(itype)), shape=(m * d, ndof)
-        )
+        indices = np.broadcast_to(cols.astype(itype)[:, None, :], (m, d, 2 * p)).ravel()
+        data = vals.ravel()
+        if held.any():  # a contiguous mask (a broadcast one indexes several times slower)
+            keep = np.broadcast_to(~held[:, None, :], (m, d, 2 * p)).ravel()
+            indices, data = indices[keep], data[keep]
+        return sp.csr_matrix((data, indices, indptr.astype(itype)), shape=(m * d, ndof))
 
     def diagonal_blocks(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N, p, p) diagonal blocks of the stiffness from the square-root contact stiffnesses.

@@ -615,18 +615,23 @@ def assemble_system(
     they are); its contact forces join the affine ones on the right-hand side. With
     ``assemble=False`` the sparse matrix is not built (matrix-free products through
     :attr:`FluctuationSystem.energy_operator`); with ``keep_energy_operator=False`` (the
-    discrete solve) ``W`` serves the right-hand side only and is not kept.
+    discrete solve) ``W`` serves the right-hand side only and is not kept. A system that
+    keeps ``W`` numbers its unknowns in the core's
+    :meth:`~granmod.network.ContactNetwork.locality_order`, for the cache of its products
+    (a factorisation orders the unknowns itself).
     """
     if not (assemble or keep_energy_operator):
         raise ValueError("assemble_system: a system without its matrix needs its W")
     ci = np.flatnonzero(reduction.core_c)
     core = net.subset(ci)
     K = contact_stiffness_tensors(core.normals, kn[ci], ks[ci])
+    has_t, has_r = reduction.has_translation, reduction.has_rotation
+    order = core.locality_order() if keep_energy_operator else None
     if assemble:
-        upper, dof = core.assemble_upper(K, reduction.has_translation, reduction.has_rotation)
+        upper, dof = core.assemble_upper(K, has_t, has_r, order)
     else:
         upper = None
-        dof = core.dof_numbering(reduction.has_translation, reduction.has_rotation)
+        dof = core.dof_numbering(has_t, has_r, order)
     sqrt_k = contact_stiffness_tensors(core.normals, np.sqrt(kn[ci]), np.sqrt(ks[ci]))
     W = core.energy_operator(sqrt_k, dof)
     # the forces of the affine (plus prescribed) field: f = -S^T K D_0 = -W^T G_0
@@ -689,7 +694,8 @@ def add_prestress(system: FluctuationSystem, force: NDArray[np.float64]) -> Fluc
     ci = np.flatnonzero(system.reduction.core_c)
     G = pair_hessian(core.branch, 0.0, force[ci])
     red = system.reduction
-    g_upper, _ = core.assemble_upper(G, red.has_translation, red.has_rotation)
+    order = core.numbering_order(system.dof)  # the system's numbering
+    g_upper, _ = core.assemble_upper(G, red.has_translation, red.has_rotation, order)
     K = system.assembled_upper
     if np.array_equal(g_upper.indptr, K.indptr) and np.array_equal(g_upper.indices, K.indices):
         upper = K.copy()  # same pattern: the analysis of a sweep stays reusable
