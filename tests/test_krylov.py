@@ -307,3 +307,28 @@ def test_discrete_iterative_solver_names_its_iteration_budget():
     auto = DiscreteCalculator(law(0.3), solver="iterative")
     assert auto._max_iterations(iterate=True) > auto._max_iterations(iterate=False) == 200
     assert float(auto.compute(p, fields=False).result["max_residual"]) <= 1e-10
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_auto_solver_takes_the_iterative_route_from_its_size(dim, monkeypatch):
+    """solver="auto" iterates from auto_iterative_min_dof unknowns of the network's
+    dimension (here lowered to the test network's size), and factorises below it or where
+    the dimension has no limit; both routes give the same stiffness."""
+    p = PACKINGS[f"{dim}d"]()
+    factor = DiscreteCalculator(law(0.3)).compute(p, fields=False).result
+    n_dof = int(factor["n_dof"])
+    assert str(factor["solver"].values) != "iterative"
+    monkeypatch.setitem(DiscreteCalculator.auto_iterative_min_dof, dim, n_dof)
+    it = DiscreteCalculator(law(0.3)).compute(p, fields=False).result
+    assert str(it["solver"].values) == "iterative"
+    assert float(it["max_residual"]) <= 1e-10
+    C = voigt(factor)
+    np.testing.assert_allclose(voigt(it), C, rtol=0, atol=1e-9 * np.abs(C).max())
+    monkeypatch.setitem(DiscreteCalculator.auto_iterative_min_dof, dim, n_dof + 1)
+    assert str(DiscreteCalculator(law(0.3)).compute(p, fields=False).result["solver"].values) != (
+        "iterative"
+    )
+    monkeypatch.setitem(DiscreteCalculator.auto_iterative_min_dof, dim, None)
+    assert str(DiscreteCalculator(law(0.3)).compute(p, fields=False).result["solver"].values) != (
+        "iterative"
+    )

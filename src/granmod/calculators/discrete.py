@@ -1041,7 +1041,8 @@ class DiscreteCalculator(Calculator):
         (:data:`granmod.solvers.PARDISO_MIN_NNZ`), else PARDISO if available.
         ``"iterative"``: no factor; block conjugate gradients (:mod:`granmod.iterative`)
         with the ``preconditioner`` to the same residual check, at most ``max_iterations``
-        iterations (memory linear in the network's size).
+        iterations (memory linear in the network's size). ``"auto"`` takes the iterative
+        route for networks of at least :attr:`auto_iterative_min_dof` unknowns.
     tether : float
         Relative regularisation ``tau`` of the factorised ``K + tau diag(K)`` (at least
         :data:`granmod.solvers.SINGLE_TETHER` for a single-precision factor).
@@ -1115,6 +1116,14 @@ class DiscreteCalculator(Calculator):
     #: 212 s (its V-cycle column by column), jacobi 388 iterations and 288 s
     #: (docs/benchmarks.md, "The exact iterative route").
     auto_preconditioner: ClassVar[str] = "two-level"
+    #: Unknowns from which ``solver="auto"`` takes the iterative route, by dimension (None:
+    #: never). Measured (docs/benchmarks.md, "The exact iterative route"): on the generated
+    #: 3D packing of 10^5 spheres (5.96e5 unknowns) the iterative solve took 214 iterations,
+    #: 281 s and 1.3 GiB, the single-precision factor of a 5.85e5-unknown network 187 s and
+    #: 7.2 GiB, growing as N^1.7 in time and faster in memory (a 3D factor of 10^6 unknowns
+    #: does not fit in 24 GiB); on 3.2e4 spheres the factor is faster (29 s against 79 s). In
+    #: 2D the factor stays cheap (10^6 disks: 51 s, 6.2 GiB).
+    auto_iterative_min_dof: ClassVar[dict[int, int | None]] = {2: None, 3: 500_000}
     #: ``max_iterations=None`` by route: the CG refinement of a factor (1-6 iterations
     #: measured, docs/benchmarks.md), and ``solver="iterative"`` (the generated 3D packing
     #: of 10^5 spheres took 214 two-level iterations to 1e-13).
@@ -1183,7 +1192,7 @@ class DiscreteCalculator(Calculator):
         t1 = time.perf_counter()
         startup0 = solvers.startup_time()  # PARDISO's library start-up, if paid in this call
 
-        if prm["solver"] == "iterative":
+        if self._iterates(reduction, packing.dim):
             sol = self._iterate(system, packing, R0)
         else:
             softest = float(np.min(ks_s[tang] / kn_s[tang])) if net.rotations else 0.0
@@ -1239,11 +1248,22 @@ class DiscreteCalculator(Calculator):
         route (the direct solve does not keep it: peak memory).
         """
         prm = self.parameters
-        iterate = prm["solver"] == "iterative"
+        iterate = self._iterates(reduction, net.dim)
         matrix = not iterate or prm["prestress"] or self._iterative_preconditioner() == "amg"
         return assemble_system(
             net, reduction, kn, ks, prescribed, assemble=matrix, keep_energy_operator=iterate
         )
+
+    def _iterates(self, reduction: NetworkReduction, dim: int) -> bool:
+        """Whether the solve takes the iterative route (``solver="auto"`` by size and dim)."""
+        solver = self.parameters["solver"]
+        if solver != "auto":
+            return bool(solver == "iterative")
+        limit = self.auto_iterative_min_dof[dim]
+        ndof = dim * int(reduction.has_translation.sum()) + rotation_components(dim) * int(
+            reduction.has_rotation.sum()
+        )
+        return limit is not None and ndof >= limit
 
     def _solve_directly(self, system: FluctuationSystem, softest: float) -> _Solution:
         """The neighbouring law's factor as a preconditioner where it serves, else a factor."""
