@@ -14,9 +14,9 @@ $defs:
     description: >
       a registered method, or a variant (granmod.study.grid.METHOD_VARIANTS):
       discrete-displacement (the discrete solve with the paper's displacement boundary,
-      eqn 10), discrete-prestress, uniform-prestress and krylov-prestress (with the geometric
-      stiffness of the contact forces of a Hertz-Mindlin scene)
-    enum: [discrete, discrete-displacement, discrete-prestress, uniform, uniform-prestress, local, sc, cluster, krylov, krylov-prestress]
+      eqn 10), discrete-prestress, uniform-prestress, sc-prestress and krylov-prestress (with
+      the geometric stiffness of the contact forces of a Hertz-Mindlin scene)
+    enum: [discrete, discrete-displacement, discrete-prestress, uniform, uniform-prestress, local, sc, sc-prestress, cluster, krylov, krylov-prestress]
   tradeoff_method:
     type: string
     enum: [discrete, uniform, local, sc, cluster0, cluster1, cluster2, cluster3, sc_cluster1, krylov0.1, krylov0.03, krylov0.01, krylov0.001]

@@ -78,7 +78,8 @@ def test_pressure_figure_has_log_axes_units_and_walton():
 
 
 def test_prestress_variants_are_their_methods_with_prestress():
-    """``discrete-prestress``, ``uniform-prestress`` and ``krylov-prestress`` run on the
+    """``discrete-prestress``, ``uniform-prestress``, ``sc-prestress`` and ``krylov-prestress``
+    run on the
     scene's own packing: the
     registered method with ``prestress=true``, labelled, and drawn dashed."""
     from granmod.calculators import compute_moduli
@@ -92,7 +93,7 @@ def test_prestress_variants_are_their_methods_with_prestress():
     )
     law = {"law": "hertz-mindlin", "young": 1e3, "poisson": 0.2}
     variants = (("discrete-prestress", "discrete"), ("uniform-prestress", "uniform"),
-                ("krylov-prestress", "krylov"))  # fmt: skip
+                ("sc-prestress", "sc"), ("krylov-prestress", "krylov"))  # fmt: skip
     for method, base in variants:
         got = run_job(p, scene="s", seed=1, ks_kn=1.0, method=method, kn=1.0,
                       stiffness_unit="N/m", fields=False, law=law)  # fmt: skip

@@ -7,7 +7,7 @@ import pytest
 
 from granmod.calculators.discrete import DiscreteCalculator
 from granmod.calculators.estimates import UniformStrainCalculator
-from granmod.errors import ParameterError
+from granmod.errors import ConvergenceError, ParameterError
 from granmod.generate import SizeDistribution
 from granmod.laws import HertzMindlinLaw, LinearContactLaw, hertz_energy, hertz_normal_force
 from granmod.pressure import compress_to_pressure
@@ -281,4 +281,84 @@ def test_prestressed_krylov_starts_at_uniform_and_bounds_discrete_from_above(sma
     ref = DiscreteCalculator(linear, prestress=True).compute(contacts).result["contact_force"]
     np.testing.assert_allclose(
         done.result["contact_force"].values, ref.values, atol=1e-6 * np.abs(ref.values).max()
+    )
+
+
+# ------------------------------------------------------------------ self-consistent
+def test_prestressed_cells_average_to_the_prestressed_uniform_estimate(small_pressed):
+    """K + G = Kn n n + (Ks - f/|l|)(I - n n): the unrelaxed cell tensors with the lowered
+    Ks average (volume-weighted, on symmetric strains) to uniform with prestress."""
+    from granmod.cells import cell_tensors
+    from granmod.tensors import symmetric_projector
+
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    cells = cell_tensors(contacts, linear, relax="none", contact_forces=linear.force)
+    avg = np.einsum("n,nab->ab", cells.volumes, cells.stiffness) / contacts.volume
+    S = symmetric_projector(contacts.dim)
+    uniform = UniformStrainCalculator(linear, prestress=True).compute(contacts, fields=False)
+    np.testing.assert_allclose(
+        S @ avg @ S, S @ uniform.stiffness @ S, rtol=0, atol=1e-12 * np.abs(avg).max()
+    )
+
+
+def test_prestressed_self_consistent_estimate(small_pressed):
+    """sc with prestress: zero forces change nothing; the recorded forces soften it (the
+    geometric term is negative semi-definite: smaller cells, smaller effective medium);
+    its fields' mean stress is C eps; relax_rotation and a law without forces are refused."""
+    from granmod.calculators.selfconsistent import SelfConsistentCalculator
+
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    plain = SelfConsistentCalculator(linear).compute(contacts, fields=False)
+    unloaded = LinearContactLaw(kn=linear.kn, ks=linear.ks, force=np.zeros(contacts.n_contacts))
+    zero = SelfConsistentCalculator(unloaded, prestress=True).compute(contacts, fields=False)
+    scale = np.abs(plain.stiffness_voigt).max()
+    np.testing.assert_allclose(zero.stiffness_voigt, plain.stiffness_voigt, atol=1e-10 * scale)
+    on = SelfConsistentCalculator(linear, prestress=True).compute(contacts)
+    softening = plain.stiffness_voigt - on.stiffness_voigt
+    assert np.linalg.eigvalsh(softening).min() > -1e-10 * scale
+    assert np.abs(softening).max() > 1e-6 * scale  # the test sees the prestress term
+    ds = on.result
+    d = contacts.dim
+    eps = ds.applied_strain.values.reshape(-1, d * d)
+    sig = ds.mean_stress.values
+    C_eps = (eps @ ds.stiffness.values.T).reshape(-1, d, d)
+    sym = 0.5 * (sig + sig.transpose(0, 2, 1))
+    np.testing.assert_allclose(
+        sym, 0.5 * (C_eps + C_eps.transpose(0, 2, 1)), atol=1e-8 * np.abs(sig).max()
+    )
+    # Ks = 0: the lowered Ks is negative and the cells' floppy modes turn unstable: in 3D
+    # the fixed point (on symmetric strains) still has a positive definite solution, softer;
+    # on the 2D packing the medium loses its stiffness, a ConvergenceError that says so
+    frictionless, law0 = _frictionless_hertz(packing, law)
+    hard = SelfConsistentCalculator(law0).compute(frictionless, fields=False)
+    prestressed = SelfConsistentCalculator(law0, prestress=True)
+    if contacts.dim == 2:
+        with pytest.raises(ConvergenceError, match="lost its stiffness on symmetric strains"):
+            prestressed.compute(frictionless, fields=False)
+    else:
+        soft = prestressed.compute(frictionless, fields=False)
+        gap = hard.stiffness_voigt - soft.stiffness_voigt
+        assert int(soft.result["symmetric_space"]) == 1
+        assert np.linalg.eigvalsh(gap).min() > -1e-10 * np.abs(hard.stiffness_voigt).max()
+        assert np.linalg.eigvalsh(soft.stiffness_voigt).min() > 0
+    with pytest.raises(ParameterError, match="relax_rotation"):
+        SelfConsistentCalculator(linear, prestress=True, relax_rotation=True).compute(contacts)
+    with pytest.raises(ParameterError, match="prestress needs the contact forces"):
+        SelfConsistentCalculator(LinearContactLaw(1.0, 0.5), prestress=True).compute(contacts)
+
+
+def test_prestressed_tangential_stiffness_makes_the_pair_hessian():
+    from granmod.laws import contact_stiffness_tensors
+    from granmod.prestress import prestressed_tangential_stiffness
+
+    rng = np.random.default_rng(0)
+    branch = rng.normal(size=(20, 3))
+    kn, ks, f = rng.uniform(1, 2, 20), rng.uniform(0, 1, 20), rng.uniform(0, 0.1, 20)
+    normals = branch / np.linalg.norm(branch, axis=1)[:, None]
+    lowered = prestressed_tangential_stiffness(ks, f, branch)
+    K_plus_G = contact_stiffness_tensors(normals, kn, ks) + pair_hessian(branch, 0.0, f)
+    np.testing.assert_allclose(
+        contact_stiffness_tensors(normals, kn, lowered), K_plus_G, atol=1e-14
     )

@@ -14,7 +14,7 @@ studies:
     scenes:
       spheres:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 3}}
-        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov, krylov-prestress]
+        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, sc-prestress, krylov, krylov-prestress]
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}
@@ -27,7 +27,7 @@ studies:
     scenes:
       disks:
         packing: {pressure: {sizes: "uniform:0.4,0.6,2000", pressure: 1.0, dim: 2}}
-        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, krylov, krylov-prestress]
+        methods: [discrete, discrete-prestress, uniform, uniform-prestress, sc, sc-prestress, krylov, krylov-prestress]
     defaults:
       law: {type: hertz-mindlin, young: 70000.0, poisson: 0.2, young_unit: MPa}
       outputs: {figures: false}

@@ -62,6 +62,7 @@ from .errors import ParameterError
 from .laws import LinearContactLaw
 from .network import ContactNetwork, affine_relative_displacements, end_incidence
 from .packing import Packing
+from .prestress import prestressed_tangential_stiffness
 
 Relax = Literal["none", "translation", "rotation"]
 #: Default relative eigenvalue cut of the pseudo-inverse of ``sum_m K``.
@@ -377,6 +378,7 @@ def cell_tensors(
     cell_volume: Literal["paper", "laguerre"] = "paper",
     volumes: ArrayLike | None = None,
     pinv_rtol: float = PINV_RTOL,
+    contact_forces: ArrayLike | None = None,
 ) -> CellTensors:
     """Cell stiffness ``C^n`` (eqn 28), ``Gamma^n`` (eqn 18) and volumes of every particle.
 
@@ -395,6 +397,13 @@ def cell_tensors(
         Explicit cell volumes (override ``cell_volume``).
     pinv_rtol : float
         Relative eigenvalue cut of the pseudo-inverse of ``A`` (module docstring).
+    contact_forces : (M,) array_like, optional
+        Compressive normal forces of the contacts (prestress): their geometric stiffness
+        joins each contact's, ``Ks -> Ks - f/|l|``
+        (:func:`granmod.prestress.prestressed_tangential_stiffness`; exact where the
+        contact point moves with the centres, so only with ``relax`` ``"none"`` or
+        ``"translation"``; docs/theory.md §4.6). ``kn``, ``ks`` of the result are then the
+        prestressed ones.
 
     Returns
     -------
@@ -423,6 +432,13 @@ def cell_tensors(
         raise ParameterError(f"pinv_rtol must be in [0, 1), got {pinv_rtol}")
     n = packing.n_particles
     kn, ks = law.per_contact(packing)  # warns on Ks/Kn > 1
+    if contact_forces is not None:
+        if relax == "rotation":
+            raise ParameterError(
+                "prestress acts on the centres' motion: cell tensors with relax='rotation' "
+                "(relax_rotation=true) do not take it"
+            )
+        ks = prestressed_tangential_stiffness(ks, contact_forces, packing.branch_vectors)
     vol = checked_cell_volumes(packing, cell_volume, volumes)
     void = np.bincount(packing.contacts.ravel(), minlength=n) == 0
     half_v = 0.5 / vol

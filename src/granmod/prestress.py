@@ -34,6 +34,7 @@ __all__ = [
     "add_uniform_geometric_forces",
     "geometric_energy",
     "pair_hessian",
+    "prestressed_tangential_stiffness",
     "uniform_geometric_energy",
 ]
 
@@ -64,6 +65,38 @@ def pair_hessian(branch: ArrayLike, kn: ArrayLike, force: ArrayLike) -> NDArray[
     nn = n[:, :, None] * n[:, None, :]
     eye = np.eye(l_.shape[1])[None]
     return kn[:, None, None] * nn - (f / r)[:, None, None] * (eye - nn)
+
+
+def prestressed_tangential_stiffness(
+    ks: ArrayLike, force: ArrayLike, branch: ArrayLike
+) -> NDArray[np.float64]:
+    """(M,) ``Ks - f/|l|``: the tangential stiffness of ``K + G`` where both act alike.
+
+    ``K + G = Kn n n + (Ks - f/|l|)(I - n n)`` (:func:`pair_hessian` with ``kn = 0``) has
+    the form of a contact stiffness (eqn 3) with the tangential ``Ks`` lowered by the force
+    over the branch length. It is the prestressed contact stiffness wherever the contact
+    point moves with the centres (no rotation terms): the cell tensors with the particle's
+    translation relaxed (docs/theory.md §4.6).
+
+    Parameters
+    ----------
+    ks : float or (M,) array_like
+        Tangential stiffness (force / length).
+    force : float or (M,) array_like
+        Compressive normal force ``f`` (> 0 in compression; force).
+    branch : (M, d) array_like
+        Branch vectors ``l`` (length).
+
+    Examples
+    --------
+    >>> prestressed_tangential_stiffness(1.0, 0.5, [[2.0, 0.0]]).tolist()
+    [0.75]
+    """
+    r = np.linalg.norm(np.asarray(branch, dtype=float), axis=1)
+    m = r.shape[0]
+    ks = np.broadcast_to(np.asarray(ks, dtype=float), (m,))
+    f = np.broadcast_to(np.asarray(force, dtype=float), (m,))
+    return np.asarray(ks - f / r, dtype=float)
 
 
 def geometric_energy(

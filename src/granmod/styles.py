@@ -8,8 +8,8 @@ workflow config), but the defaults live here only.
 Method keys are the registered method names (:data:`granmod.calculators.METHODS`), the
 study's method variants (:data:`granmod.study.grid.METHOD_VARIANTS`: ``discrete-displacement``,
 the discrete solve with the paper's displacement boundary, eqn 10; ``discrete-prestress``,
-``uniform-prestress`` and ``krylov-prestress``, with the geometric stiffness of the contact
-forces) and the variants of the
+``uniform-prestress``, ``sc-prestress`` and ``krylov-prestress``, with the geometric
+stiffness of the contact forces) and the variants of the
 speed/accuracy study: ``cluster<k>`` (cluster estimate of order ``k``),
 ``sc_cluster<k>`` (self-consistent over order-``k`` cluster tensors) and ``krylov<rtol>``
 (the Krylov estimate to the relative tolerance ``rtol``).
@@ -39,6 +39,7 @@ METHOD_LABELS: dict[str, str] = {
     "uniform-prestress": "uniform strain with prestress",
     "local": "local fluctuation",
     "sc": "self-consistent (present)",
+    "sc-prestress": "self-consistent with prestress",
     "cluster": "cluster estimate",
     "krylov": "Krylov estimate",
     "krylov-prestress": "Krylov estimate with prestress",
@@ -52,6 +53,7 @@ METHOD_COLORS: dict[str, str] = {
     "uniform-prestress": "lightcoral",
     "local": "tab:green",
     "sc": "tab:blue",
+    "sc-prestress": "lightskyblue",
     "cluster": "tab:olive",
     "krylov": "tab:orange",
     "krylov-prestress": "navajowhite",
@@ -74,6 +76,7 @@ METHOD_MARKERS: dict[str, str] = {
     "uniform-prestress": "s",
     "local": "^",
     "sc": "o",
+    "sc-prestress": "o",
     "cluster": "p",
     "krylov": "*",
     "krylov-prestress": "*",
@@ -83,6 +86,7 @@ METHOD_LINESTYLES: dict[str, str] = {
     "discrete-displacement": "--",
     "discrete-prestress": "--",
     "uniform-prestress": "--",
+    "sc-prestress": "--",
     "krylov-prestress": "--",
 }
 _FALLBACK_COLOR = "gray"

@@ -532,6 +532,10 @@ class SelfConsistentCalculator(Calculator):
         Eigenvalue cut of the pseudo-inverse in the cell tensors.
     n_quad : int, optional
         Fixed quadrature order of the Hill polarisation (adaptive by default).
+    prestress : bool
+        Add the geometric stiffness of the law's recorded contact forces to the cells
+        (:func:`granmod.cells.cell_tensors` with ``contact_forces``; docs/theory.md §4.6);
+        not with ``relax_rotation``. Off by default.
 
     Fields: ``concentration`` ``H^n`` (eqn 54), ``cell_stiffness`` (eqn 28), and per load
     case ``cell_strain`` (eqn 38), ``cell_stress`` (eqn 26), contact relative displacements
@@ -556,8 +560,11 @@ class SelfConsistentCalculator(Calculator):
         "relax_rotation": False,
         "cell_volume": "paper",
         "pinv_rtol": PINV_RTOL,
+        "prestress": False,
     }
-    option_specs: ClassVar[dict[str, Option]] = CELL_OPTIONS | SELF_CONSISTENT_OPTIONS
+    option_specs: ClassVar[dict[str, Option]] = (
+        CELL_OPTIONS | SELF_CONSISTENT_OPTIONS | {"prestress": Option.boolean()}
+    )
 
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
@@ -570,6 +577,7 @@ class SelfConsistentCalculator(Calculator):
             relax="rotation" if prm["relax_rotation"] else "translation",
             cell_volume=prm["cell_volume"],
             pinv_rtol=prm["pinv_rtol"],
+            contact_forces=self.law.contact_forces(packing) if prm["prestress"] else None,
         )
         sc = self_consistent_with(cells.stiffness, cells.volumes, prm, self.law, self.initial)
         diag = {

@@ -15,14 +15,15 @@ from ..errors import ParameterError
 #: method, the options the label stands for). The study grid, the job files and the figures
 #: carry the label; the solve runs the method with these options (over the scene's options
 #: for the label). ``discrete-displacement`` is the discrete solve with the paper's own
-#: boundary, eqn 10 (docs/theory.md §4.5); ``discrete-prestress``, ``uniform-prestress``
-#: and ``krylov-prestress`` add the geometric stiffness of the contact forces
+#: boundary, eqn 10 (docs/theory.md §4.5); ``discrete-prestress``, ``uniform-prestress``,
+#: ``sc-prestress`` and ``krylov-prestress`` add the geometric stiffness of the contact forces
 #: (Hertz-Mindlin scenes, docs/theory.md §4.6), so that one packing is solved with and
 #: without it.
 METHOD_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "discrete-displacement": ("discrete", {"boundary": "displacement"}),
     "discrete-prestress": ("discrete", {"prestress": True}),
     "uniform-prestress": ("uniform", {"prestress": True}),
+    "sc-prestress": ("sc", {"prestress": True}),
     "krylov-prestress": ("krylov", {"prestress": True}),
 }
 #: The second reference of M where a scene runs it: estimate / discrete with the paper's
