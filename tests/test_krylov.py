@@ -7,6 +7,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from granmod.calculators.discrete import DiscreteCalculator
 from granmod.calculators.estimates import UniformStrainCalculator
@@ -332,3 +334,25 @@ def test_auto_solver_takes_the_iterative_route_from_its_size(dim, monkeypatch):
     assert str(DiscreteCalculator(law(0.3)).compute(p, fields=False).result["solver"].values) != (
         "iterative"
     )
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(min_value=0, max_value=2**32 - 1), st.integers(min_value=1, max_value=6))
+def test_orthonormal_block_spans_the_columns_above_the_floor(seed, q):
+    """Columns of norms 1 ... 1e-12 (load cases converged at different rates): an
+    orthonormal basis of their span; a column below the floor and a dependent one dropped."""
+    from granmod.iterative import _orthonormal_block
+
+    rng = np.random.default_rng(seed)
+    W = rng.normal(size=(200, q)) * 10.0 ** -rng.uniform(0, 12, q)
+    P = _orthonormal_block(W, 1e-14)
+    assert P.shape == (200, q)
+    np.testing.assert_allclose(P.T @ P, np.eye(q), atol=1e-12)
+    # every column of W lies in the span of P (relative to its own norm)
+    rest = W - P @ (P.T @ W)
+    assert np.all(np.linalg.norm(rest, axis=0) <= 1e-10 * np.linalg.norm(W, axis=0))
+    # a column below the floor and a copy of another are dropped
+    extra = np.column_stack([W, 1e-16 * rng.normal(size=200), W[:, :1] * 3.0])
+    Q = _orthonormal_block(extra, 1e-14)
+    assert Q.shape == (200, q)
+    np.testing.assert_allclose(Q.T @ Q, np.eye(q), atol=1e-12)

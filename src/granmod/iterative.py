@@ -343,20 +343,31 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
 def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
     """Orthonormal basis of the columns of ``W`` whose singular values exceed ``floor``.
 
-    A well-conditioned block (singular values within a factor :data:`ONE_PASS_CONDITION`,
-    all above ``floor``) takes one Cholesky-QR pass through the Gram matrix ``W^T W`` (``n
-    q²`` flops, orthonormal to about ``1e-16 x`` the condition squared); any other goes
-    through the SVD, which resolves the small singular values that decide which directions
-    are dependent (a load case nearly converged keeps its direction until it is).
+    The columns are first scaled to unit norm (those of norm at most ``floor`` dropped):
+    load cases converge at different rates, so the columns' norms part by orders of
+    magnitude while their directions stay well apart. A scaled block of condition number
+    at most :data:`ONE_PASS_CONDITION` then takes one Cholesky-QR pass through its Gram
+    matrix (``n q²`` flops, orthonormal to about ``1e-16 x`` the condition squared); only a
+    block whose directions are nearly dependent goes through the SVD (of ``W`` itself),
+    which resolves the small singular values that decide which directions are dependent.
+    The SVD of an (n, q) block costs 20-25 times its Gram matrix (docs/benchmarks.md), so
+    it is kept for that case.
     """
     if W.shape[1] == 0:
         return W
-    s2, V = np.linalg.eigh(W.T @ W)
-    s = np.sqrt(np.maximum(s2, 0.0))
-    if s.min() > floor and s.max() <= ONE_PASS_CONDITION * s.min():
-        return W @ (V / s)
+    gram = W.T @ W  # entrywise accurate, so D gram D is the scaled block's Gram matrix
+    norms = np.sqrt(np.maximum(np.diag(gram), 0.0))
+    keep = np.flatnonzero(norms > floor)
+    if keep.size:
+        scale = 1.0 / norms[keep]
+        s2, V = np.linalg.eigh(scale[:, None] * gram[np.ix_(keep, keep)] * scale[None, :])
+        s = np.sqrt(np.maximum(s2, 0.0))
+        if s.min() * ONE_PASS_CONDITION >= s.max():
+            basis = np.zeros((W.shape[1], keep.size))
+            basis[keep] = scale[:, None] * V / s
+            return np.asarray(W @ basis)
     U, sv, _ = np.linalg.svd(W, full_matrices=False)
-    return U[:, sv > floor]
+    return np.asarray(U[:, sv > floor])
 
 
 def block_conjugate_gradients(
