@@ -106,3 +106,89 @@ def test_cli_moduli_with_prestress(pressed, tmp_path, capsys):
         got = results[flag]["moduli"]["bulk_modulus"]
         assert got == pytest.approx(float(ds["bulk_modulus"]), rel=1e-9)
     assert float(api["bulk_modulus"]) < float(off["bulk_modulus"])
+
+
+def _net_forces(p, law):
+    """Net Hertz force on every grain of ``p`` and the mean contact force."""
+    F = law.normal_forces(p)
+    fvec = -F[:, None] * p.normals  # force on b by a (compressive)
+    net = np.zeros((p.n_particles, p.dim))
+    np.add.at(net, p.contacts[:, 1], fvec)
+    np.add.at(net, p.contacts[:, 0], -fvec)
+    return net, float(F.mean())
+
+
+@pytest.mark.parametrize(
+    ("dim", "n", "pressure"),
+    [(2, 64, 1e-4), (2, 64, 0.3), (3, 120, 1e-4), (3, 120, 0.3)],
+)
+def test_fire_barostat_meets_the_pressure_in_force_balance(dim, n, pressure):
+    """Near jamming (P/E* ~ 2e-7) and far above it (P/E* ~ 6e-4), disks and spheres: the
+    packing's virial pressure is the target and every grain is in equilibrium."""
+    sizes = SizeDistribution.uniform(0.4, 0.6, n)
+    p = compress_to_pressure(sizes, pressure=pressure, young=1e3, poisson=0.2, dim=dim, seed=3)
+    law = HertzMindlinLaw(1e3, 0.2)
+    assert abs(p.attrs["pressure"] / pressure - 1) <= PRESSURE_RTOL
+    assert law.mean_stress(p) == pytest.approx(p.attrs["pressure"], rel=1e-12)
+    net, mean_f = _net_forces(p, law)
+    assert np.abs(net).max() < 1e-5 * mean_f
+    assert p.attrs["minimiser_iterations"] > 0
+    assert p.attrs["max_relative_overlap"] <= 0.1
+
+
+def test_the_fire_stage_alone_reaches_the_enthalpy_minimum():
+    """FIRE on the centres and the cell's scale stops at the force tolerance it is given and
+    the pressure of its result is the target (the L-BFGS stage after it has nothing left)."""
+    from granmod.pressure import _FORCE_RTOL, _fire_enthalpy, _Hertz, _soft_start
+
+    rng = np.random.default_rng(5)
+    r = SizeDistribution.uniform(0.4, 0.6, 80).sample(rng)
+    r = r / (2 * r.mean())
+    x, box0 = _soft_start(r, 3, rng)
+    p_red, ftol = 1e-6, 1e-13
+    x_min, lam, steps = _fire_enthalpy(r, x, box0, 1.0, p_red, ftol)
+    assert steps > 0
+    hertz = _Hertz(r, box0 * lam)
+    hertz.build(x_min)
+    _, grad = hertz.energy_and_gradient(x_min.ravel())
+    p_got, mean_f = hertz.pressure(x_min)
+    assert np.abs(grad).max() * lam < ftol
+    assert ftol < _FORCE_RTOL * mean_f
+    assert abs(p_got / p_red - 1) < 1e-6
+
+
+def test_pressure_packings_are_deterministic():
+    kw = {"pressure": 1e-3, "young": 1e3, "poisson": 0.2, "dim": 3, "seed": 4}
+    a = compress_to_pressure(SizeDistribution.uniform(0.4, 0.6, 100), **kw)
+    b = compress_to_pressure(SizeDistribution.uniform(0.4, 0.6, 100), **kw)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.contacts, b.contacts)
+    assert a.attrs == b.attrs
+
+
+def test_fire_barostat_kernel_is_the_same_compiled_and_interpreted():
+    """The numba kernel and its Python source take the same steps, bit for bit."""
+    from granmod import _fire
+
+    if not _fire.HAVE_NUMBA:
+        pytest.skip("numba missing: only the interpreted kernel runs")
+    rng = np.random.default_rng(6)
+    n, d = 40, 2
+    box0 = np.full(d, 5.0)
+    u0 = rng.random((n, d)) * box0
+    a, b = np.triu_indices(n, 1)
+    off0 = np.zeros((a.size, d))
+    rsum = np.full(a.size, 0.9)
+    kq = np.full(a.size, 2.0 / 3.0)
+    out = []
+    for run in (_fire.hertz_run, _fire._hertz_run):
+        u, v, G = u0.copy(), np.zeros((n, d)), np.zeros((n, d))
+        _, vir, fmean = _fire.hertz_forces(u, 1.0, a, b, off0, rsum, kq, G)
+        gt = (vir - d * 1e-3 * 25.0) / np.sqrt(n)
+        fs = np.array([0.01, 0.1, 0.0, gt, fmean, 0.0, 1.0])
+        ist = np.zeros(2, dtype=np.int64)
+        prm = np.array([0.5, 1e-3, 0.1, 0.99, 1e-14, 1e-3, 25.0, np.sqrt(n), 0.02, 1e9, 7.1, 300])
+        code = run(u, v, G, fs, ist, a, b, off0, rsum, kq, u0.copy(), prm, 10**6)
+        out.append((code, u, v, G, fs, ist))
+    for x, y in zip(*out, strict=True):
+        np.testing.assert_array_equal(x, y)

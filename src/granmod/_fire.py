@@ -1,7 +1,12 @@
-"""FIRE minimisation of soft harmonic particles on a Verlet list: compiled and numpy kernels.
+"""FIRE minimisation on a Verlet list: compiled and numpy kernels.
 
-Two implementations of the same arithmetic, operation for operation, so that a packing is the
-same bit for bit with and without numba:
+Soft harmonic particles at a fixed box (the generator, :mod:`granmod.generate`), and Hertz
+grains with the cell's isotropic scale as one more coordinate (the enthalpy ``U + p V`` of
+:mod:`granmod.pressure`: :func:`hertz_run`, whose interpreted twin is its own Python source,
+run without numba).
+
+The harmonic kernels come in two implementations of the same arithmetic, operation for
+operation, so that a packing is the same bit for bit with and without numba:
 
 * every sum is a left-to-right sum in C order (numpy: ``np.cumsum(...)[-1]``, which
   accumulates sequentially; numba: a plain loop);
@@ -10,9 +15,9 @@ same bit for bit with and without numba:
   indices, which adds sequentially; numba: one loop);
 * no fused multiply-add (numba compiles without ``fastmath``) and no BLAS.
 
-The numba kernel runs whole stretches of FIRE steps without returning to Python: it stops to
+The numba kernels run whole stretches of FIRE steps without returning to Python: they stop to
 have the Verlet list rebuilt, to report progress, or when converged. ``GRANMOD_NO_NUMBA=1``
-forces the numpy kernel.
+forces the numpy (interpreted) kernels.
 """
 
 from __future__ import annotations
@@ -374,6 +379,148 @@ def _link_nb(flat, head, nxt):
         head[flat[i]] = i
 
 
+# ------------------------------------------------------------------------ Hertz barostat
+def _hertz_forces(u, lam, a, b, off0, rsum, kq, G):
+    """Hertz forces on the scaled centres ``u`` (cell ``lam * box0``), into ``G`` (N, d).
+
+    A pair ``q`` of overlap ``delta`` pushes with ``F = kq[q] delta^(3/2)``, ``kq`` the
+    prefactor of :func:`granmod.laws.hertz_normal_force` at unit overlap; its energy is
+    ``(2/5) F delta``. ``G`` is ``-dU/du = lam * (force on the centre)``. Returns the energy,
+    the virial ``sum F |l|`` and the mean contact force.
+    """
+    d = u.shape[1]
+    p = a.shape[0]
+    G[:] = 0.0
+    dx = np.empty(d)
+    e = 0.0
+    vir = 0.0
+    sf = 0.0
+    n_touch = 0
+    for q in range(p):
+        i, j = a[q], b[q]
+        s = 0.0
+        for k in range(d):
+            dx[k] = lam * ((u[j, k] - u[i, k]) + off0[q, k])
+            s += dx[k] * dx[k]
+        rs = rsum[q]
+        if not s < rs * rs:
+            continue
+        dist = math.sqrt(s)
+        ov = rs - dist
+        if not ov > 0.0:
+            continue
+        f = kq[q] * ov * math.sqrt(ov)
+        n_touch += 1
+        e += 0.4 * f * ov
+        vir += f * dist
+        sf += f
+        w = lam * f / dist
+        for k in range(d):
+            g = dx[k] * w
+            G[j, k] += g
+            G[i, k] -= g
+    return e, vir, (sf / n_touch if n_touch else 0.0)
+
+
+# C901, PLR0913, PLR0915: numba kernel: one flat loop, arrays passed one by one
+def _hertz_run(u, v, G, fs, ist, a, b, off0, rsum, kq, ub, prm, it_stop):  # noqa: C901, PLR0913, PLR0915
+    """FIRE 2.0 on the enthalpy ``U + p V`` of the scaled centres ``u`` and the cell's scale.
+
+    The scale's coordinate is ``t = c log(lam)``, its generalised force
+    ``(sum F |l| - d p V) / c`` and its velocity ``fs[5]``; ``fs`` holds
+    ``(dt, alpha, t, G_t, mean contact force, v_t, lam at the list's build)``; ``prm`` holds
+    ``(dt_max, dt_min, a0, f_a, ftol, p, V0, c, max_move, skin, box0 norm, max_iter)``.
+    Stops (DONE) when every generalised force is below ``ftol``, to have the pair list
+    rebuilt (REBUILD: a centre moved by half the skin, the cell's change counted), at
+    ``it_stop`` (REPORT) or ``max_iter`` (LIMIT).
+    """
+    n, d = u.shape
+    dt, alpha, t, gt, fmean, vt, lam_b = fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6]
+    n_pos, it = ist[0], ist[1]
+    dt_max, dt_min, a0, f_a, ftol, pr, V0, c = (
+        prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7]
+    )  # fmt: skip
+    max_move, skin, bnorm, max_iter = prm[8], prm[9], prm[10], int(prm[11])
+    code = DONE
+    while True:
+        fmax = abs(gt)
+        for i in range(n):
+            for k in range(d):
+                fmax = max(fmax, abs(G[i, k]))
+        if fmax < ftol:
+            code = DONE
+            break
+        if it >= max_iter:
+            code = LIMIT
+            break
+        if it >= it_stop:
+            code = REPORT
+            break
+        it += 1
+        P = vt * gt
+        for i in range(n):
+            for k in range(d):
+                P += G[i, k] * v[i, k]
+        if P > 0.0:
+            n_pos += 1
+            if n_pos > N_DELAY:
+                dt = min(dt * F_INC, dt_max)
+                alpha = alpha * f_a
+        else:
+            n_pos = 0
+            dt = max(dt * F_DEC, dt_min)
+            alpha = a0
+            h = 0.5 * dt
+            for i in range(n):
+                for k in range(d):
+                    u[i, k] -= h * v[i, k]
+                    v[i, k] = 0.0
+            t -= h * vt
+            vt = 0.0
+        for i in range(n):
+            for k in range(d):
+                v[i, k] += dt * G[i, k]
+        vt += dt * gt
+        sv = vt * vt
+        sg = gt * gt
+        for i in range(n):
+            for k in range(d):
+                sv += v[i, k] * v[i, k]
+                sg += G[i, k] * G[i, k]
+        vn = math.sqrt(sv)
+        gn = math.sqrt(sg)
+        if gn > 0.0:
+            c1 = 1.0 - alpha
+            c2 = alpha * vn / gn
+            for i in range(n):
+                for k in range(d):
+                    v[i, k] = v[i, k] * c1 + c2 * G[i, k]
+            vt = vt * c1 + c2 * gt
+        big = abs(dt * vt)
+        for i in range(n):
+            for k in range(d):
+                big = max(big, abs(dt * v[i, k]))
+        h = dt * (max_move / big if big > max_move else 1.0)
+        t += h * vt
+        lam = math.exp(t / c)
+        moved = 0.0
+        for i in range(n):
+            s = 0.0
+            for k in range(d):
+                u[i, k] += h * v[i, k]
+                w = lam * u[i, k] - lam_b * ub[i, k]
+                s += w * w
+            moved = max(moved, s)
+        if math.sqrt(moved) + 0.5 * abs(lam - lam_b) * bnorm > 0.5 * skin:
+            code = REBUILD
+            break
+        _, vir, fmean = _hertz_forces(u, lam, a, b, off0, rsum, kq, G)
+        gt = (vir - d * pr * V0 * lam**d) / c
+    fs[0], fs[1], fs[2], fs[3], fs[4], fs[5] = dt, alpha, t, gt, fmean, vt
+    ist[0], ist[1] = n_pos, it
+    return code
+
+
 if HAVE_NUMBA:
     _forces_nb = numba.njit(cache=True, nogil=True)(_forces_nb)
     _run_nb = numba.njit(cache=True, nogil=True)(_run_nb)
@@ -381,5 +528,9 @@ if HAVE_NUMBA:
     _link_nb = numba.njit(cache=True, nogil=True)(_link_nb)
     forces: Callable[..., Any] = _forces_nb
     fire_run: Callable[..., Any] = _run_nb
+    hertz_forces: Callable[..., Any] = numba.njit(cache=True, nogil=True)(_hertz_forces)
+    _hertz_forces = hertz_forces  # the run kernel calls the compiled forces
+    hertz_run: Callable[..., Any] = numba.njit(cache=True, nogil=True)(_hertz_run)
 else:  # pragma: no cover
     forces, fire_run = _forces_np, _run_np
+    hertz_forces, hertz_run = _hertz_forces, _hertz_run

@@ -5,9 +5,13 @@ the Hertz pair energy ``V = (8/15) E* sqrt(R*) delta^(5/2)`` of their overlaps `
 (:func:`granmod.laws.hertz_energy`). :func:`compress_to_pressure` starts from a jammed
 configuration of the soft-sphere generator (:mod:`granmod.generate`) and minimises the
 enthalpy ``H = sum_c V(delta_c) + P V`` over the centres and the isotropic scale ``lambda``
-of the periodic cell together (one L-BFGS minimisation, :func:`scipy.optimize.minimize`):
-at its minimum the centres are in equilibrium and ``dH/d lambda = 0`` makes the mean stress
-``P = (1/(d V)) sum_c F_c |l_c|`` the target (an isotropic barostat at zero temperature).
+of the periodic cell together: at its minimum the centres are in equilibrium and
+``dH/d lambda = 0`` makes the mean stress ``P = (1/(d V)) sum_c F_c |l_c|`` the target (an
+isotropic barostat at zero temperature). The minimiser is FIRE 2.0 with the cell's scale as
+one more coordinate (compiled, :func:`granmod._fire.hertz_run`), which does not slow down
+near jamming as L-BFGS does; an L-BFGS minimisation (:func:`scipy.optimize.minimize`) from
+FIRE's result then checks the minimum against the complete pair list (and finishes it, should
+FIRE stop at its step limit).
 
 The contacts of the result are the overlapping pairs; the packing records the law and the
 material (``contact_law``, ``young``, ``poisson``, ``young_unit``) so that
@@ -29,10 +33,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
+from . import _fire
 from .contacts import candidate_pairs
 from .errors import GenerationError
-from .generate import _SKIN, SizeDistribution, _fire_minimise, _spatial_order, _System
-from .laws import MAX_HERTZ_OVERLAP, HertzMindlinLaw, reduced_radii
+from .generate import _FIRE, _SKIN, SizeDistribution, _fire_minimise, _spatial_order, _System
+from .laws import (
+    MAX_HERTZ_OVERLAP,
+    HertzMindlinLaw,
+    hertz_energy,
+    hertz_normal_force,
+    reduced_radii,
+)
 from .packing import Packing
 
 __all__ = ["PRESSURE_RTOL", "compress_to_pressure"]
@@ -51,6 +62,16 @@ _SCALE_STEP = 0.03
 _MOVE_STEP = 0.045
 #: Force residual at which a minimisation stops, relative to the mean contact force.
 _FORCE_RTOL = 1e-6
+#: FIRE's force tolerance, in :data:`_FORCE_RTOL`: below one, so that the L-BFGS check that
+#: follows starts converged.
+_FIRE_MARGIN = 0.5
+#: FIRE's largest time step, in ``1/sqrt(k)`` of the stiffest contact's ``k = dF/d delta``
+#: (unit masses): 0.2 (the generator's) takes about three times the steps, 1.0 stalls.
+_FIRE_DT_MAX = 0.5
+#: Largest FIRE step of one generalised coordinate, in mean diameters.
+_FIRE_MAX_MOVE = 0.02
+#: FIRE steps before the L-BFGS minimisation takes over from where FIRE stopped.
+_FIRE_MAX_ITER = 2_000_000
 
 
 class _Hertz:
@@ -72,7 +93,7 @@ class _Hertz:
         self.a, self.b, self.s = a[keep], b[keep], s[keep]
         self.off = self.s * self.box
         self.rsum = self.r[self.a] + self.r[self.b]
-        self.sq = np.sqrt(reduced_radii(self.r[self.a], self.r[self.b]))
+        self.rstar = reduced_radii(self.r[self.a], self.r[self.b])
 
     def overlaps(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         l_ = x[self.b] + self.off - x[self.a]
@@ -83,10 +104,8 @@ class _Hertz:
         x = flat.reshape(-1, self.box.size)
         l_, dist, delta = self.overlaps(x)
         on = delta > 0
-        dl = np.where(on, delta, 0.0)
-        root = np.sqrt(dl)
-        energy = float(np.sum(8.0 / 15.0 * self.sq * dl * dl * root))
-        force = 4.0 / 3.0 * self.sq * dl * root  # compressive, along n from a to b
+        energy = float(np.sum(hertz_energy(delta, self.rstar, 1.0)))
+        force = hertz_normal_force(delta, self.rstar, 1.0)  # compressive, along n from a to b
         fn = (force / np.where(on, dist, 1.0))[:, None] * l_
         n = x.shape[0]
         g = np.stack(
@@ -101,11 +120,111 @@ class _Hertz:
     def pressure(self, x: NDArray[np.float64]) -> tuple[float, float]:
         """(p, mean contact force) of ``x``: ``p = sum F |l| / (d V)``."""
         _, dist, delta = self.overlaps(x)
-        dl = np.maximum(delta, 0.0)
-        force = 4.0 / 3.0 * self.sq * dl * np.sqrt(dl)
+        force = hertz_normal_force(delta, self.rstar, 1.0)
         d = self.box.size
         mean_f = float(force[delta > 0].mean()) if np.any(delta > 0) else 0.0
         return float(np.sum(force * dist) / (d * np.prod(self.box))), mean_f
+
+
+#: A pair list of the FIRE kernel: first and second centres, the second's image offset in
+#: ``box0``, ``R_a + R_b``, and the Hertz prefactor ``F / delta^(3/2)`` (internal units).
+_PairList = tuple[
+    NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64],
+    NDArray[np.float64],
+]  # fmt: skip
+
+
+def _fire_enthalpy(
+    r: NDArray[np.float64],
+    x: NDArray[np.float64],
+    box0: NDArray[np.float64],
+    lam: float,
+    p_red: float,
+    ftol: float,
+    max_iter: int = _FIRE_MAX_ITER,
+) -> tuple[NDArray[np.float64], float, int]:
+    """FIRE 2.0 on the enthalpy ``H = U + p V`` of the centres and the cell's isotropic scale.
+
+    The same unknowns as :func:`_enthalpy_minimise`: the scaled centres ``u = x / lambda``
+    (in ``box0``) and ``t = sqrt(N) log(lambda)``, whose generalised force
+    ``(sum F |l| - d p V) / sqrt(N)`` vanishes at the target pressure (a barostat on the
+    Hertz forces, unit masses). The time step follows the stiffest contact,
+    ``k = dF/d delta = (3/2) F / delta`` (or that of the target's mean force, if stiffer),
+    re-read every 1000 steps: ``dt_max`` is :data:`_FIRE_DT_MAX` over ``sqrt(k)``. The pair
+    list (cell list with the generator's skin) is rebuilt once a centre has moved by half the
+    skin, the cell's change included. Stops when every generalised force is below ``ftol``
+    or after ``max_iter`` steps. Returns the centres (inside ``box0 * lambda``), ``lambda``
+    and the steps.
+    """
+    n, d = x.shape
+    c = math.sqrt(n)
+    u = x / lam
+    v = np.zeros_like(u)
+    G = np.zeros_like(u)
+    box_norm = float(np.linalg.norm(box0))
+
+    def build(u: NDArray[np.float64], lam: float) -> _PairList:
+        box = box0 * lam
+        pairs = _System(u * lam, r, box, _SKIN)
+        shift = np.rint(pairs.off / box)
+        kq = hertz_normal_force(1.0, reduced_radii(r[pairs.a], r[pairs.b]), 1.0)
+        return pairs.a, pairs.b, np.ascontiguousarray(shift * box0), pairs.rsum, kq
+
+    def stiffest(u: NDArray[np.float64], lam: float, pairs: _PairList) -> float:
+        a, b, off0, rsum, kq = pairs
+        delta = rsum - lam * np.linalg.norm(u[b] - u[a] + off0, axis=1)
+        on = delta > 0
+        k_now = float(np.max(1.5 * kq[on] * np.sqrt(delta[on]))) if on.any() else 0.0
+        return max(k_now, k_target)
+
+    # the stiffness of a contact carrying the target's mean force (R* = 1/4)
+    f_target = ftol / (_FIRE_MARGIN * _FORCE_RTOL)
+    k_target = 1.5 * float(hertz_normal_force(1.0, 0.25, 1.0)) ** (2.0 / 3.0) * f_target ** (1 / 3)
+    u = u - np.floor(u / box0) * box0
+    pairs = build(u, lam)
+    _, vir, fmean = _fire.hertz_forces(u, lam, *pairs, G)
+    gt = (vir - d * p_red * float(np.prod(box0)) * lam**d) / c
+    tau = 1.0 / math.sqrt(stiffest(u, lam, pairs))
+    fs = np.array([0.25 * _FIRE_DT_MAX * tau, _FIRE["a0"], c * math.log(lam), gt, fmean, 0.0, lam])
+    ist = np.zeros(2, dtype=np.int64)
+    prm = np.array(
+        [
+            _FIRE_DT_MAX * tau,
+            _fire.DT_MIN * tau,
+            _FIRE["a0"],
+            _FIRE["f_a"],
+            ftol,
+            p_red,
+            float(np.prod(box0)),
+            c,
+            _FIRE_MAX_MOVE,
+            _SKIN,
+            box_norm,
+            float(max_iter),
+        ]
+    )
+    ub = u.copy()
+    it_stop = 1000
+    while True:
+        code = _fire.hertz_run(u, v, G, fs, ist, *pairs, ub, prm, it_stop)
+        lam = math.exp(float(fs[2]) / c)
+        if code == _fire.REBUILD:
+            u -= np.floor(u / box0) * box0
+            pairs = build(u, lam)
+            ub = u.copy()
+            fs[6] = lam
+            _, vir, fs[4] = _fire.hertz_forces(u, lam, *pairs, G)
+            fs[3] = (vir - d * p_red * float(np.prod(box0)) * lam**d) / c
+        elif code == _fire.REPORT:
+            tau = 1.0 / math.sqrt(stiffest(u, lam, pairs))
+            prm[0], prm[1] = _FIRE_DT_MAX * tau, _fire.DT_MIN * tau
+            fs[0] = min(fs[0], prm[0])
+            it_stop += 1000
+        else:
+            break
+    box = box0 * lam
+    x_new = u * lam
+    return x_new - np.floor(x_new / box) * box, lam, int(ist[1])
 
 
 def _enthalpy_minimise(
@@ -136,8 +255,7 @@ def _enthalpy_minimise(
             xs = v[:-1].reshape(n, d) * lm
             energy, grad = sys.energy_and_gradient(xs.ravel())
             _, dist, delta = sys.overlaps(xs)
-            dl = np.maximum(delta, 0.0)
-            virial = float(np.sum(4.0 / 3.0 * sys.sq * dl * np.sqrt(dl) * dist))
+            virial = float(np.sum(hertz_normal_force(delta, sys.rstar, 1.0) * dist))
             vol = V0 * lm**d
             return energy + p_red * vol, np.append(grad * lm, (d * p_red * vol - virial) / c)
 
@@ -246,7 +364,12 @@ def compress_to_pressure(
     # the minimum of the enthalpy U + P V over the centres and the cell's scale is the
     # packing in equilibrium at the pressure P; F ~ pi p / (phi z) sets the force scale
     f_scale = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
-    x_now, lam, iters = _enthalpy_minimise(_Hertz(r, box0.copy()), x, box0, p_red, f_scale)
+    ftol = _FORCE_RTOL * f_scale
+    x_fire, lam_fire, fire_iters = _fire_enthalpy(r, x, box0, 1.0, p_red, _FIRE_MARGIN * ftol)
+    x_now, lam, iters = _enthalpy_minimise(
+        _Hertz(r, box0 * lam_fire), x_fire, box0, p_red, f_scale
+    )
+    iters += fire_iters
     report(0.9)
     final = _Hertz(r, box0 * lam)
     final.build(x_now)
