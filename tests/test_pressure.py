@@ -192,3 +192,17 @@ def test_fire_barostat_kernel_is_the_same_compiled_and_interpreted():
         out.append((code, u, v, G, fs, ist))
     for x, y in zip(*out, strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def test_lbfgs_finishes_where_fire_stops_at_its_step_limit(monkeypatch):
+    """FIRE cut off after 200 steps: the L-BFGS stage reaches the same acceptance checks."""
+    import granmod.pressure as gp
+
+    monkeypatch.setattr(gp, "_FIRE_MAX_ITER", 200)
+    sizes = SizeDistribution.uniform(0.4, 0.6, 64)
+    p = compress_to_pressure(sizes, pressure=1e-3, young=1e3, poisson=0.2, dim=2, seed=3)
+    law = HertzMindlinLaw(1e3, 0.2)
+    assert abs(p.attrs["pressure"] / 1e-3 - 1) <= PRESSURE_RTOL
+    net, mean_f = _net_forces(p, law)
+    assert np.abs(net).max() < 1e-5 * mean_f
+    assert p.attrs["minimiser_iterations"] > 200  # FIRE's 200 steps, then L-BFGS's

@@ -365,7 +365,9 @@ def compress_to_pressure(
     # packing in equilibrium at the pressure P; F ~ pi p / (phi z) sets the force scale
     f_scale = p_red * math.pi / (_START_PHI[dim] * 2 * dim)
     ftol = _FORCE_RTOL * f_scale
-    x_fire, lam_fire, fire_iters = _fire_enthalpy(r, x, box0, 1.0, p_red, _FIRE_MARGIN * ftol)
+    x_fire, lam_fire, fire_iters = _fire_enthalpy(
+        r, x, box0, 1.0, p_red, _FIRE_MARGIN * ftol, _FIRE_MAX_ITER
+    )
     x_now, lam, iters = _enthalpy_minimise(
         _Hertz(r, box0 * lam_fire), x_fire, box0, p_red, f_scale
     )
