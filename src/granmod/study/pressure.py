@@ -194,8 +194,13 @@ def pressure_figure(
         ax.xaxis.set_minor_formatter(NullFormatter())  # decades only: no crowded labels
     for ax in (axK, axG):
         ax.yaxis.set_minor_formatter(NullFormatter())
-    # G/K often spans less than a decade, with no power of ten inside: label the minor ticks
-    axR.yaxis.set_minor_locator(LogLocator(subs=tuple(float(k) for k in range(1, 10))))
+    # G/K often spans less than a decade, with no power of ten inside: label the minor ticks,
+    # as finely as its span needs (1.0 ... 1.4 gets ticks 0.1 apart)
+    lo, hi = axR.get_ylim()
+    span = hi / lo if lo > 0 else np.inf
+    step = 0.1 if span < 2.0 else 0.5 if span < 6.0 else 1.0
+    subs = tuple(float(v) for v in np.arange(1.0, 10.0 - 1e-9, step))
+    axR.yaxis.set_minor_locator(LogLocator(subs=subs))
     axR.yaxis.set_minor_formatter(FormatStrFormatter("%.2g"))
     axK.legend(fontsize=7, loc="upper left")
     axZ.legend(fontsize=8, loc="lower right")
