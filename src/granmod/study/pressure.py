@@ -18,7 +18,13 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 from matplotlib.figure import Figure
-from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+from matplotlib.ticker import (
+    FixedLocator,
+    FormatStrFormatter,
+    LogLocator,
+    MaxNLocator,
+    NullFormatter,
+)
 
 from ..styles import METHOD_COLORS, METHOD_LABELS, method_linestyle, method_marker
 from ..walton import walton_moduli
@@ -194,14 +200,15 @@ def pressure_figure(
         ax.xaxis.set_minor_formatter(NullFormatter())  # decades only: no crowded labels
     for ax in (axK, axG):
         ax.yaxis.set_minor_formatter(NullFormatter())
-    # G/K often spans less than a decade, with no power of ten inside: label the minor ticks,
-    # as finely as its span needs (1.0 ... 1.4 gets ticks 0.1 apart)
+    # G/K often spans less than a decade, with no power of ten inside: where it spans less
+    # than a factor 6, label about six round values of its range (0.70, 0.75, ...)
     lo, hi = axR.get_ylim()
-    span = hi / lo if lo > 0 else np.inf
-    step = 0.1 if span < 2.0 else 0.5 if span < 6.0 else 1.0
-    subs = tuple(float(v) for v in np.arange(1.0, 10.0 - 1e-9, step))
-    axR.yaxis.set_minor_locator(LogLocator(subs=subs))
-    axR.yaxis.set_minor_formatter(FormatStrFormatter("%.2g"))
+    if lo > 0 and hi / lo < 6.0:
+        values = MaxNLocator(nbins=6).tick_values(lo, hi)
+        axR.yaxis.set_minor_locator(FixedLocator(values[(values >= lo) & (values <= hi)]))
+    else:
+        axR.yaxis.set_minor_locator(LogLocator(subs=tuple(float(k) for k in range(1, 10))))
+    axR.yaxis.set_minor_formatter(FormatStrFormatter("%.3g"))
     axK.legend(fontsize=7, loc="upper left")
     axZ.legend(fontsize=8, loc="lower right")
     fig.suptitle(f"{'spheres' if dim == 3 else 'disks'} ({dim}D): moduli against pressure")
