@@ -1117,13 +1117,14 @@ class DiscreteCalculator(Calculator):
     #: (docs/benchmarks.md, "The exact iterative route").
     auto_preconditioner: ClassVar[str] = "two-level"
     #: Unknowns from which ``solver="auto"`` takes the iterative route, by dimension (None:
-    #: never). Measured (docs/benchmarks.md, "The exact iterative route"): on the generated
-    #: 3D packing of 10^5 spheres (5.96e5 unknowns) the iterative solve took 214 iterations,
-    #: 281 s and 1.3 GiB, the single-precision factor of a 5.85e5-unknown network 187 s and
-    #: 7.2 GiB, growing as N^1.7 in time and faster in memory (a 3D factor of 10^6 unknowns
-    #: does not fit in 24 GiB); on 3.2e4 spheres the factor is faster (29 s against 79 s). In
-    #: 2D the factor stays cheap (10^6 disks: 51 s, 6.2 GiB).
-    auto_iterative_min_dof: ClassVar[dict[int, int | None]] = {2: None, 3: 500_000}
+    #: never). Measured (docs/benchmarks.md, "The exact iterative route"): on the synthetic
+    #: 3D network of 9.8e4 spheres (5.85e5 unknowns) the single-precision factor took 187 s
+    #: on two threads and 7.2 GiB (12.5 GiB in double), the iterative solve 328 s on one
+    #: thread and 1.45 GiB (the generated 10^5-sphere packing: 247 s, 1.41 GiB). The
+    #: factor's memory grows as about N^(4/3): from 10^6 unknowns (1.7e5 spheres) it would
+    #: take half of a 24 GiB machine and more, the iterative solve a tenth. In 2D the factor
+    #: stays cheap (10^6 disks: 51 s, 6.2 GiB).
+    auto_iterative_min_dof: ClassVar[dict[int, int | None]] = {2: None, 3: 1_000_000}
     #: ``max_iterations=None`` by route: the CG refinement of a factor (1-6 iterations
     #: measured, docs/benchmarks.md), and ``solver="iterative"`` (the generated 3D packing
     #: of 10^5 spheres took 214 two-level iterations to 1e-13).
