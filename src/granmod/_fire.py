@@ -91,6 +91,28 @@ def _moved_np(x: NDArray[np.float64], xb: NDArray[np.float64], lim2: float) -> b
     return bool(s.max() > lim2)
 
 
+def _fire_adapt(
+    power: float, n_pos: int, dt: float, alpha: float, dt_max: float, dt_min: float,
+    a0: float, f_a: float,
+) -> tuple[int, float, float, bool]:  # fmt: skip
+    """FIRE's rule after a step of ``power = F . v``: ``(n_pos, dt, alpha, restart)``.
+
+    Bitzek et al. 2006. Downhill (``power > 0``) for more than ``N_DELAY`` steps in a row:
+    the time step grows by ``F_INC`` (to ``dt_max``) and the mixing ``alpha`` shrinks by
+    ``f_a``; uphill: the step shrinks by ``F_DEC`` (to ``dt_min``), ``alpha`` goes back to
+    ``a0`` and the caller restarts (half a step back, velocities zeroed). Shared by every
+    FIRE kernel here (compiled and interpreted), scalar arithmetic only, so that they stay
+    bit for bit alike.
+    """
+    if power > 0.0:
+        n_pos += 1
+        if n_pos > N_DELAY:
+            dt = min(dt * F_INC, dt_max)
+            alpha = alpha * f_a
+        return n_pos, dt, alpha, False
+    return 0, max(dt * F_DEC, dt_min), a0, True
+
+
 # PLR0913: numba-shaped kernel (numpy twin of _run_nb): arrays passed one by one
 def _run_np(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):  # noqa: PLR0913
     n = x.shape[0]
@@ -113,16 +135,10 @@ def _run_np(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):  # no
             code = REPORT
             break
         it += 1
-        P = _seqsum(F * v)
-        if P > 0.0:
-            n_pos += 1
-            if n_pos > N_DELAY:
-                dt = min(dt * F_INC, dt_max)
-                alpha = alpha * f_a
-        else:
-            n_pos = 0
-            dt = max(dt * F_DEC, DT_MIN)
-            alpha = a0
+        n_pos, dt, alpha, restart = _fire_adapt(
+            _seqsum(F * v), n_pos, dt, alpha, dt_max, DT_MIN, a0, f_a
+        )
+        if restart:
             x -= (0.5 * dt) * v
             v[:] = 0.0
         v += dt * F
@@ -219,15 +235,8 @@ def _run_nb(x, v, F, W, fs, ist, a, b, off, rsum, xb, lim2, prm, it_stop):  # no
         for i in range(n):
             for k in range(d):
                 P += F[i, k] * v[i, k]
-        if P > 0.0:
-            n_pos += 1
-            if n_pos > N_DELAY:
-                dt = min(dt * F_INC, dt_max)
-                alpha = alpha * f_a
-        else:
-            n_pos = 0
-            dt = max(dt * F_DEC, DT_MIN)
-            alpha = a0
+        n_pos, dt, alpha, restart = _fire_adapt(P, n_pos, dt, alpha, dt_max, DT_MIN, a0, f_a)
+        if restart:
             h = 0.5 * dt
             for i in range(n):
                 for k in range(d):
@@ -422,8 +431,8 @@ def _hertz_forces(u, lam, a, b, off0, rsum, kq, G):
     return e, vir, (sf / n_touch if n_touch else 0.0)
 
 
-# C901, PLR0913, PLR0915: numba kernel: one flat loop, arrays passed one by one
-def _hertz_run(u, v, G, fs, ist, a, b, off0, rsum, kq, ub, prm, it_stop):  # noqa: C901, PLR0913, PLR0915
+# C901, PLR0913: numba kernel: one flat loop, arrays passed one by one
+def _hertz_run(u, v, G, fs, ist, a, b, off0, rsum, kq, ub, prm, it_stop):  # noqa: C901, PLR0913
     """FIRE 2.0 on the enthalpy ``U + p V`` of the scaled centres ``u`` and the cell's scale.
 
     The scale's coordinate is ``t = c log(lam)``, its generalised force
@@ -461,15 +470,8 @@ def _hertz_run(u, v, G, fs, ist, a, b, off0, rsum, kq, ub, prm, it_stop):  # noq
         for i in range(n):
             for k in range(d):
                 P += G[i, k] * v[i, k]
-        if P > 0.0:
-            n_pos += 1
-            if n_pos > N_DELAY:
-                dt = min(dt * F_INC, dt_max)
-                alpha = alpha * f_a
-        else:
-            n_pos = 0
-            dt = max(dt * F_DEC, dt_min)
-            alpha = a0
+        n_pos, dt, alpha, restart = _fire_adapt(P, n_pos, dt, alpha, dt_max, dt_min, a0, f_a)
+        if restart:
             h = 0.5 * dt
             for i in range(n):
                 for k in range(d):
@@ -522,6 +524,7 @@ def _hertz_run(u, v, G, fs, ist, a, b, off0, rsum, kq, ub, prm, it_stop):  # noq
 
 
 if HAVE_NUMBA:
+    _fire_adapt = numba.njit(cache=True, nogil=True)(_fire_adapt)  # before the kernels
     _forces_nb = numba.njit(cache=True, nogil=True)(_forces_nb)
     _run_nb = numba.njit(cache=True, nogil=True)(_run_nb)
     _cell_pairs_nb = numba.njit(cache=True, nogil=True)(_cell_pairs_nb)
