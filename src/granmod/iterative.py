@@ -340,6 +340,15 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
 
 
 # -------------------------------------------------------------------------- block CG
+def tall_norm(A: NDArray[np.float64]) -> float:
+    """The spectral norm ``|A|_2`` of a tall (n, q) block, from its (q, q) Gram matrix.
+
+    Accurate to about ``1e-16 |A|_2`` (what a floor or a reference scale needs), at the cost
+    of one product: the SVD of the tall block costs 20-25 times as much.
+    """
+    return float(np.sqrt(max(np.linalg.eigvalsh(A.T @ A).max(initial=0.0), 0.0)))
+
+
 def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
     """Orthonormal basis of the columns of ``W`` whose singular values exceed ``floor``.
 
@@ -403,8 +412,7 @@ def block_conjugate_gradients(
     X = np.zeros_like(B)
     R = B.copy()
     Z = M(R)
-    norm_z = float(np.sqrt(max(np.linalg.eigvalsh(Z.T @ Z).max(initial=0.0), 0.0)))  # |Z|_2
-    floor = deflation_rtol * max(norm_z, np.finfo(float).tiny)
+    floor = deflation_rtol * max(tall_norm(Z), np.finfo(float).tiny)
     P = _orthonormal_block(Z, floor)
     step = np.empty_like(B)  # P alpha, then Q alpha (one buffer, no allocation per step)
     for _ in range(max_iter):
@@ -447,5 +455,6 @@ __all__ = [
     "rows_by_first_column",
     "smoothed_aggregation",
     "strained_rows",
+    "tall_norm",
     "two_level",
 ]

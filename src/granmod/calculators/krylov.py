@@ -229,9 +229,8 @@ class KrylovCalculator(Calculator):
         # iteration 0: the affine field of the whole network (the uniform-strain estimate)
         sqK_all = contact_stiffness_tensors(net.normals, np.sqrt(kn_s), np.sqrt(ks_s))
         G0 = (sqK_all @ net.affine_map() @ P).reshape(-1, P.shape[1])
-        gram0 = G0.T @ G0
-        s_ref = float(np.sqrt(max(np.linalg.eigvalsh(gram0).max(initial=0.0), 0.0)))  # |G0|_2
-        C0 = unit * gram0
+        s_ref = iterative.tall_norm(G0)
+        C0 = unit * (G0.T @ G0)
         geometric_all = None if force is None else pair_hessian(net.branch, 0.0, force)
         if geometric_all is not None:
             C0 += unit * (P.T @ uniform_geometric_energy(net.branch, geometric_all) @ P)
