@@ -158,10 +158,15 @@ def _fire_enthalpy(
     """
     n, d = x.shape
     c = math.sqrt(n)
+    V0 = float(np.prod(box0))
     u = x / lam
     v = np.zeros_like(u)
     G = np.zeros_like(u)
     box_norm = float(np.linalg.norm(box0))
+
+    def cell_force(virial: float, lam: float) -> float:
+        """The generalised force on ``t``, ``(sum F |l| - d p V) / sqrt(N)`` (as in the kernel)."""
+        return (virial - d * p_red * V0 * lam**d) / c
 
     def build(u: NDArray[np.float64], lam: float) -> _PairList:
         box = box0 * lam
@@ -183,7 +188,7 @@ def _fire_enthalpy(
     u = u - np.floor(u / box0) * box0
     pairs = build(u, lam)
     _, vir, fmean = _fire.hertz_forces(u, lam, *pairs, G)
-    gt = (vir - d * p_red * float(np.prod(box0)) * lam**d) / c
+    gt = cell_force(vir, lam)
     tau = 1.0 / math.sqrt(stiffest(u, lam, pairs))
     fs = np.array([0.25 * _FIRE_DT_MAX * tau, _FIRE["a0"], c * math.log(lam), gt, fmean, 0.0, lam])
     ist = np.zeros(2, dtype=np.int64)
@@ -195,7 +200,7 @@ def _fire_enthalpy(
             _FIRE["f_a"],
             ftol,
             p_red,
-            float(np.prod(box0)),
+            V0,
             c,
             _FIRE_MAX_MOVE,
             _SKIN,
@@ -214,7 +219,7 @@ def _fire_enthalpy(
             ub = u.copy()
             fs[6] = lam
             _, vir, fs[4] = _fire.hertz_forces(u, lam, *pairs, G)
-            fs[3] = (vir - d * p_red * float(np.prod(box0)) * lam**d) / c
+            fs[3] = cell_force(vir, lam)
         elif code == _fire.REPORT:
             tau = 1.0 / math.sqrt(stiffest(u, lam, pairs))
             prm[0], prm[1] = _FIRE_DT_MAX * tau, _fire.DT_MIN * tau
