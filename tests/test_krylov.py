@@ -311,6 +311,62 @@ def test_discrete_iterative_solver_names_its_iteration_budget():
     assert float(auto.compute(p, fields=False).result["max_residual"]) <= 1e-10
 
 
+def test_discrete_iterative_solver_restarts_from_the_true_residual(monkeypatch):
+    """Where the recursively updated residual met its target but the true residual is above
+    residual_tol, block CG restarts from the true residual (here: a first run cut short at
+    1e-4) and ends at discrete's answer, its iterations counted over all runs; a tighter
+    residual_tol tightens the target with it."""
+    from granmod.calculators import discrete as dmod
+
+    p = PACKINGS["3d"]()
+    ref = discrete(p, 0.3)
+    calls: list[float] = []
+    original = dmod._iterate_to
+
+    def first_run_cut_short(product, M, rhs, scale, target, max_iter, done):
+        calls.append(target)
+        return original(product, M, rhs, scale, 1e-4 if len(calls) == 1 else target,
+                        max_iter, done)  # fmt: skip
+
+    monkeypatch.setattr(dmod, "_iterate_to", first_run_cut_short)
+    ds = DiscreteCalculator(law(0.3), solver="iterative").compute(p, fields=False).result
+    assert len(calls) == 2
+    assert calls[1] == dmod.ITERATIVE_RTOL
+    assert float(ds["max_residual"]) <= 1e-10
+    C = voigt(ref)
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-9 * np.abs(C).max())
+    calls.clear()
+    tight = DiscreteCalculator(law(0.3), solver="iterative", residual_tol=1e-13)
+    assert float(tight.compute(p, fields=False).result["max_residual"]) <= 1e-13
+    assert calls[-1] == pytest.approx(1e-14)
+
+
+def test_threads_for_sparse_products_puts_openblas_on_one_thread():
+    """While MKL's threaded products run, numpy's OpenBLAS is held to one thread (the two
+    pools fought for the cores), and given back after; small systems are left alone."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from granmod.iterative import (
+        MKL_PRODUCT_MIN_NNZ,
+        _mkl_sparse_dense,
+        threads_for_sparse_products,
+    )
+
+    def openblas_threads():
+        pools = threadpoolctl.threadpool_info()
+        return [pool["num_threads"] for pool in pools if pool["internal_api"] == "openblas"]
+
+    before = openblas_threads()
+    with threads_for_sparse_products(MKL_PRODUCT_MIN_NNZ - 1):
+        assert openblas_threads() == before
+    with threads_for_sparse_products(MKL_PRODUCT_MIN_NNZ):
+        inside = openblas_threads()
+    assert openblas_threads() == before
+    if _mkl_sparse_dense() is None:
+        assert inside == before
+    else:
+        assert inside == [1] * len(before)
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_auto_solver_takes_the_iterative_route_from_its_size(dim, monkeypatch):
     """solver="auto" iterates from auto_iterative_min_dof unknowns of the network's
@@ -356,3 +412,59 @@ def test_orthonormal_block_spans_the_columns_above_the_floor(seed, q):
     Q = _orthonormal_block(extra, 1e-14)
     assert Q.shape == (200, q)
     np.testing.assert_allclose(Q.T @ Q, np.eye(q), atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(min_value=0, max_value=2**32 - 1),
+    st.integers(min_value=2, max_value=6),
+    st.floats(min_value=-12.0, max_value=-3.0),
+)
+def test_orthonormal_block_of_nearly_dependent_columns(seed, q, log_angle):
+    """A column at an angle 1e-12 ... 1e-3 to another (a late block-CG search block): the
+    basis is orthonormal to round-off (the second Cholesky-QR pass); the direction is kept
+    while the Gram matrix resolves it (angle above 1/DEPENDENT_CONDITION) and dropped below,
+    and every column lies in the span to within that angle."""
+    from granmod.iterative import DEPENDENT_CONDITION, _orthonormal_block
+
+    rng = np.random.default_rng(seed)
+    W = rng.normal(size=(300, q)) * 10.0 ** -rng.uniform(0, 8, q)
+    angle = 10.0**log_angle
+    u = W[:, 0] / np.linalg.norm(W[:, 0])
+    v = rng.normal(size=300)
+    v -= u * (u @ v) + W[:, 1:] @ np.linalg.lstsq(W[:, 1:], v - u * (u @ v), rcond=None)[0]
+    W[:, 1] = np.linalg.norm(W[:, 1]) * (u + angle * v / np.linalg.norm(v))
+    P = _orthonormal_block(W, 1e-20)
+    np.testing.assert_allclose(P.T @ P, np.eye(P.shape[1]), atol=1e-12)
+    expected = q if angle > 10.0 / DEPENDENT_CONDITION else q - 1
+    if abs(np.log10(angle * DEPENDENT_CONDITION)) > 1:  # away from the threshold
+        assert P.shape[1] == expected
+    rest = W - P @ (P.T @ W)
+    tol = 1e-10 if P.shape[1] == q else 10.0 * angle
+    assert np.all(np.linalg.norm(rest, axis=0) <= tol * np.linalg.norm(W, axis=0))
+
+
+@pytest.mark.parametrize("q", [None, 1, 6])
+def test_sparse_product_equals_scipy(q):
+    """The products of the iterative solvers (MKL's sparse BLAS where it loads, on matrices
+    from MKL_PRODUCT_MIN_NNZ non-zeros) equal scipy's, for a vector and for blocks, and
+    leave the matrix as it was."""
+    import scipy.sparse as sp
+
+    from granmod.iterative import MKL_PRODUCT_MIN_NNZ, sparse_product
+
+    rng = np.random.default_rng(3)
+    A = sp.random(5000, 4000, density=2 * MKL_PRODUCT_MIN_NNZ / 2e7, format="csr", rng=rng)
+    assert A.nnz >= MKL_PRODUCT_MIN_NNZ
+    before = (A.data.copy(), A.indices.copy(), A.indptr.copy())
+    X = rng.normal(size=4000 if q is None else (4000, q))
+    expected = A @ X
+    got = sparse_product(A, X)
+    assert got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    np.testing.assert_array_equal(A.data, before[0])
+    np.testing.assert_array_equal(A.indices, before[1])
+    np.testing.assert_array_equal(A.indptr, before[2])
+    if q is not None:  # a Fortran-ordered or strided block too
+        np.testing.assert_allclose(sparse_product(A, np.asfortranarray(X)), expected, rtol=1e-12,
+                                   atol=1e-12 * np.abs(expected).max())  # fmt: skip

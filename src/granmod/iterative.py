@@ -10,8 +10,11 @@ every iteration) and by ``discrete`` with ``solver="iterative"`` (to discrete's 
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,8 +31,11 @@ Operator = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 #: Offset of the aggregation grid, in boxes (the golden section: irrational).
 GRID_SHIFT = (np.sqrt(5.0) - 1.0) / 2.0
 #: A search block of at most this condition number is orthonormalised by one Cholesky-QR
-#: pass (loss of orthogonality ~ 1e-16 x 1e2² = 1e-12); a worse one by the SVD.
+#: pass (loss of orthogonality ~ 1e-16 x 1e2² = 1e-12); a worse one by two.
 ONE_PASS_CONDITION = 1e2
+#: Directions of a search block whose singular value is below the largest over this are
+#: dependent and dropped (breakdown-free block CG; the residual keeps what they carried).
+DEPENDENT_CONDITION = 1e6
 #: Coarse problems of ``"two-level"`` up to this many unknowns are factorised dense.
 DENSE_COARSE = 4000
 
@@ -44,6 +50,72 @@ MAX_AGGREGATES: dict[int, float] = {2: float("inf"), 3: 216.0}
 
 
 # ---------------------------------------------------------------------- products
+#: Sparse matrices from this many non-zeros are multiplied into dense blocks by MKL's sparse
+#: BLAS (:func:`sparse_product`); below, scipy's kernel takes well under a millisecond and
+#: the process does not load the wrapper (0.2 s).
+MKL_PRODUCT_MIN_NNZ = 100_000
+
+
+@functools.lru_cache(maxsize=1)
+def _mkl_sparse_dense() -> Any:
+    """sparse_dot_mkl's ``dot_product_mkl``, or None where MKL cannot be loaded.
+
+    The ``mkl_rt`` library is the one the ``mkl`` wheel installs for PARDISO, passed to the
+    wrapper through ``MKL_RT`` (:func:`granmod.solvers.prepare_mkl_environment`).
+    """
+    from .solvers import prepare_mkl_environment
+
+    prepare_mkl_environment()
+    try:
+        from sparse_dot_mkl import dot_product_mkl
+
+        probe = dot_product_mkl(sp.identity(2, format="csr"), np.ones((2, 1)))
+        if not np.array_equal(probe, np.ones((2, 1))):  # pragma: no cover - a broken MKL
+            return None
+    except Exception:  # ImportError, OSError: no MKL on this platform
+        return None
+    return dot_product_mkl
+
+
+def sparse_product(A: sp.csr_matrix, X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``A @ X`` of a CSR matrix and a dense (n,) or (n, q) float64 block.
+
+    Through MKL's sparse BLAS (``mkl_sparse_d_mm``, via sparse_dot_mkl) for matrices of at
+    least :data:`MKL_PRODUCT_MIN_NNZ` non-zeros where MKL is available: 1.9x scipy's kernel
+    on one thread and 2.5x on two (docs/benchmarks.md, "Krylov estimate"), the same sums in
+    the same order; scipy otherwise.
+    """
+    if A.nnz >= MKL_PRODUCT_MIN_NNZ and A.format == "csr" and X.dtype == np.float64:
+        dot = _mkl_sparse_dense()
+        if dot is not None:
+            return np.asarray(dot(A, np.ascontiguousarray(X)))
+    return np.asarray(A @ X)
+
+
+@contextlib.contextmanager
+def threads_for_sparse_products(nnz: int) -> Iterator[None]:
+    """One thread for numpy's OpenBLAS while MKL's threaded sparse products run.
+
+    Between MKL's parallel products the block steps of block CG (tall (n, q) products in
+    numpy's OpenBLAS) run on threads of their own: the two pools' threads then fight for
+    the cores, and every BLAS call waits for them. With OpenBLAS on one thread (its tall
+    products are bound by memory, no slower on one) the exact 3D 10^5-sphere solve took
+    0.71x the wall time and half the CPU time (docs/benchmarks.md, "The exact iterative
+    route"). Acts only where :func:`sparse_product` takes MKL for a matrix of ``nnz``
+    non-zeros, through threadpoolctl; a no-op without either.
+    """
+    if nnz < MKL_PRODUCT_MIN_NNZ or _mkl_sparse_dense() is None:
+        yield
+        return
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+        yield
+        return
+    with ThreadpoolController().select(internal_api="openblas").limit(limits=1):
+        yield
+
+
 class GramProduct:
     """``P -> W^T (W P)``: products with ``K = W^T W`` through the energy operator ``W``.
 
@@ -51,9 +123,8 @@ class GramProduct:
     rows of ``W`` are sorted by their first column (which leaves ``W^T W`` unchanged): with
     unknowns numbered in locality order (:meth:`granmod.network.ContactNetwork.locality_order`)
     neighbouring rows then read neighbouring entries of ``P``, which keeps the products in
-    cache (docs/benchmarks.md, "Krylov estimate"). Row blocks of ``W`` on two threads were
-    measured no faster on the 2-core machine of docs/benchmarks.md, so the products run on
-    one thread.
+    cache (docs/benchmarks.md, "Krylov estimate"). Both products go through
+    :func:`sparse_product` (MKL's threaded kernel where available).
 
     Parameters
     ----------
@@ -68,7 +139,7 @@ class GramProduct:
 
     def __call__(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
         """``W^T (W P)`` of the (n, q) block ``P``."""
-        return np.asarray(self.WT @ (self.W @ P))
+        return sparse_product(self.WT, sparse_product(self.W, P))
 
 
 def rows_by_first_column(W: sp.csr_matrix) -> NDArray[np.int64]:
@@ -109,7 +180,7 @@ def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operato
     r, c = rows[ok], cols[ok]
     indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=ndof))])
     M = sp.csr_matrix((inv[ok], c, indptr), shape=(ndof, ndof))
-    return lambda v: M @ v
+    return lambda v: sparse_product(M, v)
 
 
 def diagonal_blocks_of(K: sp.csr_matrix, dof: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -266,10 +337,13 @@ def two_level(
         dense = coarse.toarray()
         dense[np.diag_indices_from(dense)] += shift
         cho = sla.cho_factor(dense, lower=True, check_finite=False)
-        return lambda r: jacobi(r) + P @ sla.cho_solve(cho, PT @ r, check_finite=False)
+        return lambda r: (
+            jacobi(r)
+            + sparse_product(P, sla.cho_solve(cho, sparse_product(PT, r), check_finite=False))
+        )
     # SuperLU while small, PARDISO above (docs/benchmarks.md "Krylov estimate")
     factor = solvers.factorize(sp.triu(coarse + sp.diags(shift), format="csr"))
-    return lambda r: jacobi(r) + P @ factor.solve(PT @ r)
+    return lambda r: jacobi(r) + sparse_product(P, factor.solve(sparse_product(PT, r)))
 
 
 @dataclass(frozen=True)
@@ -340,6 +414,14 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
 
 
 # -------------------------------------------------------------------------- block CG
+def column_norms(A: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The 2-norm of every column of the (n, q) block ``A``.
+
+    A third of the time of ``np.linalg.norm(A, axis=0)`` on a C-ordered block.
+    """
+    return np.sqrt(np.einsum("ij,ij->j", A, A))
+
+
 def tall_norm(A: NDArray[np.float64]) -> float:
     """The spectral norm ``|A|_2`` of a tall (n, q) block, from its (q, q) Gram matrix.
 
@@ -350,33 +432,42 @@ def tall_norm(A: NDArray[np.float64]) -> float:
 
 
 def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
-    """Orthonormal basis of the columns of ``W`` whose singular values exceed ``floor``.
+    """Orthonormal basis of the columns of ``W`` above ``floor``, without a tall SVD.
 
     The columns are first scaled to unit norm (those of norm at most ``floor`` dropped):
     load cases converge at different rates, so the columns' norms part by orders of
-    magnitude while their directions stay well apart. A scaled block of condition number
-    at most :data:`ONE_PASS_CONDITION` then takes one Cholesky-QR pass through its Gram
-    matrix (``n q²`` flops, orthonormal to about ``1e-16 x`` the condition squared); only a
-    block whose directions are nearly dependent goes through the SVD (of ``W`` itself),
-    which resolves the small singular values that decide which directions are dependent.
-    The SVD of an (n, q) block costs 20-25 times its Gram matrix (docs/benchmarks.md), so
-    it is kept for that case.
+    magnitude while their directions mostly stay well apart. The eigen-decomposition of the
+    scaled block's Gram matrix (``n q²`` flops, the only pass over ``W`` besides the final
+    product) gives its directions and singular values. A scaled block of condition number
+    at most :data:`ONE_PASS_CONDITION` then takes this one Cholesky-QR pass (orthonormal to
+    about ``1e-16 x`` the condition squared). Otherwise the directions of singular value
+    below ``1 /`` :data:`DEPENDENT_CONDITION` of the largest are dropped as dependent (the
+    Gram matrix resolves singular values down to about ``1e-8`` of the largest), and the
+    block of the rest, orthonormal to about ``1e-16 x 1e6² = 1e-4``, takes a second
+    Cholesky-QR pass (Cholesky-QR2, Fukaya et al. 2014), which makes it orthonormal to
+    round-off. The SVD of an (n, q) block costs 20-25 times its Gram matrix
+    (docs/benchmarks.md), and block CG orthonormalises one block every iteration.
     """
+    empty = W[:, :0]
     if W.shape[1] == 0:
-        return W
+        return empty
     gram = W.T @ W  # entrywise accurate, so D gram D is the scaled block's Gram matrix
     norms = np.sqrt(np.maximum(np.diag(gram), 0.0))
     keep = np.flatnonzero(norms > floor)
-    if keep.size:
-        scale = 1.0 / norms[keep]
-        s2, V = np.linalg.eigh(scale[:, None] * gram[np.ix_(keep, keep)] * scale[None, :])
-        s = np.sqrt(np.maximum(s2, 0.0))
-        if s.min() * ONE_PASS_CONDITION >= s.max():
-            basis = np.zeros((W.shape[1], keep.size))
-            basis[keep] = scale[:, None] * V / s
-            return np.asarray(W @ basis)
-    U, sv, _ = np.linalg.svd(W, full_matrices=False)
-    return np.asarray(U[:, sv > floor])
+    if not keep.size:
+        return empty
+    scale = 1.0 / norms[keep]
+    s2, V = np.linalg.eigh(scale[:, None] * gram[np.ix_(keep, keep)] * scale[None, :])
+    s = np.sqrt(np.maximum(s2, 0.0))
+    independent = s * DEPENDENT_CONDITION > s.max()
+    basis = np.zeros((W.shape[1], int(independent.sum())))
+    basis[keep] = scale[:, None] * V[:, independent] / s[independent]
+    Y = np.asarray(W @ basis)
+    if s.min() * ONE_PASS_CONDITION >= s.max():
+        return Y
+    # Cholesky-QR, second pass: Y^T Y = L L^T, Y L^-T orthonormal
+    L = np.linalg.cholesky(Y.T @ Y)
+    return np.asarray(Y @ np.linalg.inv(L).T)
 
 
 def block_conjugate_gradients(
@@ -396,11 +487,12 @@ def block_conjugate_gradients(
     every iteration (``X_0 = 0`` is not yielded). With ``K = W^T W`` given by its ``factor``
     ``W`` (then ``K`` may be None), products with ``K`` go through ``W``
     (:class:`GramProduct`). Search directions are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T
-    Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A = P^T Q`` (breakdown-free: directions with
-    singular values at most ``deflation_rtol`` times the norm of the first block are dropped,
-    and so are the eigen-directions of ``A`` whose energy is at most ``energy_rtol`` times
-    the largest: zero modes of a singular consistent ``K``, by the pseudo-inverse ``A^+`` on
-    the others); it ends when none is left (the Krylov space is invariant: ``X`` solves the
+    Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A = P^T Q`` (breakdown-free: columns of norm
+    at most ``deflation_rtol`` times the norm of the first block are dropped, so are the
+    directions that became dependent (:func:`_orthonormal_block`), and so are the
+    eigen-directions of ``A`` whose energy is at most ``energy_rtol`` times the largest: zero
+    modes of a singular consistent ``K``, by the pseudo-inverse ``A^+`` on the others); it
+    ends when none is left (the Krylov space is invariant: ``X`` solves the
     system) or after ``max_iter``. The step is ``alpha = A^+ P^T R`` and ``D_k = (P^T R)^T
     A^+ (P^T R)``, all in ``q x q`` matrices: no rotation of the block. The yielded ``X`` and
     ``R`` are updated in place by the next iteration (copy what is to be kept).
@@ -441,7 +533,9 @@ def block_conjugate_gradients(
 __all__ = [
     "AGGREGATE_SIZE",
     "DENSE_COARSE",
+    "DEPENDENT_CONDITION",
     "MAX_AGGREGATES",
+    "MKL_PRODUCT_MIN_NNZ",
     "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
     "GramProduct",
@@ -449,12 +543,15 @@ __all__ = [
     "block_conjugate_gradients",
     "block_jacobi",
     "box_aggregates",
+    "column_norms",
     "diagonal_blocks_of",
     "preconditioner",
     "rigid_body_modes",
     "rows_by_first_column",
     "smoothed_aggregation",
+    "sparse_product",
     "strained_rows",
     "tall_norm",
+    "threads_for_sparse_products",
     "two_level",
 ]

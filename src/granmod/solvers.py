@@ -85,7 +85,8 @@ def _mkl_rt_path() -> str | None:
     pypardiso looks for it with ``ctypes.util.find_library`` and then a recursive glob over
     every file under ``sys.prefix``, once on import and once per solver created: about 1 s
     each in a virtual environment with granmod's dependencies. It takes the path from
-    ``PYPARDISO_MKL_RT`` instead, which :func:`_pardiso_prototype` sets to this when unset.
+    ``PYPARDISO_MKL_RT`` instead, which :func:`prepare_mkl_environment` sets to this when
+    unset.
     """
     for base in dict.fromkeys((sys.prefix, sys.base_prefix, site.USER_BASE or "")):
         if base:
@@ -96,16 +97,36 @@ def _mkl_rt_path() -> str | None:
     return None
 
 
+#: Milliseconds an idle thread of MKL's OpenMP runtime spins before it sleeps
+#: (``KMP_BLOCKTIME``, default 200), set where the user has not: between MKL's short
+#: parallel products of the iterative solvers numpy's own BLAS runs, and spinning MKL
+#: threads took its core (the exact 3D 10^5-sphere solve 1.08x faster with 0,
+#: docs/benchmarks.md, "The exact iterative route").
+MKL_BLOCKTIME_MS = 0
+
+
+def prepare_mkl_environment() -> str | None:
+    """Before MKL is loaded: ``libmkl_rt``'s path and the OpenMP block time, where unset.
+
+    Sets ``PYPARDISO_MKL_RT`` and ``MKL_RT`` (how pypardiso and sparse_dot_mkl find
+    ``libmkl_rt``) to :func:`_mkl_rt_path` and ``KMP_BLOCKTIME`` to
+    :data:`MKL_BLOCKTIME_MS`; a value the user set is kept. Returns the path (None: not found).
+    """
+    path = _mkl_rt_path()
+    if path is not None:
+        os.environ.setdefault("PYPARDISO_MKL_RT", path)
+        os.environ.setdefault("MKL_RT", path)
+    os.environ.setdefault("KMP_BLOCKTIME", str(MKL_BLOCKTIME_MS))
+    return path
+
+
 @functools.lru_cache(maxsize=1)
 def _pardiso_prototype() -> Any:
     """A PyPardisoSolver, created once, with MKL's start-up paid (see :func:`startup_time`)."""
     global _STARTUP_TIME
     t0 = time.perf_counter()
     try:
-        if "PYPARDISO_MKL_RT" not in os.environ:
-            path = _mkl_rt_path()
-            if path is not None:
-                os.environ["PYPARDISO_MKL_RT"] = path
+        prepare_mkl_environment()
         import pypardiso
 
         ps = pypardiso.PyPardisoSolver(mtype=2)

@@ -135,9 +135,40 @@ BOUNDARIES = ("periodic", "displacement")
 BOUNDARY_ROTATIONS = ("free", "affine")
 #: Largest number of DOFs for which the floppy modes are counted exactly (dense eigenvalues).
 DENSE_FLOPPY_LIMIT = 1500
-#: Relative residual ``|K x - f| / |f_affine|`` the iterative solver iterates to (as the
-#: refinement of the factorised route).
-ITERATIVE_RTOL = 1e-13
+#: Relative residual ``|K x - f| / |f_affine|`` to which ``solver="iterative"`` iterates its
+#: recursively updated residual: a tenth of the default ``residual_tol`` (the true residual
+#: is checked against that).
+ITERATIVE_RTOL = 1e-11
+#: Restarts of block CG from the true residual where it stayed above ``residual_tol``.
+ITERATIVE_RESTARTS = 2
+
+
+def _iterate_to(
+    product: iterative.Operator,
+    M: iterative.Operator,
+    rhs: NDArray[np.float64],
+    scale: NDArray[np.float64],
+    target: float,
+    max_iter: int,
+    done: int,
+) -> tuple[NDArray[np.float64], int]:
+    """Block CG on ``K dx = rhs`` until every column's residual over ``scale`` is ``target``.
+
+    Returns ``dx`` and the iterations taken (at most ``max_iter``); ``done`` iterations
+    before this run only number the progress reports.
+    """
+    dx = np.zeros_like(rhs)
+    steps = 0
+    for steps, (x, r, _) in enumerate(
+        iterative.block_conjugate_gradients(product, M, rhs, max_iter), start=1
+    ):
+        dx = x
+        residual = iterative.column_norms(r) / scale
+        if (done + steps) % 10 == 0:
+            progress.report(f"iteration {done + steps}, residual {residual.max():.2g}")
+        if residual.max() <= target:
+            break
+    return dx, steps
 
 
 # ------------------------------------------------------------------------------ pruning
@@ -1280,8 +1311,10 @@ class DiscreteCalculator(Calculator):
         Products go through the energy operator ``W`` (:class:`granmod.iterative.GramProduct`)
         where the system has it and ``K = W^T W`` (no prestress), else through the assembled
         matrix; the preconditioner is :func:`system_preconditioner` of the ``preconditioner``
-        option. The recursively updated residual is iterated to :data:`ITERATIVE_RTOL` and the
-        true residual checked against ``residual_tol``.
+        option. The recursively updated residual is iterated to :data:`ITERATIVE_RTOL` (or a
+        tenth of ``residual_tol`` if smaller) and the true residual checked against
+        ``residual_tol``; where the two parted, block CG restarts from the true residual (at
+        most :data:`ITERATIVE_RESTARTS` times).
         """
         prm = self.parameters
         ndof, q = system.ndof, system.rhs.shape[1]
@@ -1299,22 +1332,24 @@ class DiscreteCalculator(Calculator):
         M = system_preconditioner(system, packing, name, R0, K)
         t_setup = time.perf_counter() - t0
         scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
-        residual = np.linalg.norm(system.rhs, axis=0) / scale
-        iterates = iterative.block_conjugate_gradients(
-            product, M, system.rhs, self._max_iterations(iterate=True)
-        )
-        for k, (x, r, _) in enumerate(iterates, start=1):  # noqa: B007 - used after
-            residual = np.linalg.norm(r, axis=0) / scale
-            if k % 10 == 0:
-                progress.report(f"iteration {k}, residual {residual.max():.2g}")
-            if residual.max() <= ITERATIVE_RTOL:
-                break
-        residual = np.linalg.norm(system.rhs - product(x), axis=0) / scale  # true residual
+        limit = self._max_iterations(iterate=True)
+        target = min(ITERATIVE_RTOL, 0.1 * prm["residual_tol"])
+        r_true = system.rhs
+        nnz = system.matrix_free_operator.nnz if matrix_free else system.stiffness_matrix().nnz
+        with iterative.threads_for_sparse_products(nnz):
+            for _restart in range(ITERATIVE_RESTARTS + 1):
+                dx, steps = _iterate_to(product, M, r_true, scale, target, limit - k, k)
+                x += dx
+                k += steps
+                r_true = system.rhs - product(x)
+                residual = iterative.column_norms(r_true) / scale  # the true residual
+                if residual.max() <= prm["residual_tol"] or k >= limit:
+                    break
         if residual.max() > prm["residual_tol"]:
             raise SolverError(
                 f"discrete solve (iterative, {name}): relative residual {residual.max():.3g} "
                 f"above residual_tol {prm['residual_tol']:.3g} after {k} iterations "
-                f"(max_iterations={self._max_iterations(iterate=True)})"
+                f"(max_iterations={limit})"
             )
         return _Solution(x, residual, k, 0.0, "iterative", 0, "double", False, t_setup)
 

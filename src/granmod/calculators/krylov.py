@@ -363,20 +363,22 @@ class KrylovCalculator(Calculator):
         else:
             product = iterative.GramProduct(system.matrix_free_operator)
         iterates = iterative.block_conjugate_gradients(product, M, system.rhs @ P, limit)
-        for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
-            history.append(history[-1] - unit * decrease)
-            est = relative_error_estimate(history[-1], tail_estimate(history[1:]))
-            progress.report(f"iteration {k}, estimated error {est:.2g} (rtol {prm['rtol']:g})")
-            if fixed is None and est <= prm["rtol"]:
-                break
-        else:
-            if k < limit:  # the Krylov space became invariant: x is the exact solution
-                est = 0.0
-            elif fixed is None:
-                raise ConvergenceError(
-                    f"krylov: estimated relative error {est:.3g} above rtol "
-                    f"{prm['rtol']:.3g} after max_iter={limit} iterations"
-                )
+        nnz = K.nnz if K is not None else system.matrix_free_operator.nnz
+        with iterative.threads_for_sparse_products(nnz):
+            for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
+                history.append(history[-1] - unit * decrease)
+                est = relative_error_estimate(history[-1], tail_estimate(history[1:]))
+                progress.report(f"iteration {k}, estimated error {est:.2g} (rtol {prm['rtol']:g})")
+                if fixed is None and est <= prm["rtol"]:
+                    break
+            else:
+                if k < limit:  # the Krylov space became invariant: x is the exact solution
+                    est = 0.0
+                elif fixed is None:
+                    raise ConvergenceError(
+                        f"krylov: estimated relative error {est:.3g} above rtol "
+                        f"{prm['rtol']:.3g} after max_iter={limit} iterations"
+                    )
         return _Iterate(k, x, est, history)
 
 
