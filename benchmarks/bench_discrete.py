@@ -18,6 +18,7 @@ python benchmarks/bench_discrete.py --dim 3 --n 10000 30000 --precision double s
 python benchmarks/bench_discrete.py --dim 3 --n 10000 30000 --solver iterative \
     --preconditioner two-level
 python benchmarks/bench_discrete.py --packing p.nc --sweep 0 --sweep-reuse auto   # a saved packing
+python benchmarks/bench_discrete.py --packing p.nc --solver iterative --progress  # iterations
 
 ``--packing`` reads the network from a packing file (e.g. one saved by ``bench_krylov.py
 --save``) instead of the synthetic one (``--n`` is then ignored: the sizes are the file's;
@@ -49,8 +50,11 @@ def one_case(
     preconditioner: str = "auto",
     packing: str | None = None,
     sweep_reuse: tuple[str, ...] = ("analysis", "auto", "factor"),
+    report_progress: bool = False,
 ) -> dict:
-    from granmod import solvers
+    import contextlib
+
+    from granmod import progress, solvers
     from granmod.calculators.discrete import DiscreteCalculator
     from granmod.laws import LinearContactLaw
     from granmod.synthetic import lattice_network
@@ -75,12 +79,22 @@ def one_case(
         return orig(upper, factor, b, **kw)
 
     solvers.solve_consistent = grab
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     calc = DiscreteCalculator(
         law, solver=solver, precision=precision, preconditioner=preconditioner
     )
-    ds = calc.compute(p, fields=False).result
-    wall = time.perf_counter() - t0
+    listening = (
+        progress.reporting(
+            lambda status: print(
+                f"{time.perf_counter() - t0:8.1f} s  {status}", file=sys.stderr, flush=True
+            )
+        )
+        if report_progress
+        else contextlib.nullcontext()
+    )
+    with listening:
+        ds = calc.compute(p, fields=False).result
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     solvers.solve_consistent = orig
     out = {
         "n_particles": p.n_particles,
@@ -94,6 +108,7 @@ def one_case(
         "solve": float(ds["time_solve"]),
         "fields": float(ds["time_fields"]),
         "total": wall,
+        "cpu": cpu,
         "refinement_iterations": int(ds["refinement_iterations"]),
         "max_residual": float(ds["max_residual"]),
         "factor_nnz": int(ds["factor_nnz"]),
@@ -174,6 +189,9 @@ def main() -> None:
         default=["analysis", "auto", "factor"],
         choices=("analysis", "auto", "factor"),
     )
+    ap.add_argument(
+        "--progress", action="store_true", help="the solver's progress reports on stderr"
+    )
     ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.single:
@@ -188,6 +206,7 @@ def main() -> None:
             args.preconditioner,
             args.packing,
             tuple(args.sweep_reuse),
+            args.progress,
         )
         print("RESULT " + json.dumps(res))
         return
@@ -219,7 +238,12 @@ def main() -> None:
             cmd += ["--compare", str(n)]
         if n in args.sweep:
             cmd += ["--sweep", str(n)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if args.progress:
+            cmd += ["--progress"]
+        proc = subprocess.run(
+            cmd, stdout=subprocess.PIPE, stderr=None if args.progress else subprocess.PIPE,
+            text=True, check=False,
+        )  # fmt: skip
         line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
         if not line:
             print(proc.stdout, proc.stderr, file=sys.stderr)
@@ -227,9 +251,10 @@ def main() -> None:
         r = json.loads(line[0][7:])
         rows.append(r)
         print(
-            f"{args.dim}D N={r['n_particles']:>8d} dof={r['n_dof']:>8d} z={r['z']:.2f} "
+            f"{r['dim']}D N={r['n_particles']:>8d} dof={r['n_dof']:>8d} z={r['z']:.2f} "
             f"assembly {r['assembly']:6.2f}  factor {r['factorisation']:6.2f}  "
-            f"solve {r['solve']:6.2f}  fields {r['fields']:6.2f}  total {r['total']:7.2f} s  "
+            f"solve {r['solve']:6.2f}  fields {r['fields']:6.2f}  total {r['total']:7.2f} s "
+            f"(CPU {r['cpu']:7.1f} s)  "
             f"peak {r['peak_rss_mib']:7.0f} MiB  res {r['max_residual']:.1e} "
             f"({r['refinement_iterations']} CG, {r['precision']})",
             flush=True,

@@ -418,30 +418,33 @@ def test_orthonormal_block_spans_the_columns_above_the_floor(seed, q):
 @given(
     st.integers(min_value=0, max_value=2**32 - 1),
     st.integers(min_value=2, max_value=6),
-    st.floats(min_value=-12.0, max_value=-3.0),
+    st.floats(min_value=-15.0, max_value=-3.0),
 )
 def test_orthonormal_block_of_nearly_dependent_columns(seed, q, log_angle):
-    """A column at an angle 1e-12 ... 1e-3 to another (a late block-CG search block): the
-    basis is orthonormal to round-off (the second Cholesky-QR pass); the direction is kept
-    while the Gram matrix resolves it (angle above 1/DEPENDENT_CONDITION) and dropped below,
-    and every column lies in the span to within that angle."""
-    from granmod.iterative import DEPENDENT_CONDITION, _orthonormal_block
+    """A column at an angle 1e-15 ... 1e-3 to another (a late block-CG search block, which
+    the Gram matrix cannot resolve below 1e-8): the basis is orthonormal to round-off, the
+    direction kept while its singular value is above the floor and dropped below it, and
+    every column lies in the span to within the floor."""
+    from granmod.iterative import _orthonormal_block
 
     rng = np.random.default_rng(seed)
-    W = rng.normal(size=(300, q)) * 10.0 ** -rng.uniform(0, 8, q)
+    W = rng.normal(size=(300, q)) * 10.0 ** -rng.uniform(0, 4, q)
     angle = 10.0**log_angle
     u = W[:, 0] / np.linalg.norm(W[:, 0])
+    others = np.column_stack([u, W[:, 2:]])
     v = rng.normal(size=300)
-    v -= u * (u @ v) + W[:, 1:] @ np.linalg.lstsq(W[:, 1:], v - u * (u @ v), rcond=None)[0]
+    v -= others @ np.linalg.lstsq(others, v, rcond=None)[0]
     W[:, 1] = np.linalg.norm(W[:, 1]) * (u + angle * v / np.linalg.norm(v))
-    P = _orthonormal_block(W, 1e-20)
+    floor = 1e-13 * np.linalg.norm(W, 2)
+    sigma = np.linalg.svd(W, compute_uv=False).min()
+    P = _orthonormal_block(W, floor)
     np.testing.assert_allclose(P.T @ P, np.eye(P.shape[1]), atol=1e-12)
-    expected = q if angle > 10.0 / DEPENDENT_CONDITION else q - 1
-    if abs(np.log10(angle * DEPENDENT_CONDITION)) > 1:  # away from the threshold
-        assert P.shape[1] == expected
+    if sigma > 10 * floor:
+        assert P.shape[1] == q
+    elif sigma < floor / 10:
+        assert P.shape[1] == q - 1
     rest = W - P @ (P.T @ W)
-    tol = 1e-10 if P.shape[1] == q else 10.0 * angle
-    assert np.all(np.linalg.norm(rest, axis=0) <= tol * np.linalg.norm(W, axis=0))
+    assert np.all(np.linalg.norm(rest, axis=0) <= 1e-10 * np.linalg.norm(W, axis=0) + 10 * floor)
 
 
 @pytest.mark.parametrize("q", [None, 1, 6])

@@ -31,11 +31,8 @@ Operator = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 #: Offset of the aggregation grid, in boxes (the golden section: irrational).
 GRID_SHIFT = (np.sqrt(5.0) - 1.0) / 2.0
 #: A search block of at most this condition number is orthonormalised by one Cholesky-QR
-#: pass (loss of orthogonality ~ 1e-16 x 1e2² = 1e-12); a worse one by two.
+#: pass (loss of orthogonality ~ 1e-16 x 1e2² = 1e-12); a worse one by the SVD.
 ONE_PASS_CONDITION = 1e2
-#: Directions of a search block whose singular value is below the largest over this are
-#: dependent and dropped (breakdown-free block CG; the residual keeps what they carried).
-DEPENDENT_CONDITION = 1e6
 #: Coarse problems of ``"two-level"`` up to this many unknowns are factorised dense.
 DENSE_COARSE = 4000
 
@@ -82,8 +79,8 @@ def sparse_product(A: sp.csr_matrix, X: NDArray[np.float64]) -> NDArray[np.float
 
     Through MKL's sparse BLAS (``mkl_sparse_d_mm``, via sparse_dot_mkl) for matrices of at
     least :data:`MKL_PRODUCT_MIN_NNZ` non-zeros where MKL is available: 1.9x scipy's kernel
-    on one thread and 2.5x on two (docs/benchmarks.md, "Krylov estimate"), the same sums in
-    the same order; scipy otherwise.
+    on one thread and 2.5x on two (docs/benchmarks.md, "The exact iterative route and krylov
+    with MKL's products"), the same sums in the same order; scipy otherwise.
     """
     if A.nnz >= MKL_PRODUCT_MIN_NNZ and A.format == "csr" and X.dtype == np.float64:
         dot = _mkl_sparse_dense()
@@ -101,8 +98,8 @@ def threads_for_sparse_products(nnz: int) -> Iterator[None]:
     the cores, and every BLAS call waits for them. With OpenBLAS on one thread (its tall
     products are bound by memory, no slower on one) the exact 3D 10^5-sphere solve took
     0.71x the wall time and half the CPU time (docs/benchmarks.md, "The exact iterative
-    route"). Acts only where :func:`sparse_product` takes MKL for a matrix of ``nnz``
-    non-zeros, through threadpoolctl; a no-op without either.
+    route and krylov with MKL's products"). Acts only where :func:`sparse_product` takes
+    MKL for a matrix of ``nnz`` non-zeros, through threadpoolctl; a no-op without either.
     """
     if nnz < MKL_PRODUCT_MIN_NNZ or _mkl_sparse_dense() is None:
         yield
@@ -432,42 +429,48 @@ def tall_norm(A: NDArray[np.float64]) -> float:
 
 
 def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
-    """Orthonormal basis of the columns of ``W`` above ``floor``, without a tall SVD.
+    """Orthonormal basis of the columns of ``W`` whose singular values exceed ``floor``.
 
     The columns are first scaled to unit norm (those of norm at most ``floor`` dropped):
     load cases converge at different rates, so the columns' norms part by orders of
-    magnitude while their directions mostly stay well apart. The eigen-decomposition of the
-    scaled block's Gram matrix (``n q²`` flops, the only pass over ``W`` besides the final
-    product) gives its directions and singular values. A scaled block of condition number
-    at most :data:`ONE_PASS_CONDITION` then takes this one Cholesky-QR pass (orthonormal to
-    about ``1e-16 x`` the condition squared). Otherwise the directions of singular value
-    below ``1 /`` :data:`DEPENDENT_CONDITION` of the largest are dropped as dependent (the
-    Gram matrix resolves singular values down to about ``1e-8`` of the largest), and the
-    block of the rest, orthonormal to about ``1e-16 x 1e6² = 1e-4``, takes a second
-    Cholesky-QR pass (Cholesky-QR2, Fukaya et al. 2014), which makes it orthonormal to
-    round-off. The SVD of an (n, q) block costs 20-25 times its Gram matrix
-    (docs/benchmarks.md), and block CG orthonormalises one block every iteration.
+    magnitude while their directions mostly stay well apart. A scaled block of condition
+    number at most :data:`ONE_PASS_CONDITION` then takes one Cholesky-QR pass through its
+    Gram matrix (``n q²`` flops, orthonormal to about ``1e-16 x`` the condition squared).
+    A block whose directions are nearly dependent goes through the SVD of ``W``, computed
+    as the Householder QR of the tall block and the SVD of its (q, q) triangle (one pass of
+    LAPACK's blocked QR and one product: 40 ms against 116 ms for ``np.linalg.svd`` of a
+    (596 265, 6) block on one thread, docs/benchmarks.md), which resolves the small
+    singular values that decide which directions are dependent. (Dropping the directions
+    the Gram matrix cannot resolve, below 1e-6 of the largest, instead took 681 iterations
+    against 258 on the synthetic 3D network of 10^5 spheres: a load case whose residual
+    stays nearly parallel to another's loses the direction in every iteration.)
     """
-    empty = W[:, :0]
     if W.shape[1] == 0:
-        return empty
+        return W
     gram = W.T @ W  # entrywise accurate, so D gram D is the scaled block's Gram matrix
     norms = np.sqrt(np.maximum(np.diag(gram), 0.0))
     keep = np.flatnonzero(norms > floor)
-    if not keep.size:
-        return empty
-    scale = 1.0 / norms[keep]
-    s2, V = np.linalg.eigh(scale[:, None] * gram[np.ix_(keep, keep)] * scale[None, :])
-    s = np.sqrt(np.maximum(s2, 0.0))
-    independent = s * DEPENDENT_CONDITION > s.max()
-    basis = np.zeros((W.shape[1], int(independent.sum())))
-    basis[keep] = scale[:, None] * V[:, independent] / s[independent]
-    Y = np.asarray(W @ basis)
-    if s.min() * ONE_PASS_CONDITION >= s.max():
-        return Y
-    # Cholesky-QR, second pass: Y^T Y = L L^T, Y L^-T orthonormal
-    L = np.linalg.cholesky(Y.T @ Y)
-    return np.asarray(Y @ np.linalg.inv(L).T)
+    if keep.size:
+        scale = 1.0 / norms[keep]
+        s2, V = np.linalg.eigh(scale[:, None] * gram[np.ix_(keep, keep)] * scale[None, :])
+        s = np.sqrt(np.maximum(s2, 0.0))
+        if s.min() * ONE_PASS_CONDITION >= s.max():
+            basis = np.zeros((W.shape[1], keep.size))
+            basis[keep] = scale[:, None] * V / s
+            return np.asarray(W @ basis)
+    return _svd_basis(W, floor)
+
+
+def _svd_basis(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
+    """The left singular vectors of the tall ``W`` whose singular values exceed ``floor``.
+
+    ``W = Q R`` (Householder, on a Fortran-ordered copy) and ``R = U S V^T``: ``Q U``.
+    """
+    import scipy.linalg as sla
+
+    Q, R = sla.qr(np.asfortranarray(W), mode="economic", check_finite=False)
+    U, sv, _ = np.linalg.svd(R)
+    return np.ascontiguousarray(Q @ U[:, sv > floor])
 
 
 def block_conjugate_gradients(
@@ -489,7 +492,7 @@ def block_conjugate_gradients(
     (:class:`GramProduct`). Search directions are ``P_{k+1} = orth(Z_{k+1} - P_k A_k^+ Q_k^T
     Z_{k+1})``, ``Z = M R``, ``Q = K P``, ``A = P^T Q`` (breakdown-free: columns of norm
     at most ``deflation_rtol`` times the norm of the first block are dropped, so are the
-    directions that became dependent (:func:`_orthonormal_block`), and so are the
+    directions of singular value at most that (:func:`_orthonormal_block`), and so are the
     eigen-directions of ``A`` whose energy is at most ``energy_rtol`` times the largest: zero
     modes of a singular consistent ``K``, by the pseudo-inverse ``A^+`` on the others); it
     ends when none is left (the Krylov space is invariant: ``X`` solves the
@@ -533,7 +536,6 @@ def block_conjugate_gradients(
 __all__ = [
     "AGGREGATE_SIZE",
     "DENSE_COARSE",
-    "DEPENDENT_CONDITION",
     "MAX_AGGREGATES",
     "MKL_PRODUCT_MIN_NNZ",
     "ONE_PASS_CONDITION",

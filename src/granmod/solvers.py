@@ -101,7 +101,7 @@ def _mkl_rt_path() -> str | None:
 #: (``KMP_BLOCKTIME``, default 200), set where the user has not: between MKL's short
 #: parallel products of the iterative solvers numpy's own BLAS runs, and spinning MKL
 #: threads took its core (the exact 3D 10^5-sphere solve 1.08x faster with 0,
-#: docs/benchmarks.md, "The exact iterative route").
+#: docs/benchmarks.md, "The exact iterative route and krylov with MKL's products").
 MKL_BLOCKTIME_MS = 0
 
 

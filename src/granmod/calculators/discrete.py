@@ -588,6 +588,7 @@ def system_preconditioner(
     name: str,
     length_scale: float,
     K: sp.csr_matrix | None = None,
+    max_aggregates: float | None = None,
 ) -> iterative.Operator:
     """The preconditioner ``name`` (:data:`granmod.iterative.PRECONDITIONERS`) of ``system``.
 
@@ -595,17 +596,17 @@ def system_preconditioner(
     the full symmetric matrix, where it is given: it may hold more than ``W^T W``, e.g. the
     geometric stiffness of prestress) and, for ``"two-level"``, box aggregates of the cell
     (:func:`granmod.iterative.box_aggregates`, about :data:`~granmod.iterative.AGGREGATE_SIZE`
-    particles each and at most :data:`~granmod.iterative.MAX_AGGREGATES`); ``"amg"`` needs
-    ``K``. Positions are divided by ``length_scale`` (the system's length unit).
+    particles each and at most ``max_aggregates``, by default
+    :data:`~granmod.iterative.MAX_AGGREGATES`); ``"amg"`` needs ``K``. Positions are divided
+    by ``length_scale`` (the system's length unit).
     """
     d = packing.dim
     strained, aggregates = None, None
     if name == "two-level":
         frac = (packing.positions @ np.linalg.inv(packing.cell).T) % 1.0
         y = frac @ packing.cell.T / length_scale  # wrapped: consistent within a box
-        per_box = max(
-            iterative.AGGREGATE_SIZE[d], packing.n_particles / iterative.MAX_AGGREGATES[d]
-        )
+        most = iterative.MAX_AGGREGATES[d] if max_aggregates is None else max_aggregates
+        per_box = max(iterative.AGGREGATE_SIZE[d], packing.n_particles / most)
         aggregates = iterative.box_aggregates(frac, per_box)
         strained = iterative.strained_rows(system.core, aggregates, system.dof)
     else:
@@ -1147,6 +1148,16 @@ class DiscreteCalculator(Calculator):
     #: 212 s (its V-cycle column by column), jacobi 388 iterations and 288 s
     #: (docs/benchmarks.md, "The exact iterative route").
     auto_preconditioner: ClassVar[str] = "two-level"
+    #: Most aggregates of ``"two-level"`` on the iterative route, by dimension (the coarse
+    #: problem factorised sparse above :data:`granmod.iterative.DENSE_COARSE` unknowns).
+    #: Against krylov's cap (:data:`granmod.iterative.MAX_AGGREGATES`, 216 in 3D, a dense
+    #: coarse factor), 1600 (1524 aggregates of 64 spheres) took 210 iterations and 70 s
+    #: against 258 and 85 s on the synthetic 3D network of 97 556 spheres, 146 and 51 s
+    #: against 184 and 52 s on the generated 10^5 packing; at 10^6 spheres no cap (15 600
+    #: aggregates) made every iteration 1.7x dearer (docs/benchmarks.md, "The exact
+    #: iterative route and krylov with MKL's products"). krylov's dozen iterations do not
+    #: repay the larger coarse factor.
+    exact_max_aggregates: ClassVar[dict[int, float]] = {2: float("inf"), 3: 1600.0}
     #: Unknowns from which ``solver="auto"`` takes the iterative route, by dimension (None:
     #: never). Measured (docs/benchmarks.md, "The exact iterative route"): on the synthetic
     #: 3D network of 9.8e4 spheres (5.85e5 unknowns) the single-precision factor took 187 s
@@ -1329,7 +1340,9 @@ class DiscreteCalculator(Calculator):
             product: iterative.Operator = iterative.GramProduct(system.matrix_free_operator)
         else:
             product = (K if K is not None else system.stiffness_matrix()).dot
-        M = system_preconditioner(system, packing, name, R0, K)
+        M = system_preconditioner(
+            system, packing, name, R0, K, max_aggregates=self.exact_max_aggregates[packing.dim]
+        )
         t_setup = time.perf_counter() - t0
         scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
         limit = self._max_iterations(iterate=True)
