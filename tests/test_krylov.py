@@ -392,6 +392,27 @@ def test_auto_solver_takes_the_iterative_route_from_its_size(dim, monkeypatch):
     )
 
 
+def test_auto_solver_without_rotations_has_its_own_size_limit(monkeypatch):
+    """Ks = 0 everywhere (no rotational unknowns): solver="auto" follows
+    auto_iterative_min_dof_without_rotations, not the limit of frictional networks; the
+    default limits leave the test networks on the factor."""
+    p = PACKINGS["3d"]()
+    factor = DiscreteCalculator(law(0.0)).compute(p, fields=False).result
+    n_dof = int(factor["n_dof"])
+    assert str(factor["solver"].values) != "iterative"
+    monkeypatch.setitem(DiscreteCalculator.auto_iterative_min_dof, 3, 1)
+    assert str(DiscreteCalculator(law(0.0)).compute(p, fields=False).result["solver"].values) != (
+        "iterative"
+    )
+    monkeypatch.setitem(DiscreteCalculator.auto_iterative_min_dof_without_rotations, 3, n_dof)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MechanismWarning)
+        it = DiscreteCalculator(law(0.0)).compute(p, fields=False).result
+    assert str(it["solver"].values) == "iterative"
+    C = voigt(factor)
+    np.testing.assert_allclose(voigt(it), C, rtol=0, atol=1e-9 * np.abs(C).max())
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(min_value=0, max_value=2**32 - 1), st.integers(min_value=1, max_value=6))
 def test_orthonormal_block_spans_the_columns_above_the_floor(seed, q):

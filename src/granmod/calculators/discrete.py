@@ -1074,7 +1074,8 @@ class DiscreteCalculator(Calculator):
         ``"iterative"``: no factor; block conjugate gradients (:mod:`granmod.iterative`)
         with the ``preconditioner`` to the same residual check, at most ``max_iterations``
         iterations (memory linear in the network's size). ``"auto"`` takes the iterative
-        route for networks of at least :attr:`auto_iterative_min_dof` unknowns.
+        route for networks of at least :attr:`auto_iterative_min_dof` unknowns
+        (:attr:`auto_iterative_min_dof_without_rotations` where Ks = 0 everywhere).
     tether : float
         Relative regularisation ``tau`` of the factorised ``K + tau diag(K)`` (at least
         :data:`granmod.solvers.SINGLE_TETHER` for a single-precision factor).
@@ -1159,14 +1160,24 @@ class DiscreteCalculator(Calculator):
     #: repay the larger coarse factor.
     exact_max_aggregates: ClassVar[dict[int, float]] = {2: float("inf"), 3: 1600.0}
     #: Unknowns from which ``solver="auto"`` takes the iterative route, by dimension (None:
-    #: never). Measured (docs/benchmarks.md, "The exact iterative route"): on the synthetic
-    #: 3D network of 9.8e4 spheres (5.85e5 unknowns) the single-precision factor took 187 s
-    #: on two threads and 7.2 GiB (12.5 GiB in double), the iterative solve 328 s on one
-    #: thread and 1.45 GiB (the generated 10^5-sphere packing: 247 s, 1.41 GiB). The
-    #: factor's memory grows as about N^(4/3): from 10^6 unknowns (1.7e5 spheres) it would
-    #: take half of a 24 GiB machine and more, the iterative solve a tenth. In 2D the factor
-    #: stays cheap (10^6 disks: 51 s, 6.2 GiB).
-    auto_iterative_min_dof: ClassVar[dict[int, int | None]] = {2: None, 3: 1_000_000}
+    #: never), for networks with rotational unknowns (some Ks > 0). Measured back to back on
+    #: the synthetic 3D networks, Ks/Kn 0.1, two threads (docs/benchmarks.md, "The exact
+    #: iterative route and krylov with MKL's products"): at 6.6e4 unknowns (1.1e4 spheres)
+    #: the single-precision factor 5.6 s, the iterative solve 5.8 s; at 1.9e5 unknowns 62.8 s
+    #: and 1.8 GiB against 22.4 s and 0.6 GiB; at 5.8e5 363 s and 7.0 GiB against 75 s and
+    #: 1.5 GiB. On an earlier machine, whose factorisation was faster, the factor still won
+    #: at 1.9e5 (29 s; the iterative solve of that code 73 s on one thread); 2e5 leaves the
+    #: factor where it was measured to win or to tie on both. In 2D the factor stays cheap
+    #: (10^6 disks: 51 s, 6.2 GiB).
+    auto_iterative_min_dof: ClassVar[dict[int, int | None]] = {2: None, 3: 200_000}
+    #: The same without rotational unknowns (Ks = 0 everywhere: 3 unknowns per sphere, a
+    #: cheaper factor and a floppier network for CG), where the iterative route was not
+    #: measured against the factor below the size at which the factor's memory, growing as
+    #: about N^(4/3), takes half of a 24 GiB machine.
+    auto_iterative_min_dof_without_rotations: ClassVar[dict[int, int | None]] = {
+        2: None,
+        3: 1_000_000,
+    }
     #: ``max_iterations=None`` by route: the CG refinement of a factor (1-6 iterations
     #: measured, docs/benchmarks.md), and ``solver="iterative"`` (the generated 3D packing
     #: of 10^5 spheres took 214 two-level iterations to 1e-13).
@@ -1302,10 +1313,12 @@ class DiscreteCalculator(Calculator):
         solver = self.parameters["solver"]
         if solver != "auto":
             return bool(solver == "iterative")
-        limit = self.auto_iterative_min_dof[dim]
-        ndof = dim * int(reduction.has_translation.sum()) + rotation_components(dim) * int(
-            reduction.has_rotation.sum()
-        )
+        rotations = int(reduction.has_rotation.sum())
+        limit = (
+            self.auto_iterative_min_dof if rotations
+            else self.auto_iterative_min_dof_without_rotations
+        )[dim]  # fmt: skip
+        ndof = dim * int(reduction.has_translation.sum()) + rotation_components(dim) * rotations
         return limit is not None and ndof >= limit
 
     def _solve_directly(self, system: FluctuationSystem, softest: float) -> _Solution:
