@@ -489,6 +489,11 @@ def test_sparse_product_equals_scipy(q):
     np.testing.assert_array_equal(A.data, before[0])
     np.testing.assert_array_equal(A.indices, before[1])
     np.testing.assert_array_equal(A.indptr, before[2])
+    wide = A.copy()  # 64-bit indices (MKL's 32-bit interface): scipy, the matrix untouched
+    wide.indices, wide.indptr = wide.indices.astype(np.int64), wide.indptr.astype(np.int64)
+    np.testing.assert_allclose(sparse_product(wide, X), expected, rtol=1e-12,
+                               atol=1e-12 * np.abs(expected).max())  # fmt: skip
+    assert wide.indices.dtype == wide.indptr.dtype == np.int64
     if q is not None:  # a Fortran-ordered or strided block too
         np.testing.assert_allclose(sparse_product(A, np.asfortranarray(X)), expected, rtol=1e-12,
                                    atol=1e-12 * np.abs(expected).max())  # fmt: skip

@@ -80,9 +80,11 @@ def sparse_product(A: sp.csr_matrix, X: NDArray[np.float64]) -> NDArray[np.float
     Through MKL's sparse BLAS (``mkl_sparse_d_mm``, via sparse_dot_mkl) for matrices of at
     least :data:`MKL_PRODUCT_MIN_NNZ` non-zeros where MKL is available: 1.9x scipy's kernel
     on one thread and 2.5x on two (docs/benchmarks.md, "The exact iterative route and krylov
-    with MKL's products"), the same sums in the same order; scipy otherwise.
+    with MKL's products"), the same sums in the same order; scipy otherwise (and for 64-bit
+    indices, which MKL's 32-bit interface does not take).
     """
-    if A.nnz >= MKL_PRODUCT_MIN_NNZ and A.format == "csr" and X.dtype == np.float64:
+    mkl_ready = A.format == "csr" and A.indices.dtype == np.int32 and X.dtype == np.float64
+    if A.nnz >= MKL_PRODUCT_MIN_NNZ and mkl_ready:
         dot = _mkl_sparse_dense()
         if dot is not None:
             return np.asarray(dot(A, np.ascontiguousarray(X)))

@@ -1351,8 +1351,10 @@ class DiscreteCalculator(Calculator):
         matrix_free = system.energy_operator is not None and system.geometric is None
         if matrix_free:
             product: iterative.Operator = iterative.GramProduct(system.matrix_free_operator)
+            nnz = system.matrix_free_operator.nnz
         else:
-            product = (K if K is not None else system.stiffness_matrix()).dot
+            matrix = K if K is not None else system.stiffness_matrix()
+            product, nnz = matrix.dot, matrix.nnz
         M = system_preconditioner(
             system, packing, name, R0, K, max_aggregates=self.exact_max_aggregates[packing.dim]
         )
@@ -1361,7 +1363,6 @@ class DiscreteCalculator(Calculator):
         limit = self._max_iterations(iterate=True)
         target = min(ITERATIVE_RTOL, 0.1 * prm["residual_tol"])
         r_true = system.rhs
-        nnz = system.matrix_free_operator.nnz if matrix_free else system.stiffness_matrix().nnz
         with iterative.threads_for_sparse_products(nnz):
             for _restart in range(ITERATIVE_RESTARTS + 1):
                 dx, steps = _iterate_to(product, M, r_true, scale, target, limit - k, k)
