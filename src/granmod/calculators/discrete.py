@@ -1180,7 +1180,8 @@ class DiscreteCalculator(Calculator):
     }
     #: ``max_iterations=None`` by route: the CG refinement of a factor (1-6 iterations
     #: measured, docs/benchmarks.md), and ``solver="iterative"`` (the generated 3D packing
-    #: of 10^5 spheres took 214 two-level iterations to 1e-13).
+    #: of 10^5 spheres took 146 two-level iterations to 1e-11, the synthetic 9.8e4-sphere
+    #: network 210).
     default_max_iterations: ClassVar[dict[str, int]] = {"refinement": 200, "iterative": 5000}
     #: CG iterations a single-precision attempt may take before it is redone in double.
     single_precision_max_iterations: ClassVar[int] = 30
