@@ -197,8 +197,11 @@ def stages(packing, ks_kn: float, preconditioner: str, iterations: int = 10) -> 
     from collections import defaultdict
 
     from granmod import iterative
-    from granmod.calculators.discrete import assemble_system, reduce_network
-    from granmod.calculators.krylov import KrylovCalculator
+    from granmod.calculators.discrete import (
+        assemble_system,
+        reduce_network,
+        system_preconditioner,
+    )
     from granmod.laws import LinearContactLaw
     from granmod.network import ContactNetwork
     from granmod.tensors import voigt_to_full
@@ -219,8 +222,7 @@ def stages(packing, ks_kn: float, preconditioner: str, iterations: int = 10) -> 
     red = timed("reduce", reduce_network, net, ks > 0)
     sys_ = timed("assemble W", lambda: assemble_system(net, red, kn / kn.mean(), ks / kn.mean(),
                                                         assemble=False))  # fmt: skip
-    M = timed("preconditioner", KrylovCalculator._preconditioner, sys_, None, packing,
-              preconditioner, R0)  # fmt: skip
+    M = timed("preconditioner", system_preconditioner, sys_, packing, preconditioner, R0)
     W = sys_.energy_operator
     WT = timed("W^T (CSR)", lambda: W.T.tocsr())
     B = sys_.rhs @ voigt_to_full(packing.dim)

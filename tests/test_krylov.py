@@ -468,6 +468,35 @@ def test_orthonormal_block_of_nearly_dependent_columns(seed, q, log_angle):
     assert np.all(np.linalg.norm(rest, axis=0) <= 1e-10 * np.linalg.norm(W, axis=0) + 10 * floor)
 
 
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(min_value=0, max_value=2**32 - 1),
+    st.integers(min_value=0, max_value=120_000),
+    st.integers(min_value=1, max_value=6),
+    st.integers(min_value=0, max_value=6),
+)
+def test_tall_block_products_equal_numpy(seed, n, p, q):
+    """The chunked tall products of block CG (Gram matrices, in-place updates, products)
+    equal numpy's whole-block ones to round-off, for blocks of one chunk and of many
+    (a ragged last chunk included), empty ones too; the operands are left as they were."""
+    from granmod.iterative import tall_gram, tall_product, tall_update
+
+    rng = np.random.default_rng(seed)
+    A, B, C = rng.normal(size=(n, p)), rng.normal(size=(n, q)), rng.normal(size=(n, p))
+    S = rng.normal(size=(p, q))
+    A0, B0 = A.copy(), B.copy()
+    G_AB, G_AC = tall_gram(A, B, C)
+    tol = 1e-12 * max(n, 1)
+    np.testing.assert_allclose(G_AB, A.T @ B, rtol=0, atol=tol)
+    np.testing.assert_allclose(G_AC, A.T @ C, rtol=0, atol=tol)
+    np.testing.assert_allclose(tall_product(A, S), A @ S, rtol=0, atol=1e-12)
+    X = B.copy()
+    assert tall_update(X, A, S, -2.0) is X
+    np.testing.assert_allclose(X, B - 2.0 * (A @ S), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(A, A0)
+    np.testing.assert_array_equal(B, B0)
+
+
 @pytest.mark.parametrize("q", [None, 1, 6])
 def test_sparse_product_equals_scipy(q):
     """The products of the iterative solvers (MKL's sparse BLAS where it loads, on matrices

@@ -413,6 +413,71 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
 
 
 # -------------------------------------------------------------------------- block CG
+#: Bytes of one row chunk of a tall block in :func:`tall_gram` and :func:`tall_update`: a
+#: chunk and its partner stay in the core's L2 cache between the two reads.
+TALL_CHUNK_BYTES = 1 << 18
+
+
+def _row_chunks(n: int, q: int) -> range:
+    """Starts of the row chunks of an (n, q) block (one chunk for a small block)."""
+    rows = max(1024, TALL_CHUNK_BYTES // (8 * max(q, 1)))
+    return range(0, n, rows if n > 4 * rows else max(n, 1))
+
+
+def tall_gram(A: NDArray[np.float64], *Bs: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """``[A^T B for B in Bs]`` of tall (n, p) and (n, q) blocks, summed over row chunks.
+
+    BLAS's ``dgemm`` on a whole tall block with a few columns runs at a fraction of the
+    memory bandwidth (the (n, p) operands are re-packed for a product of inner size n); on
+    chunks of :data:`TALL_CHUNK_BYTES` it is 2-3.5x faster ((3e6, 3) and (6e5, 6) blocks,
+    docs/benchmarks.md, "Tall block products"), and every ``B`` reads the chunk of ``A`` from
+    cache. The sums run in another order than ``A.T @ B``: equal to round-off.
+    """
+    n, p = A.shape
+    out = [np.zeros((p, B.shape[1])) for B in Bs]
+    chunks = _row_chunks(n, max([p, *(B.shape[1] for B in Bs)]))
+    step = chunks.step
+    for i in chunks:
+        Ai = A[i : i + step].T
+        for G, B in zip(out, Bs, strict=True):
+            G += Ai @ B[i : i + step]
+    return out
+
+
+def tall_update(
+    X: NDArray[np.float64], A: NDArray[np.float64], S: NDArray[np.float64], sign: float = 1.0
+) -> NDArray[np.float64]:
+    """``X += sign * A @ S`` in place for the tall (n, p) ``A`` and small (p, q) ``S``.
+
+    By row chunks (:data:`TALL_CHUNK_BYTES`), each product into one small buffer: no (n, q)
+    temporary (a new 72 MB array costs its page faults: 11 ms of a 15 ms fill), and 1.5-2.4x
+    faster than ``X += A @ S`` (docs/benchmarks.md, "Tall block products"). Returns ``X``.
+    """
+    n, q = X.shape
+    if n == 0 or q == 0:
+        return X
+    chunks = _row_chunks(n, max(q, A.shape[1]))
+    step = chunks.step
+    S = sign * S
+    buffer = np.empty((min(step, n), q))
+    for i in chunks:
+        j = min(i + step, n)
+        b = buffer[: j - i]
+        np.matmul(A[i:j], S, out=b)
+        X[i:j] += b
+    return X
+
+
+def tall_product(A: NDArray[np.float64], S: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``A @ S`` for the tall (n, p) ``A`` and small (p, q) ``S``, by row chunks."""
+    out = np.empty((A.shape[0], S.shape[1]))
+    chunks = _row_chunks(A.shape[0], max(A.shape[1], S.shape[1]))
+    step = chunks.step
+    for i in chunks:
+        np.matmul(A[i : i + step], S, out=out[i : i + step])
+    return out
+
+
 def column_norms(A: NDArray[np.float64]) -> NDArray[np.float64]:
     """The 2-norm of every column of the (n, q) block ``A``.
 
@@ -427,7 +492,8 @@ def tall_norm(A: NDArray[np.float64]) -> float:
     Accurate to about ``1e-16 |A|_2`` (what a floor or a reference scale needs), at the cost
     of one product: the SVD of the tall block costs 20-25 times as much.
     """
-    return float(np.sqrt(max(np.linalg.eigvalsh(A.T @ A).max(initial=0.0), 0.0)))
+    gram = tall_gram(A, A)[0]
+    return float(np.sqrt(max(np.linalg.eigvalsh(gram).max(initial=0.0), 0.0)))
 
 
 def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
@@ -449,7 +515,7 @@ def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float
     """
     if W.shape[1] == 0:
         return W
-    gram = W.T @ W  # entrywise accurate, so D gram D is the scaled block's Gram matrix
+    gram = tall_gram(W, W)[0]  # entrywise accurate: D gram D is the scaled block's Gram
     norms = np.sqrt(np.maximum(np.diag(gram), 0.0))
     keep = np.flatnonzero(norms > floor)
     if keep.size:
@@ -459,7 +525,7 @@ def _orthonormal_block(W: NDArray[np.float64], floor: float) -> NDArray[np.float
         if s.min() * ONE_PASS_CONDITION >= s.max():
             basis = np.zeros((W.shape[1], keep.size))
             basis[keep] = scale[:, None] * V / s
-            return np.asarray(W @ basis)
+            return tall_product(W, basis)
     return _svd_basis(W, floor)
 
 
@@ -472,7 +538,7 @@ def _svd_basis(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
 
     Q, R = sla.qr(np.asfortranarray(W), mode="economic", check_finite=False)
     U, sv, _ = np.linalg.svd(R)
-    return np.ascontiguousarray(Q @ U[:, sv > floor])
+    return tall_product(np.ascontiguousarray(Q), U[:, sv > floor])
 
 
 def block_conjugate_gradients(
@@ -511,27 +577,26 @@ def block_conjugate_gradients(
     Z = M(R)
     floor = deflation_rtol * max(tall_norm(Z), np.finfo(float).tiny)
     P = _orthonormal_block(Z, floor)
-    step = np.empty_like(B)  # P alpha, then Q alpha (one buffer, no allocation per step)
     for _ in range(max_iter):
         if P.shape[1] == 0:
             return
         Q = K(P)
-        A = P.T @ Q
+        A, PR = tall_gram(P, Q, R)
         w, V = np.linalg.eigh(0.5 * (A + A.T))
         keep = w > energy_rtol * max(float(w.max()), 0.0)
         if not keep.any():
             return
         # A^+ on the directions of positive energy: V_k diag(1/w) V_k^T = S S^T
         S = V[:, keep] / np.sqrt(w[keep])
-        Y = S.T @ (P.T @ R)
+        Y = S.T @ PR
         alpha = S @ Y
-        X += np.matmul(P, alpha, out=step)
-        R -= np.matmul(Q, alpha, out=step)
+        tall_update(X, P, alpha)
+        tall_update(R, Q, alpha, -1.0)
         yield X, R, Y.T @ Y
         Z = M(R)
         if Z is R:  # the identity preconditioner: R is updated in place
             Z = R.copy()
-        Z -= P @ (S @ (S.T @ (Q.T @ Z)))
+        tall_update(Z, P, S @ (S.T @ tall_gram(Q, Z)[0]), -1.0)
         P = _orthonormal_block(Z, floor)
 
 
@@ -542,6 +607,7 @@ __all__ = [
     "MKL_PRODUCT_MIN_NNZ",
     "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
+    "TALL_CHUNK_BYTES",
     "GramProduct",
     "NetworkOperators",
     "block_conjugate_gradients",
@@ -555,7 +621,10 @@ __all__ = [
     "smoothed_aggregation",
     "sparse_product",
     "strained_rows",
+    "tall_gram",
     "tall_norm",
+    "tall_product",
+    "tall_update",
     "threads_for_sparse_products",
     "two_level",
 ]
