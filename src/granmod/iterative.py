@@ -427,10 +427,10 @@ def _row_chunks(n: int, q: int) -> range:
 def tall_gram(A: NDArray[np.float64], *Bs: NDArray[np.float64]) -> list[NDArray[np.float64]]:
     """``[A^T B for B in Bs]`` of tall (n, p) and (n, q) blocks, summed over row chunks.
 
-    BLAS's ``dgemm`` on a whole tall block with a few columns runs at a fraction of the
-    memory bandwidth (the (n, p) operands are re-packed for a product of inner size n); on
-    chunks of :data:`TALL_CHUNK_BYTES` it is 2-3.5x faster ((3e6, 3) and (6e5, 6) blocks,
-    docs/benchmarks.md, "Tall block products"), and every ``B`` reads the chunk of ``A`` from
+    BLAS's ``dgemm`` on a whole tall block of a few columns runs at a fraction of the
+    memory bandwidth; on chunks of :data:`TALL_CHUNK_BYTES` it was 2.2-2.7x faster at the
+    (3e6, 3), (6e5, 6) and (6e6, 6) blocks of the iterative solvers (docs/benchmarks.md,
+    "Tall block products by row chunks"), and every ``B`` reads the chunk of ``A`` from
     cache. The sums run in another order than ``A.T @ B``: equal to round-off.
     """
     n, p = A.shape
@@ -450,8 +450,9 @@ def tall_update(
     """``X += sign * A @ S`` in place for the tall (n, p) ``A`` and small (p, q) ``S``.
 
     By row chunks (:data:`TALL_CHUNK_BYTES`), each product into one small buffer: no (n, q)
-    temporary (a new 72 MB array costs its page faults: 11 ms of a 15 ms fill), and 1.5-2.4x
-    faster than ``X += A @ S`` (docs/benchmarks.md, "Tall block products"). Returns ``X``.
+    temporary (a new 72 MB array costs its page faults: 11 ms of a 15 ms fill), and
+    1.3-2.0x faster than ``X += A @ S`` (docs/benchmarks.md, "Tall block products by row
+    chunks"). Returns ``X``.
     """
     n, q = X.shape
     if n == 0 or q == 0:
