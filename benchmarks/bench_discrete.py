@@ -19,6 +19,7 @@ python benchmarks/bench_discrete.py --dim 3 --n 10000 30000 --solver iterative \
     --preconditioner two-level
 python benchmarks/bench_discrete.py --packing p.nc --sweep 0 --sweep-reuse auto   # a saved packing
 python benchmarks/bench_discrete.py --packing p.nc --solver iterative --progress  # iterations
+python benchmarks/bench_discrete.py --packing p.nc --tile 2 2 3 --solver iterative  # 12 copies
 
 ``--packing`` reads the network from a packing file (e.g. one saved by ``bench_krylov.py
 --save``) instead of the synthetic one (``--n`` is then ignored: the sizes are the file's;
@@ -51,6 +52,7 @@ def one_case(
     packing: str | None = None,
     sweep_reuse: tuple[str, ...] = ("analysis", "auto", "factor"),
     report_progress: bool = False,
+    tile: tuple[int, ...] = (),
 ) -> dict:
     import contextlib
 
@@ -69,6 +71,8 @@ def one_case(
         dim = p.dim
     else:
         p = lattice_network(n, dim, seed=1)
+    if tile:  # a periodic tiling: the same stiffness, more unknowns and longer wavelengths
+        p = p.tiled(tile)
     t_build = time.perf_counter() - t0
     law = LinearContactLaw.from_ratio(1.0, ks_kn)
     captured = {}
@@ -98,6 +102,7 @@ def one_case(
     solvers.solve_consistent = orig
     out = {
         "n_particles": p.n_particles,
+        "tile": list(tile),
         "dim": dim,
         "z": p.coordination,
         "ks_kn": ks_kn,
@@ -116,6 +121,7 @@ def one_case(
         "precision": str(ds["factor_precision"].values),
         "n_rattlers": int(ds["n_rattlers"]),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "stiffness_voigt": np.asarray(ds["stiffness_voigt"]).tolist(),
     }
     if sweep:  # 7 Ks/Kn values 1e-3 ... 1 on the same network, by each reuse of sweep_stiffness
         from granmod.calculators.discrete import sweep_stiffness
@@ -192,6 +198,13 @@ def main() -> None:
     ap.add_argument(
         "--progress", action="store_true", help="the solver's progress reports on stderr"
     )
+    ap.add_argument(
+        "--tile",
+        type=int,
+        nargs="+",
+        default=[],
+        help="tile the network periodically (one count, or one per axis) before solving",
+    )
     ap.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.single:
@@ -207,6 +220,7 @@ def main() -> None:
             args.packing,
             tuple(args.sweep_reuse),
             args.progress,
+            tuple(args.tile),
         )
         print("RESULT " + json.dumps(res))
         return
@@ -240,6 +254,8 @@ def main() -> None:
             cmd += ["--sweep", str(n)]
         if args.progress:
             cmd += ["--progress"]
+        if args.tile:
+            cmd += ["--tile", *map(str, args.tile)]
         proc = subprocess.run(
             cmd, stdout=subprocess.PIPE, stderr=None if args.progress else subprocess.PIPE,
             text=True, check=False,
