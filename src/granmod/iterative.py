@@ -429,9 +429,10 @@ def tall_gram(A: NDArray[np.float64], *Bs: NDArray[np.float64]) -> list[NDArray[
 
     BLAS's ``dgemm`` on a whole tall block of a few columns runs at a fraction of the
     memory bandwidth; on chunks of :data:`TALL_CHUNK_BYTES` it was 2.2-2.7x faster at the
-    (3e6, 3), (6e5, 6) and (6e6, 6) blocks of the iterative solvers (docs/benchmarks.md,
-    "Tall block products by row chunks"), and every ``B`` reads the chunk of ``A`` from
-    cache. The sums run in another order than ``A.T @ B``: equal to round-off.
+    (3e6, 3), (6e5, 6) and (6e6, 6) blocks of the iterative solvers on one machine and
+    0.8-0.9x on another, whose ``dgemm`` is slow on these shapes even in cache
+    (docs/benchmarks.md, "Tall block products by row chunks"); every ``B`` reads the chunk
+    of ``A`` from cache. The sums run in another order than ``A.T @ B``: equal to round-off.
     """
     n, p = A.shape
     out = [np.zeros((p, B.shape[1])) for B in Bs]
@@ -451,8 +452,8 @@ def tall_update(
 
     By row chunks (:data:`TALL_CHUNK_BYTES`), each product into one small buffer: no (n, q)
     temporary (a new 72 MB array costs its page faults: 11 ms of a 15 ms fill), and
-    1.3-2.0x faster than ``X += A @ S`` (docs/benchmarks.md, "Tall block products by row
-    chunks"). Returns ``X``.
+    1.1-2.0x faster than ``X += A @ S`` on two machines (docs/benchmarks.md, "Tall block
+    products by row chunks"). Returns ``X``.
     """
     n, q = X.shape
     if n == 0 or q == 0:
