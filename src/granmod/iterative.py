@@ -418,10 +418,11 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
 TALL_CHUNK_BYTES = 1 << 18
 
 
-def _row_chunks(n: int, q: int) -> range:
-    """Starts of the row chunks of an (n, q) block (one chunk for a small block)."""
+def _row_chunks(n: int, q: int) -> list[slice]:
+    """The row chunks of an (n, q) block, as slices (one chunk for a small block)."""
     rows = max(1024, TALL_CHUNK_BYTES // (8 * max(q, 1)))
-    return range(0, n, rows if n > 4 * rows else max(n, 1))
+    step = rows if n > 4 * rows else max(n, 1)
+    return [slice(i, min(i + step, n)) for i in range(0, n, step)]
 
 
 def tall_gram(A: NDArray[np.float64], *Bs: NDArray[np.float64]) -> list[NDArray[np.float64]]:
@@ -436,12 +437,10 @@ def tall_gram(A: NDArray[np.float64], *Bs: NDArray[np.float64]) -> list[NDArray[
     """
     n, p = A.shape
     out = [np.zeros((p, B.shape[1])) for B in Bs]
-    chunks = _row_chunks(n, max([p, *(B.shape[1] for B in Bs)]))
-    step = chunks.step
-    for i in chunks:
-        Ai = A[i : i + step].T
+    for rows in _row_chunks(n, max([p, *(B.shape[1] for B in Bs)])):
+        Ai = A[rows].T
         for G, B in zip(out, Bs, strict=True):
-            G += Ai @ B[i : i + step]
+            G += Ai @ B[rows]
     return out
 
 
@@ -456,27 +455,21 @@ def tall_update(
     products by row chunks"). Returns ``X``.
     """
     n, q = X.shape
-    if n == 0 or q == 0:
-        return X
     chunks = _row_chunks(n, max(q, A.shape[1]))
-    step = chunks.step
     S = sign * S
-    buffer = np.empty((min(step, n), q))
-    for i in chunks:
-        j = min(i + step, n)
-        b = buffer[: j - i]
-        np.matmul(A[i:j], S, out=b)
-        X[i:j] += b
+    buffer = np.empty((chunks[0].stop if chunks else 0, q))
+    for rows in chunks:
+        b = buffer[: rows.stop - rows.start]
+        np.matmul(A[rows], S, out=b)
+        X[rows] += b
     return X
 
 
 def tall_product(A: NDArray[np.float64], S: NDArray[np.float64]) -> NDArray[np.float64]:
     """``A @ S`` for the tall (n, p) ``A`` and small (p, q) ``S``, by row chunks."""
     out = np.empty((A.shape[0], S.shape[1]))
-    chunks = _row_chunks(A.shape[0], max(A.shape[1], S.shape[1]))
-    step = chunks.step
-    for i in chunks:
-        np.matmul(A[i : i + step], S, out=out[i : i + step])
+    for rows in _row_chunks(A.shape[0], max(A.shape[1], S.shape[1])):
+        np.matmul(A[rows], S, out=out[rows])
     return out
 
 
