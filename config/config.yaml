@@ -28,6 +28,9 @@ studies:
       seeds: [1, 2, 3]
       ks_kn: [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
     field_ks_kn: 0.1
+    # one job per scene builds its three packings and runs every solve they ask for (small
+    # packings: one process start-up per scene, not two per packing; config/README.md)
+    batch: scene
 
 figures:
   dpi: 150

@@ -205,8 +205,9 @@ $defs:
         description: >
           packing: one packing job and one batch of solves per (scene, seed), each solve in
           its own job file; scene: one job per scene builds every seed's packing and solves
-          it, each packing's solves in one file jobs/<scene>/seed<seed>/solves.json (for
-          studies of many small packings; moduli only: field_ks_kn must be null)
+          it, each packing's moduli-only solves in one file
+          jobs/<scene>/seed<seed>/solves.json and each solve with fields in its job file
+          (for studies of many small packings)
         enum: [packing, scene]
         default: packing
       scenes_per_job:

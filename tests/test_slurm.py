@@ -205,7 +205,7 @@ def test_jobs_ran_as_slurm_jobs_with_the_declared_resources(runs):
         assert got["req_mem"] == f"{want['mem_mb']}M", (rule, got, want)
         assert int(got["timelimit_min"]) == want["runtime"], (rule, got, want)
     # the aggregation, tables, figures and report ran where snakemake runs
-    for rule in ("aggregate", "table2", "report", "figure_modulus_ratio"):
+    for rule in ("aggregate", "table2", "report", "scene_figures_ci"):
         assert f"localrule {rule}:" in log, rule
 
 

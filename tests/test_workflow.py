@@ -82,13 +82,13 @@ def write_config(path, cfg):
 def test_dry_run_of_the_default_study(tmp_path):
     proc = snakemake(tmp_path, "-n", "--quiet", "rules")
     counts = job_counts(proc.stdout + proc.stderr)
-    # packings A and B x 3 seeds: one batch of 7 Ks/Kn x 4 methods per packing
-    assert counts["packing"] == 6
-    assert counts[SOLVE] == 6
-    assert counts["aggregate"] == counts["table2"] == counts["report"] == 1
-    assert counts["figure_modulus_ratio"] == 2
-    for rule in ("figure_cell_stress", "figure_cell_strain", "figure_relative_displacement"):
-        assert counts[rule] == 2
+    # scenes A and B: one job each builds its 3 packings and runs their 7 Ks/Kn x 4-5 methods
+    assert counts["scene_batch"] == 2
+    assert not {"packing", SOLVE} & set(counts)
+    assert counts["aggregate"] == counts["table2"] == counts["report"] == counts["vtk"] == 1
+    # each scene's 4 figures (Figs 2-6) in one job
+    assert counts["scene_figures_paper"] == 2
+    assert "figure_modulus_ratio" not in counts
     assert "tradeoff" not in counts  # the trade study is opt-in
     assert not (tmp_path / "results").exists()
 
@@ -115,16 +115,31 @@ def test_dry_run_of_the_tradeoff_target(tmp_path):
 
 @slow
 def test_dry_run_with_the_slurm_profile_declares_resources(tmp_path):
-    proc = snakemake(tmp_path, "-n", "--profile", str(ROOT / "workflow" / "profiles" / "slurm"))
-    out = proc.stdout + proc.stderr
+    profile = str(ROOT / "workflow" / "profiles" / "slurm")
+    out = _stdout_and_err(snakemake(tmp_path, "-n", "--profile", profile))
+    assert job_counts(out)["scene_batch"] == 2  # the default study: one job per scene
+    for block in out.split("rule scene_batch:")[1:]:
+        assert _mem_mb(block) > 0
+        assert int(re.search(r"runtime=(\d+)", block).group(1)) > 0
+    # batched per packing: resources scale with N, packing B (576 particles) asks more
+    # memory than A (144)
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["studies"]["paper"]["batch"] = "packing"
+    per_packing = write_config(tmp_path / "per_packing.yaml", cfg)
+    out = _stdout_and_err(
+        snakemake(tmp_path, "-n", "--profile", profile, "--configfile", str(per_packing))
+    )
     assert job_counts(out)[SOLVE] == 6
-    # resources scale with N: packing B (576 particles) asks more memory than A (144)
     mem = {}
     for block in out.split(f"rule {SOLVE}:")[1:]:
         scene = re.search(r"scene=(\w+)", block).group(1)
-        mem[scene] = int(re.search(r"mem_mb=(\d+)", block).group(1))
+        mem[scene] = _mem_mb(block)
     assert mem["B"] > mem["A"] > 0
     assert "runtime=" in out
+
+
+def _stdout_and_err(proc):
+    return proc.stdout + proc.stderr
 
 
 def test_uniform_only_scene_asks_for_no_solver_resources(tmp_path):
@@ -306,7 +321,7 @@ def test_figure_setting_reruns_figures_only(ci_run, tmp_path):
     counts = job_counts(proc.stdout)
     assert counts, proc.stdout
     assert not {"packing", SOLVE, "aggregate"} & set(counts)
-    assert {"figure_modulus_ratio", "figure_cell_stress"} <= set(counts)
+    assert counts == {"scene_figures_ci": 1, "report": 1, "all": 1}, counts
 
 
 def test_edited_library_reruns_what_its_rules_run(ci_run, tmp_path):
@@ -325,9 +340,7 @@ def test_edited_library_reruns_what_its_rules_run(ci_run, tmp_path):
     laws.write_text(original + "\n_EDITED = True\n")
     proc = snakemake(work, "-n", "--configfile", str(cfg), source=copy)
     counts = job_counts(proc.stdout)
-    assert {SOLVE, "aggregate", "table2", "report", "figure_cell_stress"} <= set(counts), (
-        proc.stdout
-    )
+    assert {SOLVE, "aggregate", "table2", "report", "scene_figures_ci"} <= set(counts), proc.stdout
     assert "packing" not in counts
     laws.write_text(original)
     gen = copy / "granmod" / "generate.py"

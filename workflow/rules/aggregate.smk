@@ -5,6 +5,8 @@
 
 rule aggregate:
     localrule: True
+    # first of the jobs ready with it (e.g. VTK): the figures, Table 2 and the report wait for it
+    priority: 1
     input:
         batches=lambda wc: batch_files(wc.study),
         packings=lambda wc: packing_files(wc.study),
@@ -16,6 +18,7 @@ rule aggregate:
         jobs=lambda wc: job_files(wc.study),
         config=lambda wc: {"study": wc.study, "config": study_of(wc), "scenes": SCENES[wc.study]},
         packing_keys=lambda wc: aggregate_packing_keys(wc.study),
+        packings=lambda wc: aggregate_packing_paths(wc.study),
         solves=lambda wc: solves_files(wc.study),
         loads=lambda wc: {name: sc["load"] for name, sc in SCENES[wc.study].items()},
         scenes=lambda wc: SCENES[wc.study],

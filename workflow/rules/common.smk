@@ -2,6 +2,7 @@
 # rules' params, resources scaled with N, and the final targets.
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -271,11 +272,12 @@ def scene_batch_params(wildcards):
 
 
 def solves_files(study):
-    """A `batch: scene` study's solves files and the (Ks/Kn, method) each holds, in grid order."""
+    """A `batch: scene` study's solves files and the (Ks/Kn, method) each holds, in grid order
+    (its moduli-only solves: those with fields are in their job files)."""
     if batch_by(study) != "scene":
         return []
     return [[path("solves", study=study, scene=sc, seed=seed),
-             [[j.ks_kn, j.method] for j in packing_jobs(study, sc, seed)]]
+             [[j.ks_kn, j.method] for j in packing_jobs(study, sc, seed) if not j.fields]]
             for sc, seed in packing_keys(study)]
 
 
@@ -309,13 +311,26 @@ def scene_seeds(study, scene):
 
 
 def aggregate_packing_keys(study):
-    """The packings the aggregate reads (none for a `batch: scene` study: moduli only)."""
-    return [] if batch_by(study) == "scene" else packing_keys(study)
+    """The packings the aggregate reads: every one of a `batch: packing` study; those with
+    fields (their eqn 75 coefficients) of a `batch: scene` study."""
+    if batch_by(study) == "scene":
+        return [k for k in packing_keys(study) if any(j.fields for j in JOBS_BY_PACKING[study][k])]
+    return packing_keys(study)
+
+
+def aggregate_packing_paths(study):
+    return [path("packing", study=study, scene=sc, seed=seed)
+            for sc, seed in aggregate_packing_keys(study)]
+
+
+def declared_packings(study, files):
+    """``files`` as inputs: packing files are a rule's outputs in a `batch: packing` study
+    only; a `scene_batch` job writes them itself (its manifest is the input instead)."""
+    return [] if batch_by(study) == "scene" else list(files)
 
 
 def packing_files(study):
-    return [path("packing", study=study, scene=sc, seed=seed)
-            for sc, seed in aggregate_packing_keys(study)]
+    return declared_packings(study, aggregate_packing_paths(study))
 
 
 def batch_files(study):
@@ -326,7 +341,9 @@ def batch_files(study):
 
 
 def job_files(study):
-    return [] if batch_by(study) == "scene" else [job_path(study, j) for j in JOBS[study]]
+    """The job files the aggregate reads (a `batch: scene` study: those with fields)."""
+    scene = batch_by(study) == "scene"
+    return [job_path(study, j) for j in JOBS[study] if j.fields or not scene]
 
 
 def field_jobs(study, scene, methods=None, seed=None):
@@ -344,12 +361,19 @@ def field_inputs(study, scene, methods=None, seed=None):
     """The batch manifests behind the field jobs (a figure is redrawn when a batch of its
     packings reruns: the job files themselves are written by the batch, not declared)."""
     seeds = sorted({j.seed for j in field_jobs(study, scene, methods, seed)})
+    if batch_by(study) == "scene":  # the manifest of the scene's group
+        groups = [g for g, scenes in enumerate(scene_groups(study), 1) if scene in scenes]
+        return [path("scene_batch", study=study, group=g) for g in groups] if seeds else []
     return [path("batch", study=study, scene=scene, seed=s) for s in seeds]
 
 
 def scene_packing_files(study, scene):
     seeds = config["studies"][study]["grid"]["seeds"]
     return [path("packing", study=study, scene=scene, seed=s) for s in seeds]
+
+
+def first_packing_file(study, scene):
+    return path("packing", study=study, scene=scene, seed=first_seed(study))
 
 
 def first_seed(study):
@@ -542,6 +566,34 @@ def figure_files(study):
         out[kind] = [path(kind, study=study, scene=s) for s in field_figure_scenes(study)
                      if field_methods(study, s, kind)]
     return out
+
+
+def field_figure_groups():
+    """(study, field figure kinds) -> the scenes that draw exactly those field figures.
+
+    One rule per group draws them with Figs 2-3 (workflow/rules/figures.smk), a job per scene.
+    """
+    groups = {}
+    for study in config["studies"]:
+        for scene in field_figure_scenes(study):
+            kinds = tuple(k for k in FIGURE_KINDS[1:] if field_methods(study, scene, k))
+            if kinds:
+                groups.setdefault((study, kinds), []).append(scene)
+    return groups
+
+
+def scene_figures_rule(study, kinds):
+    """The name of the rule drawing the figures of ``study``'s scenes with field figures
+    ``kinds`` (workflow/rules/figures.smk)."""
+    name = "scene_figures_" + re.sub(r"\W", "_", study)
+    if sum(st == study for st, _ in field_figure_groups()) > 1:
+        name += "_" + "_".join(k.removeprefix("fig_") for k in kinds)
+    return name
+
+
+def all_field_methods(study, scene):
+    """The methods any field figure of ``scene`` shows (its job files are read once)."""
+    return list(dict.fromkeys(m for k in FIGURE_KINDS[1:] for m in field_methods(study, scene, k)))
 
 
 def vtk_dirs(study):

@@ -1,6 +1,7 @@
 # The paper's figures as PNG. Each rule gets the figure style slice only: changing a colour
 # reruns figures, never a solve. The field figures read the job files of the field Ks/Kn
 # (a param) behind their packings' batch manifests (the inputs).
+import re
 
 
 rule figure_modulus_ratio:
@@ -19,62 +20,46 @@ rule figure_modulus_ratio:
         "../scripts/figure_modulus_ratio.py"
 
 
-rule figure_cell_stress:
-    localrule: True
-    input:
-        batches=lambda wc: field_inputs(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_stress")),
-    output:
-        png=PATHS["fig_cell_stress"],
-    params:
-        granmod_source=rule_fingerprint("figure_cell_fields.py"),
-        kind="stress",
-        scene=lambda wc: wc.scene,
-        load=lambda wc: scene_of(wc)["load"],
-        style=lambda wc: figure_style(),
-        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_stress")),
-    log:
-        log_pattern("figure_cell_stress", "scene"),
-    script:
-        "../scripts/figure_cell_fields.py"
+# The figures of a scene with fields in one job: one process draws Figs 2-3 from the study
+# dataset and, reading the scene's field job files once, each field figure (Figs 4-6) that
+# has methods. The scenes of a study that draw the same figures share one rule,
+# `scene_figures_<study>` (suffixed by the field figures where a study's scenes differ), its
+# scene wildcard limited to them; it takes Figs 2-3 of those scenes from
+# `figure_modulus_ratio`, which draws them for every other scene.
+for (_study, _kinds), _scenes in field_figure_groups().items():
 
+    rule:
+        name:
+            scene_figures_rule(_study, _kinds)
+        localrule: True
+        input:
+            study=PATHS["study"],
+            batches=lambda wc: field_inputs(wc.study, wc.scene, all_field_methods(wc.study, wc.scene)),
+            packings=lambda wc: declared_packings(wc.study, scene_packing_files(wc.study, wc.scene)),
+        output:
+            **{kind: PATHS[kind] for kind in FIGURE_KINDS[:1] + _kinds},
+        wildcard_constraints:
+            study=re.escape(_study),
+            scene="|".join(re.escape(s) for s in _scenes),
+        params:
+            granmod_source=rule_fingerprint("scene_figures.py"),
+            scene=lambda wc: wc.scene,
+            seeds=lambda wc: study_of(wc)["grid"]["seeds"],
+            packings=lambda wc: scene_packing_files(wc.study, wc.scene),
+            load=lambda wc: scene_of(wc)["load"],
+            style=lambda wc: figure_style(),
+            figures=lambda wc, output: {
+                kind: {"png": output[kind], "methods": field_methods(wc.study, wc.scene, kind)}
+                for kind in output.keys()
+                if kind != "fig_modulus_ratio"
+            },
+            jobs=lambda wc: field_job_files(wc.study, wc.scene, all_field_methods(wc.study, wc.scene)),
+        log:
+            log_pattern("scene_figures", "scene"),
+        script:
+            "../scripts/scene_figures.py"
 
-rule figure_cell_strain:
-    localrule: True
-    input:
-        batches=lambda wc: field_inputs(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_strain")),
-    output:
-        png=PATHS["fig_cell_strain"],
-    params:
-        granmod_source=rule_fingerprint("figure_cell_fields.py"),
-        kind="strain",
-        scene=lambda wc: wc.scene,
-        load=lambda wc: scene_of(wc)["load"],
-        style=lambda wc: figure_style(),
-        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_cell_strain")),
-    log:
-        log_pattern("figure_cell_strain", "scene"),
-    script:
-        "../scripts/figure_cell_fields.py"
-
-
-rule figure_relative_displacement:
-    localrule: True
-    input:
-        batches=lambda wc: field_inputs(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_displacement")),
-        packings=lambda wc: scene_packing_files(wc.study, wc.scene),
-    output:
-        png=PATHS["fig_displacement"],
-    params:
-        granmod_source=rule_fingerprint("figure_relative_displacement.py"),
-        scene=lambda wc: wc.scene,
-        seeds=lambda wc: study_of(wc)["grid"]["seeds"],
-        load=lambda wc: scene_of(wc)["load"],
-        style=lambda wc: figure_style(),
-        jobs=lambda wc: field_job_files(wc.study, wc.scene, field_methods(wc.study, wc.scene, "fig_displacement")),
-    log:
-        log_pattern("figure_relative_displacement", "scene"),
-    script:
-        "../scripts/figure_relative_displacement.py"
+    workflow.ruleorder(scene_figures_rule(_study, _kinds), "figure_modulus_ratio")
 
 
 # A pressure study (scenes of pressure packings): the moduli against P with Walton's closed

@@ -4,13 +4,14 @@
 
 rule vtk:
     input:
-        packing=lambda wc: path("packing", study=wc.study, scene=wc.scene, seed=first_seed(wc.study)),
+        packing=lambda wc: declared_packings(wc.study, [first_packing_file(wc.study, wc.scene)]),
         batches=lambda wc: field_inputs(wc.study, wc.scene, seed=first_seed(wc.study)),
     output:
         directory(PATHS["vtk"]),
     params:
         granmod_source=rule_fingerprint("vtk.py"),
         scene=lambda wc: wc.scene,
+        packing=lambda wc: first_packing_file(wc.study, wc.scene),
         load=lambda wc: scene_of(wc)["load"],
         jobs=lambda wc: field_job_files(wc.study, wc.scene, seed=first_seed(wc.study)),
     resources:

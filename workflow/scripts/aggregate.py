@@ -32,15 +32,17 @@ def job_result(path):
 
 
 # PLR0913: waived: the rule's params as keywords
-def main(input, output, *, study_name, jobs, config, packing_keys, loads, scenes, solves):  # noqa: PLR0913
+def main(  # noqa: PLR0913
+    input, output, *, study_name, jobs, config, packing_keys, packings, loads, scenes, solves
+):
     """Read the job files and the solves files; write the study dataset."""
-    packings = {
+    read = {
         (scene, int(seed)): io.read_packing(p)
-        for (scene, seed), p in zip(packing_keys, input.packings, strict=True)
+        for (scene, seed), p in zip(packing_keys, packings, strict=True)
     }
     results = [job_result(p) for p in jobs] + solves_records(solves)
     ds = dataset.combine(
-        results, packings=packings, loads=loads, study=study_name, config=config, scenes=scenes
+        results, packings=read, loads=loads, study=study_name, config=config, scenes=scenes
     )
     dataset.write_study(ds, output.study)
 

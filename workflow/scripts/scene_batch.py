@@ -2,10 +2,10 @@
 
 For each seed: the packing (read back when the packing file and the solves file carry its
 current key, else built and written), then its batch of solves
-(granmod.study.jobs.run_batch) kept in one solves file per packing, written atomically once
-the packing's batch is done. A solve whose key matches is reused; the scene's manifest (the
-rule's output) is written last, so an interrupted job has none and reruns, reusing what was
-written.
+(granmod.study.jobs.run_batch): the moduli-only ones kept in one solves file per packing,
+written atomically once the packing's batch is done, each one with fields in its job file.
+A solve whose key matches is reused; the scene's manifest (the rule's output) is written
+last, so an interrupted job has none and reruns, reusing what was written.
 """
 
 import json
@@ -81,9 +81,16 @@ def main(input, output, *, batch):
     manifest = {
         "scenes": [scene["scene"] for scene in batch["scenes"]],
         "solves": {
-            pk["solves"]: {it["path"]: it["key"] for it in pk["items"]}
+            pk["solves"]: {it["path"]: it["key"] for it in pk["items"] if not it["fields"]}
             for scene in batch["scenes"]
             for pk in scene["packings"]
+        },
+        "jobs": {
+            it["path"]: it["key"]
+            for scene in batch["scenes"]
+            for pk in scene["packings"]
+            for it in pk["items"]
+            if it["fields"]
         },
         **counts,
     }

@@ -6,10 +6,11 @@ from granmod import io
 from granmod.study.jobs import read_job_dataset
 
 
-def main(input, output, *, scene, load, jobs):
+def main(input, output, *, scene, packing, load, jobs):
+    """The scene's VTK files and a snapshot per method and kind (cells, contacts)."""
     from granmod import vtk
 
-    packing = io.read_packing(input.packing)
+    packing = io.read_packing(packing)
     results = {}
     for path in jobs:
         ds = read_job_dataset(path)

@@ -246,11 +246,6 @@ def check_study(name: str, study: Mapping[str, Any]) -> None:
         raise ParameterError(
             f"{where}.field_ks_kn: {fks!r} is not one of grid.ks_kn {list(grid['ks_kn'])}"
         )
-    if study.get("batch", "packing") == "scene" and fks is not None:
-        raise ParameterError(
-            f"{where}.batch: 'scene' keeps moduli only (one solves file per packing), but "
-            f"field_ks_kn is {fks!r}; set field_ks_kn: null or batch: packing"
-        )
     for scene_name, scene in expand_scenes(study).items():
         unknown = [m for m in scene["methods"] if m not in known]
         if unknown:

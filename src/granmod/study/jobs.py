@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 import xarray as xr
@@ -244,7 +244,7 @@ def warm_start(history: Sequence[tuple[float, Any]], ks_kn: float) -> Any:
 def _stored_stiffness(item: BatchItem, digest: str, store: SolveStore | None) -> Any:
     """The stiffness of a reused solve (its solves record, or its job file); None if unreadable."""
     try:
-        if store is not None:
+        if _kept_in(store, item):
             record = store.records[f"{item.key}:{digest}"]["data_vars"]["stiffness"]
             return ResultRecord._variable(record).values
         with xr.open_dataset(item.path) as ds:
@@ -538,11 +538,20 @@ class SolveStore:
         )
 
 
+def _kept_in(store: SolveStore | None, item: BatchItem) -> TypeGuard[SolveStore]:
+    """Whether ``item``'s result lives in ``store`` (a moduli-only solve).
+
+    A solve with fields always has its own job file, which the field figures, Table 2 and
+    VTK read.
+    """
+    return store is not None and not item.fields
+
+
 def _reusable(item: BatchItem, digest: str, store: SolveStore | None) -> bool:
-    """Whether ``item``'s result is current in ``store`` or (no store) in its job file."""
+    """Whether ``item``'s result is current in ``store`` or in its job file."""
     from ..io import remove_stale_temporaries
 
-    if store is not None:
+    if _kept_in(store, item):
         return store.is_current(item, digest)
     remove_stale_temporaries(item.path)  # a killed write's leftover
     return _is_current(item, digest)
@@ -607,8 +616,9 @@ def run_batch(  # noqa: C901, PLR0913
         apply; one Ks/Kn per method, so nothing is swept or warm-started).
     store : SolveStore, optional
         Where the results go and which are current: by default each item's own job file
-        at its ``path`` (:func:`granmod.io.write_result`); a :class:`SolveStore` keeps them
-        in memory instead (one file per packing, :func:`write_solves`).
+        at its ``path`` (:func:`granmod.io.write_result`); a :class:`SolveStore` keeps the
+        moduli-only ones in memory instead (one file per packing, :func:`write_solves`),
+        while a solve with fields still goes to its job file (its fields are read there).
 
     Returns
     -------
@@ -635,6 +645,9 @@ def run_batch(  # noqa: C901, PLR0913
     def where(it: BatchItem) -> str:
         return f"scene {scene}, seed {seed}, Ks/Kn {it.ks_kn:g}, method {it.method}"
 
+    def held(it: BatchItem) -> Path | str:
+        return store.path if _kept_in(store, it) else it.path
+
     report = BatchReport([], [], [])
 
     def save(it: BatchItem, ds: xr.Dataset, seconds: float) -> None:
@@ -643,13 +656,13 @@ def run_batch(  # noqa: C901, PLR0913
             job_attrs(packing, scene=scene, seed=seed, ks_kn=it.ks_kn, kn=kn, fields=it.fields)
         )
         ds.attrs[KEY_ATTR] = f"{it.key}:{digest}"
-        if store is not None:
+        if _kept_in(store, it):
             store.put(it, ds)
         else:
             Path(it.path).parent.mkdir(parents=True, exist_ok=True)
             write_result(ds, it.path)
         report.computed.append(it)
-        say(f"computed {where(it)} in {seconds:.3f} s -> {store.path if store else it.path}")
+        say(f"computed {where(it)} in {seconds:.3f} s -> {held(it)}")
 
     def fail(it: BatchItem, exc: BaseException) -> None:
         report.failed.append((it, exc))
@@ -661,7 +674,7 @@ def run_batch(  # noqa: C901, PLR0913
         if _reusable(it, digest, store):
             report.reused.append(it)
             reused.setdefault(it.method, []).append(it)
-            say(f"reused {where(it)} <- {store.path if store is not None else it.path}")
+            say(f"reused {where(it)} <- {held(it)}")
         else:
             todo.setdefault(it.method, []).append(it)
     hertz = bool(law) and dict(law or {}).get("law", "linear") != "linear"
