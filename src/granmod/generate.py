@@ -45,12 +45,12 @@ import re
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _fire
 from .contacts import OVERLAP_TOLERANCE, candidate_pairs
 from .errors import GenerationError, GranmodWarning
 from .packing import DEFAULT_GAP_TOLERANCE, Packing
@@ -270,6 +270,17 @@ def parse_radii(spec: str) -> SizeDistribution:  # noqa: C901
 
 
 # ------------------------------------------------------------- soft-disk minimiser
+def _kernels() -> ModuleType:
+    """The FIRE kernels (:mod:`granmod._fire`), imported when first run.
+
+    numba's import then stays out of what only reads presets and size specifications
+    (e.g. the workflow's config checks).
+    """
+    from . import _fire
+
+    return _fire
+
+
 class _System:
     """Soft harmonic particles in an orthogonal periodic box (internal units).
 
@@ -302,6 +313,7 @@ class _System:
 
     def _build(self) -> None:
         x, r, box = self.x, self.r, self.box
+        _fire = _kernels()
         got = _fire.cell_pairs(x, box, r, self.skin) if _fire.USE_CELL_LIST else None
         if got is None:  # periodic KD-tree (small boxes, or no numba)
             wrap = np.floor(x / box)
@@ -328,7 +340,7 @@ class _System:
 
     def forces(self, F: NDArray[np.float64]) -> tuple[float, float]:
         """Forces into ``F`` (N, d); returns the energy and the mean overlap."""
-        return _fire.forces(self.x, self.a, self.b, self.off, self.rsum, F, self.work)
+        return _kernels().forces(self.x, self.a, self.b, self.off, self.rsum, F, self.work)
 
 
 def _spatial_order(x: NDArray[np.float64], box: NDArray[np.float64]) -> NDArray[np.int64]:
@@ -375,6 +387,7 @@ def _fire_minimise(
     f0 = max(float(np.abs(F).max()), ftol)
     lim2 = (0.5 * sys.skin) ** 2
     it_stop = 100
+    _fire = _kernels()
     while True:
         code = _fire.fire_run(
             sys.x,
