@@ -7,15 +7,10 @@ Misra & Chang (uniform strain, local fluctuation, self-consistent).
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
+from ._version import __version__
 from .errors import GranmodError, GranmodWarning
-
-try:
-    __version__ = version("granmod")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0+unknown"
 
 
 def __getattr__(name: str) -> Any:
