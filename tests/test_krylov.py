@@ -367,6 +367,51 @@ def test_threads_for_sparse_products_puts_openblas_on_one_thread():
         assert inside == [1] * len(before)
 
 
+def _faults_of_a_fresh_block(nbytes: int) -> int:
+    """Minor page faults of allocating, filling and freeing a block twice (the second)."""
+    import resource
+
+    np.ones(nbytes // 8)  # allocated, touched and freed
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    np.ones(nbytes // 8)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+def test_reused_heap_keeps_freed_blocks_for_the_next_and_nests():
+    """Inside reused_heap a freed 64 MB block is reused without new pages from the kernel;
+    outside (glibc's defaults again, also after a nested use) each one is mapped afresh."""
+    from granmod import iterative
+
+    if iterative._glibc() is None:
+        pytest.skip("reused_heap is a no-op without glibc")
+    nbytes = 64 << 20
+    outside = _faults_of_a_fresh_block(nbytes)
+    with iterative.reused_heap():
+        with iterative.reused_heap():
+            pass
+        inner_done = _faults_of_a_fresh_block(nbytes)  # still the outer one's setting
+    after = _faults_of_a_fresh_block(nbytes)
+    assert iterative._heap_depth == 0
+    assert outside >= 16  # 4 KiB or 2 MiB pages: at least 32 faults for 64 MiB
+    assert inner_done < outside / 4
+    assert after >= outside / 4
+
+
+def test_reused_heap_is_a_no_op_without_glibc(monkeypatch):
+    """Where the C library is not glibc the context only runs its body."""
+    from granmod import iterative
+
+    monkeypatch.setattr(iterative, "_glibc", lambda: None)
+    with iterative.reused_heap():
+        assert iterative._heap_depth == 0
+    p = random_packing(seed=3, n_side=8, dim=2)
+    law = LinearContactLaw.from_ratio(1.0, 0.1)
+    ref = KrylovCalculator(law, rtol=1e-3).compute(p, fields=False).result
+    monkeypatch.undo()
+    again = KrylovCalculator(law, rtol=1e-3).compute(p, fields=False).result
+    assert np.array_equal(ref["stiffness_voigt"].values, again["stiffness_voigt"].values)
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_auto_solver_takes_the_iterative_route_from_its_size(dim, monkeypatch):
     """solver="auto" iterates from auto_iterative_min_dof unknowns of the network's

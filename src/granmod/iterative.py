@@ -11,7 +11,10 @@ every iteration) and by ``discrete`` with ``solver="iterative"`` (to discrete's 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import functools
+import sys
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -113,6 +116,63 @@ def threads_for_sparse_products(nnz: int) -> Iterator[None]:
         return
     with ThreadpoolController().select(internal_api="openblas").limit(limits=1):
         yield
+
+
+#: glibc's ``mallopt`` parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: Blocks from this size are mapped afresh by glibc (its default start value, 128 KiB).
+_GLIBC_MMAP_THRESHOLD = 128 * 1024
+#: Within :func:`reused_heap`: blocks up to this size come from the heap.
+HEAP_BLOCK_LIMIT = 1 << 30
+_heap_lock = threading.Lock()
+_heap_depth = 0
+
+
+@functools.lru_cache(maxsize=1)
+def _glibc() -> Any:
+    """The C library where it is glibc (``mallopt``, ``malloc_trim``), else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        libc.malloc_trim.argtypes = [ctypes.c_size_t]
+    except (OSError, AttributeError):  # musl, or no libc.so.6
+        return None
+    return libc
+
+
+@contextlib.contextmanager
+def reused_heap() -> Iterator[None]:
+    """Large temporaries reuse freed heap memory instead of fresh pages from the kernel.
+
+    glibc maps every block from its mmap threshold (at most 32 MiB) afresh and unmaps it on
+    free, so each new (n, q) block of an iteration (tens of MB) costs its page faults and
+    the kernel's zeroing of every page: on the 2D 10^6-disk network, 4.2 s of system time
+    of a 15 s krylov solve (docs/benchmarks.md, "Krylov estimate"). Inside, blocks up to
+    :data:`HEAP_BLOCK_LIMIT` come from the heap and freed memory is kept for the next
+    iteration's blocks; on leaving the outermost one, glibc's default thresholds are set
+    again and the freed memory is returned (``malloc_trim``). A no-op without glibc.
+    """
+    global _heap_depth
+    libc = _glibc()
+    if libc is None:
+        yield
+        return
+    with _heap_lock:
+        _heap_depth += 1
+        if _heap_depth == 1:
+            libc.mallopt(_M_MMAP_THRESHOLD, HEAP_BLOCK_LIMIT)
+            libc.mallopt(_M_TRIM_THRESHOLD, HEAP_BLOCK_LIMIT)
+    try:
+        yield
+    finally:
+        with _heap_lock:
+            _heap_depth -= 1
+            if _heap_depth == 0:
+                libc.mallopt(_M_MMAP_THRESHOLD, _GLIBC_MMAP_THRESHOLD)
+                libc.mallopt(_M_TRIM_THRESHOLD, _GLIBC_MMAP_THRESHOLD)
+                libc.malloc_trim(0)
 
 
 class GramProduct:
@@ -598,6 +658,7 @@ def block_conjugate_gradients(
 __all__ = [
     "AGGREGATE_SIZE",
     "DENSE_COARSE",
+    "HEAP_BLOCK_LIMIT",
     "MAX_AGGREGATES",
     "MKL_PRODUCT_MIN_NNZ",
     "ONE_PASS_CONDITION",
@@ -611,6 +672,7 @@ __all__ = [
     "column_norms",
     "diagonal_blocks_of",
     "preconditioner",
+    "reused_heap",
     "rigid_body_modes",
     "rows_by_first_column",
     "smoothed_aggregation",

@@ -1330,6 +1330,7 @@ class DiscreteCalculator(Calculator):
             sol = self._solve_with_neighbour(system, kept)
         return sol if sol is not None else self._factorise_and_solve(system, softest)
 
+    @iterative.reused_heap()
     def _iterate(self, system: FluctuationSystem, packing: Packing, R0: float) -> _Solution:
         """Block conjugate gradients to the solver residual (``solver="iterative"``).
 
@@ -1339,7 +1340,8 @@ class DiscreteCalculator(Calculator):
         option. The recursively updated residual is iterated to :data:`ITERATIVE_RTOL` (or a
         tenth of ``residual_tol`` if smaller) and the true residual checked against
         ``residual_tol``; where the two parted, block CG restarts from the true residual (at
-        most :data:`ITERATIVE_RESTARTS` times).
+        most :data:`ITERATIVE_RESTARTS` times). Its large temporaries reuse freed heap memory
+        (:func:`granmod.iterative.reused_heap`).
         """
         prm = self.parameters
         ndof, q = system.ndof, system.rhs.shape[1]

@@ -202,10 +202,14 @@ class KrylovCalculator(Calculator):
         "prestress": Option.boolean(),
     }
 
+    @iterative.reused_heap()
     def calculate(
         self, packing: Packing, strains: NDArray[np.float64] | None
     ) -> CalculationOutput:
-        """Stiffness (upper bound), and the fields of the trial field for ``strains``."""
+        """Stiffness (upper bound), and the fields of the trial field for ``strains``.
+
+        Its large temporaries reuse freed heap memory (:func:`granmod.iterative.reused_heap`).
+        """
         prm = self.parameters
         t0 = time.perf_counter()
         d = packing.dim
