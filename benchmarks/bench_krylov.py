@@ -252,6 +252,45 @@ def stages(packing, ks_kn: float, preconditioner: str, iterations: int = 10) -> 
                       "load_average": os.getloadavg()[0]}))  # fmt: skip
 
 
+def sweep(packing, ratios: list[float], rtol: float, preconditioner: str) -> None:
+    """A Ks/Kn sweep: cold solves and :func:`sweep_krylov` alternated, then one error check.
+
+    Prints, per mode, the wall time of the sweep and each law's iterations and seconds; the
+    true error of every sweep result against a cold solve at rtol 1e-4 of the same law.
+    """
+    from granmod.calculators.krylov import KrylovCalculator, sweep_krylov
+    from granmod.laws import LinearContactLaw
+
+    laws = [LinearContactLaw.from_ratio(1.0, r) for r in ratios]
+    params = {"rtol": rtol, "preconditioner": preconditioner}
+    out = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for mode in ("cold", "sweep", "cold", "sweep"):
+            t = time.perf_counter()
+            if mode == "cold":
+                res = [KrylovCalculator(law, **params).compute(packing, fields=False).result
+                       for law in laws]  # fmt: skip
+            else:
+                res = sweep_krylov(packing, laws, **params)
+            wall = time.perf_counter() - t
+            out[mode] = res
+            print(json.dumps({"mode": mode, "n": packing.n_particles, "dim": packing.dim,
+                              "preconditioner": preconditioner, "rtol": rtol, "wall": wall,
+                              "iterations": [int(ds["iterations"]) for ds in res],
+                              "seconds": [round(float(ds["time_setup"]) +
+                                                float(ds["time_iterations"]) +
+                                                float(ds["time_fields"]), 3) for ds in res],
+                              "load_average": os.getloadavg()[0]}), flush=True)  # fmt: skip
+        errors = []
+        for law, ds in zip(laws, out["sweep"], strict=True):
+            ref = KrylovCalculator(law, rtol=1e-4, preconditioner="two-level")
+            C = ref.compute(packing, fields=False).result["stiffness_voigt"].values
+            Ck = ds["stiffness_voigt"].values
+            errors.append(float(np.linalg.norm(Ck - C) / np.linalg.norm(C)))
+        print(json.dumps({"sweep_true_errors_vs_rtol_1e-4": errors}), flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dim", type=int, default=2)
@@ -268,7 +307,16 @@ def main() -> None:
     ap.add_argument("--save", help="write the (generated) packing to this file, for --packing")
     ap.add_argument("--honesty", action="store_true", help="replay the stopping rule")
     ap.add_argument("--stages", action="store_true", help="CPU time of the stages, one run")
+    ap.add_argument(
+        "--sweep", action="store_true",
+        help="the --ks-kn values as one sweep: cold solves against sweep_krylov",
+    )  # fmt: skip
     args = ap.parse_args()
+    if args.sweep:
+        packing = make_packing(args.n[0], args.dim, args.generated, args.packing)
+        for pc in args.preconditioner:
+            sweep(packing, args.ks_kn, args.rtol[0], pc)
+        return
     if args.honesty:
         honesty({2: [500, 2000, 8000], 3: [500, 2000]}, args.preconditioner)
         return

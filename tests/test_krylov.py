@@ -571,3 +571,102 @@ def test_sparse_product_equals_scipy(q):
     if q is not None:  # a Fortran-ordered or strided block too
         np.testing.assert_allclose(sparse_product(A, np.asfortranarray(X)), expected, rtol=1e-12,
                                    atol=1e-12 * np.abs(expected).max())  # fmt: skip
+
+
+# ------------------------------------------------------------------------- sweeps
+SWEEP = [1e-3, 10**-2.5, 1e-2, 10**-1.5, 0.1, 10**-0.5, 1.0]
+
+
+def sweep(packing, ratios, **params):
+    from granmod.calculators.krylov import sweep_krylov
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MechanismWarning)
+        return sweep_krylov(packing, [law(r) for r in ratios], **params)
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("rtol", [1e-1, 1e-2, 1e-3])
+def test_warm_started_sweep_honours_rtol_and_bounds(name, rtol):
+    """Every law of a warm-started Ks/Kn sweep is an upper bound within rtol of discrete."""
+    p = PACKINGS[name]()
+    out = sweep(p, SWEEP, rtol=rtol)
+    assert [int(ds["warm_start"]) for ds in out] == [0] + [1] * (len(SWEEP) - 1)
+    for ratio, ds in zip(SWEEP, out, strict=True):
+        C = voigt(discrete(p, ratio))
+        Ck = voigt(ds)
+        assert np.linalg.norm(Ck - C) / np.linalg.norm(C) <= rtol, ratio
+        assert np.linalg.eigvalsh(Ck - C).min() >= -1e-10 * np.abs(C).max(), ratio
+        assert bool(ds["upper_bound"])
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+def test_warm_starts_save_iterations(name):
+    """From the neighbours' solutions the sweep needs fewer iterations than cold solves."""
+    p = PACKINGS[name]()
+    warm = [int(ds["iterations"]) for ds in sweep(p, SWEEP, rtol=1e-3)]
+    cold = [int(krylov(p, r, rtol=1e-3)["iterations"]) for r in SWEEP]
+    assert warm[0] == cold[0]
+    assert sum(warm[1:]) < sum(cold[1:])
+
+
+def test_warm_start_at_the_solution_is_exact():
+    """Started from the converged field of its own law, krylov needs only the estimate's
+    window of iterations and gives the discrete stiffness and fields."""
+    p = PACKINGS["3d"]()
+    first = KrylovCalculator(law(0.3), rtol=1e-12)
+    first.compute(p, fields=False)
+    again = KrylovCalculator(law(0.3), rtol=1e-2)
+    again.initial = first.solution
+    ds = again.compute(p, fields=True).result
+    C = voigt(discrete(p))
+    assert int(ds["warm_start"]) == 1
+    assert int(ds["iterations"]) <= 2 * ERROR_WINDOW + 1
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
+    ref = discrete(p, fields=True)
+    np.testing.assert_allclose(
+        ds["cell_stress"].values, ref["cell_stress"].values, rtol=0,
+        atol=1e-6 * np.abs(ref["cell_stress"].values).max(),
+    )  # fmt: skip
+
+
+def test_warm_start_with_nothing_to_do_keeps_its_field(monkeypatch):
+    """A warm start at which block CG has nothing to do (no iteration: the Krylov space is
+    invariant at once) keeps its own field's stiffness, not the uniform one of iteration 0."""
+    from granmod import iterative
+
+    p = PACKINGS["2d"]()
+    tight = KrylovCalculator(law(0.3), rtol=1e-12)
+    tight.compute(p, fields=False)
+    monkeypatch.setattr(iterative, "block_conjugate_gradients", lambda *a, **k: iter(()))
+    calc = KrylovCalculator(law(0.3), rtol=1e-2)
+    calc.initial = tight.solution
+    ds = calc.compute(p, fields=False).result
+    assert int(ds["warm_start"]) == 1
+    assert int(ds["iterations"]) == 0
+    assert float(ds["error_estimate"]) == 0.0
+    C = voigt(discrete(p))
+    np.testing.assert_allclose(voigt(ds), C, rtol=0, atol=1e-8 * np.abs(C).max())
+
+
+def test_fixed_iterations_and_other_unknowns_start_cold():
+    """A fixed count runs from the affine field; Ks = 0 (no rotations) gives no start to
+    Ks > 0, whose unknowns differ."""
+    p = PACKINGS["2d"]()
+    fixed = sweep(p, [0.1, 0.3], iterations=3)
+    assert [int(ds["warm_start"]) for ds in fixed] == [0, 0]
+    np.testing.assert_array_equal(voigt(fixed[1]), voigt(krylov(p, 0.3, iterations=3)))
+    mixed = sweep(p, [0.0, 0.3], rtol=1e-2)
+    assert [int(ds["warm_start"]) for ds in mixed] == [0, 0]
+
+
+def test_sweep_start_extrapolates_in_the_log_of_the_ratio():
+    from granmod.calculators.krylov import sweep_start
+
+    a, b = np.zeros((3, 2)), np.ones((3, 2))
+    assert sweep_start([], 0.1) is None
+    assert sweep_start([(0.1, a)], 0.3) is a
+    np.testing.assert_allclose(sweep_start([(0.01, a), (0.1, b)], 1.0), 2 * b)
+    np.testing.assert_allclose(sweep_start([(0.01, a), (0.1, b)], np.sqrt(0.1)), 1.5 * b)
+    assert sweep_start([(0.0, a), (0.1, b)], 0.3) is b  # no logarithm of 0
+    assert sweep_start([(0.1, a), (0.1, b)], 0.3) is b

@@ -54,8 +54,9 @@ reports its number and estimated error.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,6 +91,11 @@ from .discrete import (
     warn_mechanisms,
 )
 from .options import FRACTION, Option
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+    from ..laws import LinearContactLaw
 
 #: Iterations ``w`` of the window whose decrease and contraction give the error estimate.
 ERROR_WINDOW = 4
@@ -136,6 +142,12 @@ class _Iterate:
     x: NDArray[np.float64]  # (ndof, n_voigt) in scaled units
     error_estimate: float
     history: list[NDArray[np.float64]]
+    warm: bool = False  # started from ``KrylovCalculator.initial``
+
+    @property
+    def affine(self) -> bool:
+        """Iteration 0 from the affine field: the uniform-strain estimate itself."""
+        return self.iterations == 0 and not self.warm
 
 
 class KrylovCalculator(Calculator):
@@ -177,6 +189,16 @@ class KrylovCalculator(Calculator):
     #: zero modes are cleaned; ``C_k = C_{k-1} - D_k / V`` from the energy decrease of each
     #: step): ``[C_0 (uniform), C_0 of the core, C_1, ...]``.
     history: list[NDArray[np.float64]]
+    #: A warm start: the final iterate (:attr:`solution`) of this calculator class on the
+    #: same network under a neighbouring law (e.g. the next smaller Ks/Kn of a sweep). Used
+    #: in ``rtol`` mode only, where it has the shape of the system's unknowns and the
+    #: network has no prestress: block CG then starts from it instead of the affine field
+    #: (every iterate is still an admissible field, so ``C_k`` stays an upper bound);
+    #: diagnostic ``warm_start``. None (the default): start from the affine field.
+    initial: NDArray[np.float64] | None = None
+    #: The final iterate of the last :meth:`compute` in the reduced unknowns (scaled), for
+    #: :attr:`initial` of the next law; None before.
+    solution: NDArray[np.float64] | None = None
     #: ``preconditioner="auto"``: ``two-level`` (the fastest measured at rtol 1e-3 to 1e-1,
     #: where its error estimate held in all but one of 60 replayed stops, 1.35x), and below
     #: :attr:`auto_tight_rtol` ``amg``, whose error decays regularly enough for the estimate
@@ -243,6 +265,7 @@ class KrylovCalculator(Calculator):
         self.history = it.history
         t2 = time.perf_counter()
 
+        self.solution = None if it.affine else it.x
         C, mech = self._stiffness(system, it, G0, s_ref, geometric_all)
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:
@@ -256,6 +279,7 @@ class KrylovCalculator(Calculator):
                 "iterations": it.iterations,
                 "error_estimate": it.error_estimate,
                 "upper_bound": True,
+                "warm_start": int(it.warm),
                 "preconditioner": name,
                 "time_setup": t1 - t0,
                 "time_iterations": t2 - t1,
@@ -281,10 +305,10 @@ class KrylovCalculator(Calculator):
         d = system.network.dim
         P = voigt_to_full(d)
         Q = np.linalg.pinv(P)  # full strain -> Voigt (engineering shear)
-        G = G0 if it.iterations == 0 else system.energy_factor(it.x, P)
+        G = G0 if it.affine else system.energy_factor(it.x, P)
         rtol = self.parameters["zero_modulus_rtol"]
         C, mech = _clean_stiffness(np.linalg.qr(G, mode="r") @ Q, d, rtol, s_ref)
-        if geometric_all is not None and it.iterations == 0:
+        if geometric_all is not None and it.affine:
             C = C + uniform_geometric_energy(system.network.branch, geometric_all)
         elif system.geometric is not None:
             C = C + _prestress_energy(system, it.x @ Q, mech, d)[1]
@@ -308,13 +332,13 @@ class KrylovCalculator(Calculator):
         kn, ks = stiffnesses
         k0, R0 = float(kn.mean()), float(packing.radii.mean())
         xp = system.particle_field(it.x @ Q)
-        if it.iterations:
+        if not it.affine:
             xp = reconstruct(packing, system, xp, R0)
         eps = np.asarray(strains, float)  # the antisymmetric part is a rigid rotation
         eps = 0.5 * (eps + np.swapaxes(eps, 1, 2))
-        loaded = np.ones(packing.n_contacts, bool) if it.iterations == 0 else None
+        loaded = np.ones(packing.n_contacts, bool) if it.affine else None
         fields = network_fields(packing, system, xp, kn, ks, eps, R0, loaded=loaded)
-        if geometric_all is not None and it.iterations == 0:  # the uniform estimate's forces
+        if geometric_all is not None and it.affine:  # the uniform estimate's forces
             add_uniform_geometric_forces(fields, packing, geometric_all, eps, scale=k0)
         elif system.geometric is not None:
             prestress_fields(fields, packing, system, xp, eps, k0, R0)
@@ -366,7 +390,14 @@ class KrylovCalculator(Calculator):
             product: iterative.Operator = K.dot
         else:
             product = iterative.GramProduct(system.matrix_free_operator)
-        iterates = iterative.block_conjugate_gradients(product, M, system.rhs @ P, limit)
+        rhs = system.rhs @ P
+        x0 = self._warm_start(system, nv)
+        if x0 is not None:  # E(X) = X^T K X - X^T B - B^T X; C(X) = C(0) + unit E(X)
+            r0 = rhs - product(x0)
+            energy = -(x0.T @ (rhs + r0))
+            history = [C0, unit * (core0 + 0.5 * (energy + energy.T))]
+            rhs = r0
+        iterates = iterative.block_conjugate_gradients(product, M, rhs, limit)
         nnz = K.nnz if K is not None else system.matrix_free_operator.nnz
         with iterative.threads_for_sparse_products(nnz):
             for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
@@ -383,7 +414,106 @@ class KrylovCalculator(Calculator):
                         f"krylov: estimated relative error {est:.3g} above rtol "
                         f"{prm['rtol']:.3g} after max_iter={limit} iterations"
                     )
-        return _Iterate(k, x, est, history)
+        if x0 is not None:
+            x = x0 + x if k else x0
+        return _Iterate(k, x, est, history, warm=x0 is not None)
+
+    def _warm_start(self, system: FluctuationSystem, nv: int) -> NDArray[np.float64] | None:
+        """:attr:`initial` where it applies (``rtol`` mode, its shape, no prestress)."""
+        x0 = self.initial
+        if x0 is None or self.parameters["iterations"] is not None:
+            return None
+        if system.geometric is not None or x0.shape != (system.ndof, nv):
+            return None
+        return np.array(x0, dtype=float)
+
+
+# ---------------------------------------------------------------------------- sweeps
+def sweep_start(
+    solved: Sequence[tuple[float, NDArray[np.float64]]], ratio: float
+) -> NDArray[np.float64] | None:
+    """The warm start at the stiffness ratio ``ratio`` from the ``(ratio, solution)`` so far.
+
+    The last solution, extrapolated along the secant of the last two, linear in the
+    logarithm of the ratio (Ks/Kn sweeps are spaced evenly in it); None when there is no
+    solution, and the last one alone where the two ratios are not positive and distinct or
+    the solutions' shapes differ.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> sweep_start([(0.01, np.ones(2)), (0.1, 2 * np.ones(2))], 1.0)
+    array([3., 3.])
+    """
+    if not solved:
+        return None
+    r1, x1 = solved[-1]
+    if len(solved) == 1:
+        return x1
+    r0, x0 = solved[-2]
+    if min(r0, r1, ratio) <= 0 or r0 == r1 or x0.shape != x1.shape:
+        return x1
+    f = (np.log(ratio) - np.log(r1)) / (np.log(r1) - np.log(r0))
+    return x1 + f * (x1 - x0)
+
+
+def sweep_krylov(
+    packing: Packing,
+    laws: Sequence[LinearContactLaw],
+    fields: bool = False,
+    loads: tuple[list[str], NDArray[np.float64]] | None = None,
+    **parameters: Any,
+) -> list[xr.Dataset]:
+    """Krylov results of one network for several contact laws (e.g. a Ks/Kn sweep).
+
+    Each law after the first starts block CG from the solutions of the laws before it
+    (:attr:`KrylovCalculator.initial`, :func:`sweep_start` in the ratio of the mean ``Ks``
+    to the mean ``Kn``), so that it needs fewer iterations to the same ``rtol``: 6 to 24
+    fewer per law over half-decade steps of Ks/Kn on a synthetic 3D network of 3.2·10^4
+    spheres (docs/benchmarks.md, "Ks/Kn sweeps with krylov"). Every result is still an upper
+    bound with its own error estimate; it differs from a fresh :class:`KrylovCalculator`
+    computation by at most about ``rtol`` (another admissible field), not to round-off. A
+    law whose unknowns differ (``Ks = 0`` drops the rotations) starts from the affine field.
+
+    Parameters
+    ----------
+    packing : Packing
+        The network.
+    laws : sequence of LinearContactLaw
+        Contact laws, in the order computed (increasing Ks/Kn for a sweep).
+    fields : bool
+        Also compute the fields of ``loads``.
+    loads : (names, (L, d, d) array), optional
+        Load cases of the fields (default: the standard load cases).
+    **parameters
+        :class:`KrylovCalculator` parameters (``rtol``; ``iterations`` turns the warm starts
+        off: a fixed count means the count from the affine field).
+
+    Returns
+    -------
+    list of xarray.Dataset
+        One result per law (diagnostic ``warm_start``).
+
+    Examples
+    --------
+    >>> from granmod.lattices import hexagonal
+    >>> from granmod.laws import LinearContactLaw
+    >>> laws = [LinearContactLaw.from_ratio(1.0, r) for r in (0.1, 0.3)]
+    >>> [int(ds["warm_start"]) for ds in sweep_krylov(hexagonal(4, 4), laws, rtol=1e-6)]
+    [0, 1]
+    """
+    results: list[xr.Dataset] = []
+    solved: list[tuple[float, NDArray[np.float64]]] = []
+    for law in laws:
+        ratio = float(np.mean(law.ks) / np.mean(law.kn))
+        calc = KrylovCalculator(law, **parameters)
+        calc.initial = sweep_start(solved, ratio)
+        results.append(calc.compute(packing, fields=fields, loads=loads).result)
+        if calc.solution is not None:
+            solved.append((ratio, calc.solution))
+        else:  # no iterate (zero unknowns): no neighbour for the next
+            solved.clear()
+    return results
 
 
 __all__ = [
@@ -394,5 +524,7 @@ __all__ = [
     "PRECONDITIONERS",
     "KrylovCalculator",
     "relative_error_estimate",
+    "sweep_krylov",
+    "sweep_start",
     "tail_estimate",
 ]
