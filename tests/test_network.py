@@ -295,3 +295,23 @@ def test_diagonal_blocks_with_bonds_to_own_images(shape):
     expected = diagonal_blocks_of(solvers.full_from_upper(upper), dof)
     sqrt_k = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(ks))
     np.testing.assert_allclose(net.diagonal_blocks(sqrt_k), expected, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(0, 300), data=st.data(), mask=st.booleans())
+def test_without_equals_the_mask(n, data, mask):
+    """Cutting runs out of a 1-D array equals boolean masking, on both paths (few
+    positions, and the mask beyond the limit)."""
+    import granmod.network as network
+
+    values = np.arange(n, dtype=float) * 1.5
+    chosen = data.draw(st.sets(st.integers(0, n - 1), max_size=n)) if n else set()
+    positions = np.array(sorted(chosen), dtype=np.int64)
+    keep = np.ones(n, bool)
+    keep[positions] = False
+    limit = network._FEW_REMOVED
+    try:
+        network._FEW_REMOVED = -1 if mask else limit
+        np.testing.assert_array_equal(network._without(values, positions), values[keep])
+    finally:
+        network._FEW_REMOVED = limit

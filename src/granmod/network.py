@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -269,17 +270,17 @@ class ContactNetwork:
             raise ValueError(
                 f"own_cross: {own_cross.shape[0]} blocks for {own.size} bonds to an own image"
             )
-        out = np.empty((n, p, p))
-        for i, j in zip(*np.triu_indices(p), strict=True):  # p(p+1)/2 sums, not per contact
-            v = np.bincount(self.tail, Kaa[:, i, j], minlength=n) + np.bincount(
-                self.head, Kbb[:, i, j], minlength=n
-            )
-            if own.size:
-                v += np.bincount(
-                    self.tail[own], own_cross[:, i, j] + own_cross[:, j, i], minlength=n
-                )
-            out[:, i, j] = v
-            out[:, j, i] = v
+        m = self.n_contacts
+        # one sparse product per end over all p² entries (a per-entry bincount reads each
+        # entry's strided column: 0.33 s against 0.09 s at 3·10^5 contacts)
+        sums = _one_end_incidence(self.tail, n) @ Kaa.reshape(m, p * p)
+        sums += _one_end_incidence(self.head, n) @ Kbb.reshape(m, p * p)
+        if own.size:
+            both = own_cross + np.swapaxes(own_cross, 1, 2)
+            sums += _one_end_incidence(self.tail[own], n) @ both.reshape(own.size, p * p)
+        out = np.asarray(sums).reshape(n, p, p)
+        iu, ju = np.triu_indices(p, 1)
+        out[:, ju, iu] = out[:, iu, ju]  # exactly symmetric: the upper triangle mirrored
         return out
 
     def dof_numbering(
@@ -430,9 +431,10 @@ class ContactNetwork:
         itype = np.int32 if max(ndof, indptr[-1]) < 2**31 - 1 else np.int64
         indices = np.broadcast_to(cols.astype(itype)[:, None, :], (m, d, 2 * p)).ravel()
         data = vals.ravel()
-        if held.any():  # a contiguous mask (a broadcast one indexes several times slower)
-            keep = np.broadcast_to(~held[:, None, :], (m, d, 2 * p)).ravel()
-            indices, data = indices[keep], data[keep]
+        if held.any():
+            c, e = np.nonzero(held)  # row-major: the flat positions come out sorted
+            gone = np.sort(((c[:, None] * d + np.arange(d)) * (2 * p) + e[:, None]).ravel())
+            indices, data = _without(indices, gone), _without(data, gone)
         return sp.csr_matrix((data, indices, indptr.astype(itype)), shape=(m * d, ndof))
 
     def diagonal_blocks(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -445,8 +447,8 @@ class ContactNetwork:
         """
         Wa, Wb = self.end_maps(sqrt_stiffness)
         own = np.flatnonzero(self.tail == self.head)
-        cross = np.einsum("cia,cib->cab", Wa[own], Wb[own])  # W_a^T W_b = K_ab
-        Kaa = np.einsum("cia,cib->cab", Wa, Wa, optimize=True)
+        cross = np.matmul(np.swapaxes(Wa[own], 1, 2), Wb[own])  # W_a^T W_b = K_ab
+        Kaa = np.matmul(np.swapaxes(Wa, 1, 2), Wa)  # half the time of the einsum
         d = self.dim
         sign = np.ones((self.dofs_per_particle,) * 2)
         sign[:d, d:] = sign[d:, :d] = -1.0
@@ -482,6 +484,33 @@ class ContactNetwork:
         valid = dof >= 0
         out[valid] = x[dof[valid]]
         return out
+
+
+def _one_end_incidence(ends: NDArray[np.int64], n_particles: int) -> sp.csr_matrix:
+    """(N, M) CSR matrix with a 1 at (``ends[c]``, c): sums per-contact rows per particle."""
+    m = ends.size
+    return sp.csr_matrix((np.ones(m), (ends, np.arange(m))), shape=(n_particles, m))
+
+
+#: Up to this many entries :func:`_without` copies the runs between them; beyond, a mask.
+_FEW_REMOVED = 4096
+
+
+def _without(values: NDArray[Any], positions: NDArray[np.int64]) -> NDArray[Any]:
+    """``values`` (1-D) without the entries at the sorted, distinct ``positions``.
+
+    Few positions (the held components of a pinned particle) are cut out by copying the
+    runs between them: one pass, where a boolean mask over the whole array (``np.delete``
+    builds one) costs a branch per entry, 0.36 s of the 1.0 s that ``W`` of 3·10^5 contacts
+    took to build (docs/benchmarks.md, "Krylov estimate").
+    """
+    if positions.size > _FEW_REMOVED:
+        keep = np.ones(values.size, bool)
+        keep[positions] = False
+        return values[keep]
+    starts = np.concatenate([[0], positions + 1])
+    stops = np.concatenate([positions, [values.size]])
+    return np.concatenate([values[a:b] for a, b in zip(starts, stops, strict=True)])
 
 
 @dataclass(frozen=True)

@@ -504,15 +504,16 @@ def sweep_krylov(
     """
     results: list[xr.Dataset] = []
     solved: list[tuple[float, NDArray[np.float64]]] = []
-    for law in laws:
-        ratio = float(np.mean(law.ks) / np.mean(law.kn))
-        calc = KrylovCalculator(law, **parameters)
-        calc.initial = sweep_start(solved, ratio)
-        results.append(calc.compute(packing, fields=fields, loads=loads).result)
-        if calc.solution is not None:
-            solved.append((ratio, calc.solution))
-        else:  # no iterate (zero unknowns): no neighbour for the next
-            solved.clear()
+    with iterative.reused_heap():  # one heap for all laws: their blocks have equal sizes
+        for law in laws:
+            ratio = float(np.mean(law.ks) / np.mean(law.kn))
+            calc = KrylovCalculator(law, **parameters)
+            calc.initial = sweep_start(solved, ratio)
+            results.append(calc.compute(packing, fields=fields, loads=loads).result)
+            if calc.solution is not None:
+                solved.append((ratio, calc.solution))
+            else:  # no iterate (zero unknowns): no neighbour for the next
+                solved.clear()
     return results
 
 
