@@ -660,13 +660,17 @@ def test_fixed_iterations_and_other_unknowns_start_cold():
     assert [int(ds["warm_start"]) for ds in mixed] == [0, 0]
 
 
-def test_sweep_start_extrapolates_in_the_log_of_the_ratio():
-    from granmod.calculators.krylov import sweep_start
+def test_secant_start_extrapolates_in_the_log_of_the_ratio():
+    from granmod.calculators.base import secant_start
 
     a, b = np.zeros((3, 2)), np.ones((3, 2))
-    assert sweep_start([], 0.1) is None
-    assert sweep_start([(0.1, a)], 0.3) is a
-    np.testing.assert_allclose(sweep_start([(0.01, a), (0.1, b)], 1.0), 2 * b)
-    np.testing.assert_allclose(sweep_start([(0.01, a), (0.1, b)], np.sqrt(0.1)), 1.5 * b)
-    assert sweep_start([(0.0, a), (0.1, b)], 0.3) is b  # no logarithm of 0
-    assert sweep_start([(0.1, a), (0.1, b)], 0.3) is b
+    assert secant_start([], 0.1, log=True) is None
+    assert secant_start([(0.1, a)], 0.3, log=True) is a
+    np.testing.assert_allclose(secant_start([(0.01, a), (0.1, b)], 1.0, log=True), 2 * b)
+    half = secant_start([(0.01, a), (0.1, b)], np.sqrt(0.1), log=True)
+    np.testing.assert_allclose(half, 1.5 * b)
+    assert secant_start([(0.0, a), (0.1, b)], 0.3, log=True) is b  # no logarithm of 0
+    assert secant_start([(0.1, a), (0.1, b)], 0.3, log=True) is b
+    other = np.ones(2)
+    assert secant_start([(0.1, a), (0.2, other)], 0.3) is other  # shapes differ: the last
+    np.testing.assert_allclose(secant_start([(0.1, a), (0.2, b)], 0.4), 3 * b)  # linear

@@ -13,6 +13,7 @@ import hashlib
 import json
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -24,6 +25,40 @@ from ..laws import LinearContactLaw
 from ..packing import Packing
 from ..results import CalculationOutput, build_result, load_cases
 from .options import Option, parse_options
+
+
+def secant_start(solved: Sequence[tuple[float, Any]], at: float, *, log: bool = False) -> Any:
+    """A starting value at the parameter ``at`` from the ``(parameter, value)`` solved so far.
+
+    The last value, extrapolated along the secant of the last two, linear in the parameter
+    or (``log``) in its logarithm; None when nothing is solved, and the last value alone
+    where the secant is not defined (equal parameters, a parameter not positive for
+    ``log``, values of different shapes). The warm starts of the self-consistent iteration
+    (:func:`granmod.study.jobs.warm_start`) and of krylov sweeps
+    (:func:`granmod.calculators.krylov.sweep_krylov`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> secant_start([(0.1, np.eye(2)), (0.2, 2 * np.eye(2))], 0.4)
+    array([[4., 0.],
+           [0., 4.]])
+    >>> secant_start([(0.01, np.ones(2)), (0.1, 2 * np.ones(2))], 1.0, log=True)
+    array([3., 3.])
+    """
+    if not solved:
+        return None
+    k1, v1 = solved[-1]
+    if len(solved) == 1:
+        return v1
+    k0, v0 = solved[-2]
+    if k0 == k1 or np.shape(v0) != np.shape(v1) or (log and min(k0, k1, at) <= 0):
+        return v1
+    if log:
+        f = (np.log(at) - np.log(k1)) / (np.log(k1) - np.log(k0))
+    else:
+        f = (at - k1) / (k1 - k0)
+    return v1 + f * (v1 - v0)
 
 
 def _update_array(h: Any, arr: Any) -> None:

@@ -75,7 +75,7 @@ from ..prestress import (
 )
 from ..results import CalculationOutput
 from ..tensors import voigt_to_full
-from .base import Calculator
+from .base import Calculator, secant_start
 from .discrete import (
     FluctuationSystem,
     _clean_stiffness,
@@ -429,34 +429,6 @@ class KrylovCalculator(Calculator):
 
 
 # ---------------------------------------------------------------------------- sweeps
-def sweep_start(
-    solved: Sequence[tuple[float, NDArray[np.float64]]], ratio: float
-) -> NDArray[np.float64] | None:
-    """The warm start at the stiffness ratio ``ratio`` from the ``(ratio, solution)`` so far.
-
-    The last solution, extrapolated along the secant of the last two, linear in the
-    logarithm of the ratio (Ks/Kn sweeps are spaced evenly in it); None when there is no
-    solution, and the last one alone where the two ratios are not positive and distinct or
-    the solutions' shapes differ.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> sweep_start([(0.01, np.ones(2)), (0.1, 2 * np.ones(2))], 1.0)
-    array([3., 3.])
-    """
-    if not solved:
-        return None
-    r1, x1 = solved[-1]
-    if len(solved) == 1:
-        return x1
-    r0, x0 = solved[-2]
-    if min(r0, r1, ratio) <= 0 or r0 == r1 or x0.shape != x1.shape:
-        return x1
-    f = (np.log(ratio) - np.log(r1)) / (np.log(r1) - np.log(r0))
-    return x1 + f * (x1 - x0)
-
-
 def sweep_krylov(
     packing: Packing,
     laws: Sequence[LinearContactLaw],
@@ -467,8 +439,9 @@ def sweep_krylov(
     """Krylov results of one network for several contact laws (e.g. a Ks/Kn sweep).
 
     Each law after the first starts block CG from the solutions of the laws before it
-    (:attr:`KrylovCalculator.initial`, :func:`sweep_start` in the ratio of the mean ``Ks``
-    to the mean ``Kn``), so that it needs fewer iterations to the same ``rtol``: 6 to 24
+    (:attr:`KrylovCalculator.initial`: :func:`~granmod.calculators.base.secant_start` in the
+    logarithm of the ratio of the mean ``Ks`` to the mean ``Kn``, sweeps being spaced evenly
+    in it), so that it needs fewer iterations to the same ``rtol``: 6 to 24
     fewer per law over half-decade steps of Ks/Kn on a synthetic 3D network of 3.2·10^4
     spheres (docs/benchmarks.md, "Ks/Kn sweeps with krylov"). Every result is still an upper
     bound with its own error estimate; it differs from a fresh :class:`KrylovCalculator`
@@ -508,7 +481,7 @@ def sweep_krylov(
         for law in laws:
             ratio = float(np.mean(law.ks) / np.mean(law.kn))
             calc = KrylovCalculator(law, **parameters)
-            calc.initial = sweep_start(solved, ratio)
+            calc.initial = secant_start(solved, ratio, log=True)
             results.append(calc.compute(packing, fields=fields, loads=loads).result)
             if calc.solution is not None:
                 solved.append((ratio, calc.solution))
@@ -526,6 +499,5 @@ __all__ = [
     "KrylovCalculator",
     "relative_error_estimate",
     "sweep_krylov",
-    "sweep_start",
     "tail_estimate",
 ]

@@ -222,23 +222,13 @@ def warm_start(history: Sequence[tuple[float, Any]], ks_kn: float) -> Any:
     """Starting tensor of the self-consistent iteration at ``ks_kn`` from solved neighbours.
 
     ``history``: ``(Ks/Kn, stiffness)`` of the solutions so far, in increasing Ks/Kn. The
-    last one, extrapolated along the secant of the last two (linear in Ks/Kn) when there
-    are two; None (the uniform-strain start) when there are none.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> warm_start([(0.1, np.eye(2)), (0.2, 2 * np.eye(2))], 0.4)
-    array([[4., 0.],
-           [0., 4.]])
+    last one, extrapolated along the secant of the last two (linear in Ks/Kn,
+    :func:`granmod.calculators.base.secant_start`) when there are two; None (the
+    uniform-strain start) when there are none.
     """
-    if not history:
-        return None
-    k1, c1 = history[-1]
-    if len(history) == 1:
-        return c1
-    k0, c0 = history[-2]
-    return c1 + (c1 - c0) * ((ks_kn - k1) / (k1 - k0))
+    from ..calculators.base import secant_start
+
+    return secant_start(history, ks_kn)
 
 
 def _stored_stiffness(item: BatchItem, digest: str, store: SolveStore | None) -> Any:
