@@ -379,7 +379,8 @@ def _faults_of_a_fresh_block(nbytes: int) -> int:
 
 def test_reused_heap_keeps_freed_blocks_for_the_next_and_nests():
     """Inside reused_heap a freed 64 MB block is reused without new pages from the kernel;
-    outside (glibc's defaults again, also after a nested use) each one is mapped afresh."""
+    outside (above glibc's largest mmap threshold, also after a nested use) each one is
+    mapped afresh."""
     from granmod import iterative
 
     if iterative._glibc() is None:

@@ -120,8 +120,10 @@ def threads_for_sparse_products(nnz: int) -> Iterator[None]:
 
 #: glibc's ``mallopt`` parameters (malloc.h).
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-#: Blocks from this size are mapped afresh by glibc (its default start value, 128 KiB).
-_GLIBC_MMAP_THRESHOLD = 128 * 1024
+#: Left by :func:`reused_heap`: the thresholds glibc's own adjustment reaches once a
+#: large block has been freed (its most, 32 MiB on 64-bit, and twice that for the trim).
+_GLIBC_MMAP_THRESHOLD = 32 << 20
+_GLIBC_TRIM_THRESHOLD = 64 << 20
 #: Within :func:`reused_heap`: blocks up to this size come from the heap.
 HEAP_BLOCK_LIMIT = 1 << 30
 _heap_lock = threading.Lock()
@@ -151,8 +153,11 @@ def reused_heap() -> Iterator[None]:
     the kernel's zeroing of every page: on the 2D 10^6-disk network, 4.2 s of system time
     of a 15 s krylov solve (docs/benchmarks.md, "Krylov estimate"). Inside, blocks up to
     :data:`HEAP_BLOCK_LIMIT` come from the heap and freed memory is kept for the next
-    iteration's blocks; on leaving the outermost one, glibc's default thresholds are set
-    again and the freed memory is returned (``malloc_trim``). A no-op without glibc.
+    iteration's blocks. On leaving the outermost one the freed memory is returned
+    (``malloc_trim``) and the thresholds are those glibc's dynamic adjustment would have
+    reached after the large blocks of the solve were freed (32 MiB, and 64 MiB for the
+    trim; glibc has no call to read the previous ones, and any ``mallopt`` ends that
+    adjustment). A no-op without glibc.
     """
     global _heap_depth
     libc = _glibc()
@@ -171,7 +176,7 @@ def reused_heap() -> Iterator[None]:
             _heap_depth -= 1
             if _heap_depth == 0:
                 libc.mallopt(_M_MMAP_THRESHOLD, _GLIBC_MMAP_THRESHOLD)
-                libc.mallopt(_M_TRIM_THRESHOLD, _GLIBC_MMAP_THRESHOLD)
+                libc.mallopt(_M_TRIM_THRESHOLD, _GLIBC_TRIM_THRESHOLD)
                 libc.malloc_trim(0)
 
 
