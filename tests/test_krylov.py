@@ -675,3 +675,25 @@ def test_secant_start_extrapolates_in_the_log_of_the_ratio():
     other = np.ones(2)
     assert secant_start([(0.1, a), (0.2, other)], 0.3) is other  # shapes differ: the last
     np.testing.assert_allclose(secant_start([(0.1, a), (0.2, b)], 0.4), 3 * b)  # linear
+
+
+def test_set_up_time_is_not_counted_as_iterations(monkeypatch):
+    """Building the preconditioner counts as set-up: a preconditioner that takes 0.3 s to
+    build moves 0.3 s into time_setup, none into time_iterations."""
+    import time
+
+    from granmod.calculators import krylov as kry
+
+    p = PACKINGS["2d"]()
+    fast = krylov(p, rtol=1e-3, preconditioner="jacobi")
+    build = kry.system_preconditioner
+
+    def slow_build(*args, **kwargs):
+        time.sleep(0.3)
+        return build(*args, **kwargs)
+
+    monkeypatch.setattr(kry, "system_preconditioner", slow_build)
+    slow = krylov(p, rtol=1e-3, preconditioner="jacobi")
+    assert float(slow["time_setup"]) >= 0.3
+    assert float(slow["time_iterations"]) < float(fast["time_iterations"]) + 0.25
+    assert int(slow["iterations"]) == int(fast["iterations"])

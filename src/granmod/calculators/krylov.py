@@ -143,6 +143,7 @@ class _Iterate:
     error_estimate: float
     history: list[NDArray[np.float64]]
     warm: bool = False  # started from ``KrylovCalculator.initial``
+    setup_seconds: float = 0.0  # preconditioner and products built before the first step
 
     @property
     def affine(self) -> bool:
@@ -281,8 +282,9 @@ class KrylovCalculator(Calculator):
                 "upper_bound": True,
                 "warm_start": int(it.warm),
                 "preconditioner": name,
-                "time_setup": t1 - t0,
-                "time_iterations": t2 - t1,
+                # the preconditioner and W^T are set up in _iterate: set-up, not iterations
+                "time_setup": t1 - t0 + it.setup_seconds,
+                "time_iterations": t2 - t1 - it.setup_seconds,
                 "time_fields": t3 - t2,
             }
         )
@@ -366,6 +368,7 @@ class KrylovCalculator(Calculator):
         length_scale: float,
     ) -> _Iterate:
         """Block CG until the error estimate is below ``rtol`` (or ``iterations`` are done)."""
+        t_start = time.perf_counter()
         prm = self.parameters
         fixed = prm["iterations"]
         nv = P.shape[1]
@@ -391,6 +394,7 @@ class KrylovCalculator(Calculator):
         else:
             product = iterative.GramProduct(system.matrix_free_operator)
         rhs = system.rhs @ P
+        setup = time.perf_counter() - t_start
         x0 = self._warm_start(system, nv)
         if x0 is not None:  # E(X) = X^T K X - X^T B - B^T X; C(X) = C(0) + unit E(X)
             r0 = rhs - product(x0)
@@ -416,7 +420,7 @@ class KrylovCalculator(Calculator):
                     )
         if x0 is not None:
             x = x0 + x if k else x0
-        return _Iterate(k, x, est, history, warm=x0 is not None)
+        return _Iterate(k, x, est, history, warm=x0 is not None, setup_seconds=setup)
 
     def _warm_start(self, system: FluctuationSystem, nv: int) -> NDArray[np.float64] | None:
         """:attr:`initial` where it applies (``rtol`` mode, its shape, no prestress)."""
