@@ -150,8 +150,9 @@ def reused_heap() -> Iterator[None]:
 
     glibc maps every block from its mmap threshold (at most 32 MiB) afresh and unmaps it on
     free, so each new (n, q) block of an iteration (tens of MB) costs its page faults and
-    the kernel's zeroing of every page: on the 2D 10^6-disk network, 4.2 s of system time
-    of a 15 s krylov solve (docs/benchmarks.md, "Krylov estimate"). Inside, blocks up to
+    the kernel's zeroing of every page: on the 2D 10^6-disk network, 4.8-7.5 s of system
+    time of a 16-19 s krylov solve, 2.8-4.4 s inside (docs/benchmarks.md, "2D, 10⁶
+    disks"). Inside, blocks up to
     :data:`HEAP_BLOCK_LIMIT` come from the heap and freed memory is kept for the next
     iteration's blocks. On leaving the outermost one the freed memory is returned
     (``malloc_trim``) and the thresholds are those glibc's dynamic adjustment would have

@@ -432,7 +432,7 @@ class ContactNetwork:
         indices = np.broadcast_to(cols.astype(itype)[:, None, :], (m, d, 2 * p)).ravel()
         data = vals.ravel()
         if held.any():
-            c, e = np.nonzero(held)  # row-major: the flat positions come out sorted
+            c, e = np.nonzero(held)  # flat positions of (contact c, row i, column e)
             gone = np.sort(((c[:, None] * d + np.arange(d)) * (2 * p) + e[:, None]).ravel())
             indices, data = _without(indices, gone), _without(data, gone)
         return sp.csr_matrix((data, indices, indptr.astype(itype)), shape=(m * d, ndof))
@@ -501,8 +501,8 @@ def _without(values: NDArray[Any], positions: NDArray[np.int64]) -> NDArray[Any]
 
     Few positions (the held components of a pinned particle) are cut out by copying the
     runs between them: one pass, where a boolean mask over the whole array (``np.delete``
-    builds one) costs a branch per entry, 0.36 s of the 1.0 s that ``W`` of 3·10^5 contacts
-    took to build (docs/benchmarks.md, "Krylov estimate").
+    builds one) costs a branch per entry; with it ``W`` of 3·10^5 contacts took 0.32-0.42 s
+    to build, 0.27-0.31 s with the runs (docs/benchmarks.md, "Ks/Kn sweeps with krylov").
     """
     if positions.size > _FEW_REMOVED:
         keep = np.ones(values.size, bool)

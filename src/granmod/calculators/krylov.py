@@ -445,9 +445,9 @@ def sweep_krylov(
     Each law after the first starts block CG from the solutions of the laws before it
     (:attr:`KrylovCalculator.initial`: :func:`~granmod.calculators.base.secant_start` in the
     logarithm of the ratio of the mean ``Ks`` to the mean ``Kn``, sweeps being spaced evenly
-    in it), so that it needs fewer iterations to the same ``rtol``: 6 to 24
-    fewer per law over half-decade steps of Ks/Kn on a synthetic 3D network of 3.2·10^4
-    spheres (docs/benchmarks.md, "Ks/Kn sweeps with krylov"). Every result is still an upper
+    in it), so that it needs fewer iterations to the same ``rtol``: 4 to 17 fewer per law
+    over half-decade steps of Ks/Kn on a synthetic 3D network of 97 556 spheres
+    (docs/benchmarks.md, "Ks/Kn sweeps with krylov"). Every result is still an upper
     bound with its own error estimate; it differs from a fresh :class:`KrylovCalculator`
     computation by at most about ``rtol`` (another admissible field), not to round-off. A
     law whose unknowns differ (``Ks = 0`` drops the rotations) starts from the affine field.
