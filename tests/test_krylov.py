@@ -651,12 +651,13 @@ def test_warm_start_with_nothing_to_do_keeps_its_field(monkeypatch):
 
 
 def test_fixed_iterations_and_other_unknowns_start_cold():
-    """A fixed count runs from the affine field; Ks = 0 (no rotations) gives no start to
-    Ks > 0, whose unknowns differ."""
+    """A fixed count runs from the affine field (the family's system, equal to a fresh one
+    to round-off); Ks = 0 (no rotations) gives no start to Ks > 0, whose unknowns differ."""
     p = PACKINGS["2d"]()
     fixed = sweep(p, [0.1, 0.3], iterations=3)
     assert [int(ds["warm_start"]) for ds in fixed] == [0, 0]
-    np.testing.assert_array_equal(voigt(fixed[1]), voigt(krylov(p, 0.3, iterations=3)))
+    alone = voigt(krylov(p, 0.3, iterations=3))
+    np.testing.assert_allclose(voigt(fixed[1]), alone, rtol=0, atol=1e-13 * np.abs(alone).max())
     mixed = sweep(p, [0.0, 0.3], rtol=1e-2)
     assert [int(ds["warm_start"]) for ds in mixed] == [0, 0]
 
@@ -697,3 +698,161 @@ def test_set_up_time_is_not_counted_as_iterations(monkeypatch):
     assert float(slow["time_setup"]) >= 0.3
     assert float(slow["time_iterations"]) < float(fast["time_iterations"]) + 0.25
     assert int(slow["iterations"]) == int(fast["iterations"])
+
+
+# ------------------------------------------------------------------ law families
+def _family_and_fresh(p, beta, ks_ref=0.1):
+    """The family's system of Ks/Kn = beta ks_ref, and assemble_system's of that law."""
+    from granmod.calculators.discrete import LawFamilySystem, assemble_system, reduce_network
+    from granmod.network import ContactNetwork
+
+    R0 = float(p.radii.mean())
+    net = ContactNetwork.from_packing(p, rotations=True, length_scale=R0)
+    kn = np.ones(p.n_contacts)
+    reduction = reduce_network(net, kn > 0)
+    family = LawFamilySystem.build(net, reduction, kn, ks_ref * kn)
+    fresh = assemble_system(net, reduction, kn, beta * ks_ref * kn, assemble=False)
+    return family, fresh
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("beta", [1e-3, 1.0, 7.0])
+def test_law_family_system_is_the_laws_system(name, beta):
+    """K(beta) = K_n + beta K_t: every part of the family's system equals assemble_system's
+    of the law, to round-off (the cross terms of n n and I - n n vanish)."""
+    p = PACKINGS[name]()
+    family, fresh = _family_and_fresh(p, beta)
+    got = family.at(beta)
+    np.testing.assert_array_equal(got.dof, fresh.dof)
+    for field in ("rhs", "force_scale", "fixed_energy_factor", "stiffness", "sqrt_stiffness"):
+        a, b = getattr(got, field), getattr(fresh, field)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max(), err_msg=field)
+    W, W0 = got.matrix_free_operator, fresh.matrix_free_operator
+    assert abs(W - W0).max() <= 1e-13 * abs(W0).max()
+    np.testing.assert_allclose(got.diagonal_blocks(), fresh.diagonal_blocks(), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("preconditioner", ["jacobi", "two-level", "none"])
+def test_family_preconditioner_is_the_laws_preconditioner(name, preconditioner):
+    from granmod.calculators.discrete import FamilyPreconditioner, system_preconditioner
+
+    p = PACKINGS[name]()
+    beta = 0.05
+    family, fresh = _family_and_fresh(p, beta)
+    R0 = float(p.radii.mean())
+    built = FamilyPreconditioner(family, p, preconditioner, R0).at(beta)
+    reference = system_preconditioner(fresh, p, preconditioner, R0)
+    r = np.random.default_rng(0).standard_normal((fresh.ndof, 3))
+    want = reference(r)
+    np.testing.assert_allclose(built(r), want, rtol=0, atol=1e-10 * np.abs(want).max())
+
+
+def test_family_preconditioner_refuses_multigrid():
+    from granmod.calculators.discrete import FamilyPreconditioner
+
+    p = PACKINGS["2d"]()
+    family, _ = _family_and_fresh(p, 1.0)
+    with pytest.raises(ParameterError, match="'amg'"):
+        FamilyPreconditioner(family, p, "amg", 1.0)
+
+
+def test_combined_gram_product_is_the_product_of_the_sum():
+    import scipy.sparse as sp
+
+    from granmod.iterative import GramProduct
+
+    p = PACKINGS["3d"]()
+    family, _ = _family_and_fresh(p, 1.0)
+    Wn = family.normal.matrix_free_operator
+    Wt = family.tangential.matrix_free_operator
+    assert Wn.indices is Wt.indices  # energy_operators: one pattern, shared
+    P = np.random.default_rng(1).standard_normal((Wn.shape[1], 4))
+    want = GramProduct(Wn + 0.3 * Wt)(P)
+    for normal, tangential in (
+        (GramProduct(Wn), GramProduct(Wt)),  # equal index arrays
+        GramProduct.of_one_pattern([Wn, Wt]),  # shared ones
+    ):
+        combined = normal.combined(tangential, 0.3)
+        np.testing.assert_allclose(combined(P), want, rtol=0, atol=1e-12 * np.abs(want).max())
+    np.testing.assert_array_equal(
+        GramProduct.of_one_pattern([Wn])[0].W.toarray(), GramProduct(Wn).W.toarray()
+    )
+    other = sp.random(Wn.shape[0], Wn.shape[1], density=1e-3, format="csr", random_state=2)
+    with pytest.raises(ValueError, match="sparsity pattern"):
+        GramProduct(Wn).combined(GramProduct(other), 1.0)
+    with pytest.raises(ValueError, match="pattern"):
+        GramProduct.of_one_pattern([Wn, other])
+
+
+def test_gram_products_of_one_pattern_with_own_image_bonds():
+    """Bonds to a particle's own image store two entries in one column (summed by every
+    product): the permuted values still give W^T W."""
+    from granmod.calculators.discrete import LawFamilySystem, reduce_network
+    from granmod.iterative import GramProduct
+    from granmod.network import ContactNetwork
+
+    p = hexagonal(1, 2)
+    net = ContactNetwork.from_packing(p, rotations=True)
+    assert (net.tail == net.head).any()
+    kn = np.ones(p.n_contacts)
+    family = LawFamilySystem.build(net, reduce_network(net, kn > 0), kn, 0.2 * kn)
+    W = family.at(1.0).matrix_free_operator
+    normal, tangential = GramProduct.of_one_pattern(
+        [family.normal.matrix_free_operator, family.tangential.matrix_free_operator]
+    )
+    P = np.random.default_rng(3).standard_normal((W.shape[1], 3))
+    want = (W.T @ W) @ P
+    got = normal.combined(tangential, 1.0)(P)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
+def test_law_family_needs_tangential_stiffness():
+    from granmod.calculators.discrete import LawFamilySystem, reduce_network
+    from granmod.network import ContactNetwork
+
+    p = PACKINGS["2d"]()
+    net = ContactNetwork.from_packing(p, rotations=False)
+    kn = np.ones(p.n_contacts)
+    with pytest.raises(ParameterError, match="Ks = 0"):
+        LawFamilySystem.build(net, reduce_network(net, kn < 0), kn, 0 * kn)
+
+
+def test_krylov_family_takes_only_its_laws():
+    """A law of the family (Ks scaled) gets its set-up from the parts; another packing,
+    another Kn profile, another preconditioner, Ks = 0 or multigrid is set up afresh."""
+    from granmod.calculators.krylov import KrylovFamily
+
+    p, q = PACKINGS["2d"](), PACKINGS["2d"]()
+    kn = np.ones(p.n_contacts)
+    family = KrylovFamily()
+    assert family.law_setup(p, kn, 0.1 * kn, "jacobi", 1.0) is not None
+    assert family.law_setup(p, kn, 0.7 * kn, "jacobi", 1.0) is not None
+    assert family.law_setup(q, kn, 0.7 * kn, "jacobi", 1.0) is None  # another Packing object
+    assert family.law_setup(p, kn, 0.7 * kn, "two-level", 1.0) is None
+    assert family.law_setup(p, kn, 0 * kn, "jacobi", 1.0) is None
+    assert family.law_setup(p, kn, 0.7 * kn, "amg", 1.0) is None
+    uneven = kn.copy()
+    uneven[0] = 2.0
+    assert family.law_setup(p, uneven, 0.7 * kn, "jacobi", 1.0) is None
+    assert family.law_setup(p, kn, 0.7 * uneven, "jacobi", 1.0) is None
+
+
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+def test_family_sweep_equals_fresh_solves(name):
+    """With a fixed count (no warm start) the laws of a family equal fresh computations to
+    round-off, fields included."""
+    from granmod.calculators.krylov import sweep_krylov
+
+    p = PACKINGS[name]()
+    ratios = [0.01, 0.1, 1.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MechanismWarning)
+        out = sweep_krylov(p, [law(r) for r in ratios], fields=True, iterations=5)
+    for ratio, ds in zip(ratios, out, strict=True):
+        alone = krylov(p, ratio, fields=True, iterations=5)
+        for var in ("stiffness_voigt", "contact_force", "rotation", "cell_stress"):
+            want = alone[var].values
+            np.testing.assert_allclose(
+                ds[var].values, want, rtol=0, atol=1e-11 * np.abs(want).max(), err_msg=var
+            )

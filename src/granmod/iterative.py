@@ -15,7 +15,7 @@ import ctypes
 import functools
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -206,6 +206,65 @@ class GramProduct:
         """``W^T (W P)`` of the (n, q) block ``P``."""
         return sparse_product(self.WT, sparse_product(self.W, P))
 
+    @classmethod
+    def of_one_pattern(cls, Ws: Sequence[sp.csr_matrix]) -> list[GramProduct]:
+        """The products of matrices of one sparsity pattern, sharing their index arrays.
+
+        Each is sorted and transposed as by the constructor (scipy's sort and transpose of
+        one pattern order the values alike; applying one permutation of the values to all
+        instead gathers them at random, 4x slower at 10^7 entries), then its index arrays
+        are replaced by the first's, so that :meth:`combined` recognises them at no cost.
+        """
+        out = [cls(W) for W in Ws]
+        first = out[0]
+        for other in out[1:]:
+            for a, b in ((first.W, other.W), (first.WT, other.WT)):
+                if not (a.shape == b.shape and _same_array(a.indptr, b.indptr)
+                        and _same_array(a.indices, b.indices)):  # fmt: skip
+                    raise ValueError("GramProduct.of_one_pattern: the W differ in their pattern")
+                b.indices, b.indptr = a.indices, a.indptr
+        return out
+
+    def combined(self, other: GramProduct, weight: float) -> GramProduct:
+        """The products of ``W + weight W'``, ``W'`` the matrix of ``other``.
+
+        Both must hold one sparsity pattern (e.g. :meth:`of_one_pattern` of the normal and
+        tangential parts of a network's ``W``, :class:`~granmod.calculators.discrete.
+        LawFamilySystem`), so that the sum is one of their stored values, without a sort or
+        a transpose; the index arrays are shared, not copied (compared only where they are
+        not the same arrays).
+        """
+        same = all(
+            a.shape == b.shape
+            and _same_array(a.indptr, b.indptr)
+            and _same_array(a.indices, b.indices)
+            for a, b in ((self.W, other.W), (self.WT, other.WT))
+        )
+        if not same:
+            raise ValueError("GramProduct.combined: the two W differ in their sparsity pattern")
+        out = object.__new__(GramProduct)
+        out.shape = self.shape
+        out.W, out.WT = (
+            with_pattern(a.data + weight * b.data, a)
+            for a, b in ((self.W, other.W), (self.WT, other.WT))
+        )
+        return out
+
+
+def _same_array(a: NDArray[Any], b: NDArray[Any]) -> bool:
+    """Whether ``a`` and ``b`` are one array, or equal (compared only when not the same)."""
+    return a is b or (a.shape == b.shape and bool(np.array_equal(a, b)))
+
+
+def with_pattern(data: NDArray[np.float64], pattern: sp.csr_matrix) -> sp.csr_matrix:
+    """A CSR matrix of values ``data`` holding the very index arrays of ``pattern``.
+
+    (scipy's constructor may wrap given index arrays anew: they are set afterwards.)
+    """
+    out = sp.csr_matrix((data, pattern.indices, pattern.indptr), shape=pattern.shape)
+    out.indices, out.indptr = pattern.indices, pattern.indptr
+    return out
+
 
 def rows_by_first_column(W: sp.csr_matrix) -> NDArray[np.int64]:
     """The rows of the CSR matrix ``W`` sorted by their smallest column (empty rows last)."""
@@ -218,6 +277,53 @@ def rows_by_first_column(W: sp.csr_matrix) -> NDArray[np.int64]:
 
 
 # -------------------------------------------------------------------- preconditioners
+class BlockJacobi:
+    """The block-Jacobi preconditioner's sparsity pattern, for the blocks of any law.
+
+    Which entries a particle's inverse block fills depends on the unknowns only, so a sweep
+    over contact laws builds the pattern once and only inverts each law's blocks.
+
+    Parameters
+    ----------
+    dof : (N, p) int array
+        Unknown of every particle component (-1: held, not an unknown).
+    """
+
+    def __init__(self, dof: NDArray[np.int64]) -> None:
+        n, p = dof.shape
+        self.dof = dof
+        self.ndof = int(dof.max()) + 1 if dof.size else 0
+        self.held = dof < 0  # decoupled with a unit diagonal: inverted as such, then dropped
+        # a particle's unknowns are consecutive: in the order of their first, the entries
+        # are in CSR order
+        self.sequence = ContactNetwork.numbering_order(dof)
+        seq_dof = dof[self.sequence]
+        rows = np.broadcast_to(seq_dof[:, :, None], (n, p, p))
+        cols = np.broadcast_to(seq_dof[:, None, :], (n, p, p))
+        self.filled = (rows >= 0) & (cols >= 0)
+        r = rows[self.filled]
+        self.indices = cols[self.filled]
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=self.ndof))])
+
+    def inverse(self, blocks: NDArray[np.float64]) -> sp.csr_matrix:
+        """The block-diagonal inverse of the (N, p, p) ``blocks`` (pseudo-inverse if singular).
+
+        Held components' rows and columns are left out.
+        """
+        p = self.dof.shape[1]
+        held = self.held
+        blocks = np.where(held[:, :, None] | held[:, None, :], 0.0, blocks)
+        blocks[:, np.arange(p), np.arange(p)] += held
+        inv, _ = batched_pinv_psd(blocks)
+        data = inv[self.sequence][self.filled]
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.ndof, self.ndof))
+
+    def operator(self, blocks: NDArray[np.float64]) -> Operator:
+        """``r -> J r`` with ``J`` the :meth:`inverse` of ``blocks``."""
+        M = self.inverse(blocks)
+        return lambda v: sparse_product(M, v)
+
+
 def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operator:
     """The inverse of every particle's diagonal block (pseudo-inverse if singular).
 
@@ -229,23 +335,7 @@ def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operato
     dof : (N, p) int array
         Unknown of every particle component (-1: held, not an unknown).
     """
-    n, p = dof.shape
-    ndof = int(dof.max()) + 1 if dof.size else 0
-    held = dof < 0  # decoupled with a unit diagonal: inverted as such, then dropped
-    blocks = np.where(held[:, :, None] | held[:, None, :], 0.0, blocks)
-    blocks[:, np.arange(p), np.arange(p)] += held
-    inv, _ = batched_pinv_psd(blocks)
-    # a particle's unknowns are consecutive: in the order of their first, the entries are in
-    # CSR order
-    seq = ContactNetwork.numbering_order(dof)
-    dof, inv = dof[seq], inv[seq]
-    rows = np.broadcast_to(dof[:, :, None], (n, p, p))
-    cols = np.broadcast_to(dof[:, None, :], (n, p, p))
-    ok = (rows >= 0) & (cols >= 0)
-    r, c = rows[ok], cols[ok]
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=ndof))])
-    M = sp.csr_matrix((inv[ok], c, indptr), shape=(ndof, ndof))
-    return lambda v: sparse_product(M, v)
+    return BlockJacobi(dof).operator(blocks)
 
 
 def diagonal_blocks_of(K: sp.csr_matrix, dof: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -373,42 +463,75 @@ def two_level(
         (:func:`strained_rows`); the others, inside one aggregate, are zero in ``W P`` and
         are skipped in forming ``P^T K P``. Default: all.
     """
-    from . import solvers
+    space = CoarseSpace(dof, positions, radii, rotations, aggregates)
+    return space.operator(block_jacobi(blocks, dof), space.matrix(W, strained_rows))
 
-    jacobi = block_jacobi(blocks, dof)
-    labels, agg = np.unique(aggregates, return_inverse=True)
-    centre = np.zeros((labels.size, positions.shape[1]))
-    np.add.at(centre, agg, positions)
-    centre /= np.bincount(agg, minlength=labels.size)[:, None]
-    local = rigid_body_modes(dof, positions - centre[agg], radii, rotations)  # (ndof, nm)
-    nm = local.shape[1]
-    owner = np.full(local.shape[0], -1, np.int64)
-    valid = dof >= 0
-    owner[dof[valid]] = np.broadcast_to(agg[:, None], dof.shape)[valid]
-    rows = np.repeat(np.arange(local.shape[0]), nm)
-    cols = (owner[:, None] * nm + np.arange(nm)).ravel()
-    P = sp.csr_matrix((local.ravel(), (rows, cols)), shape=(local.shape[0], labels.size * nm))
-    P = P[:, np.flatnonzero(np.asarray(abs(P).sum(axis=0)).ravel() > 0)].tocsr()
-    Ws = W if strained_rows is None else W[strained_rows]
-    WP = (Ws @ P).tocsr()
-    coarse = (WP.T @ WP).tocsr()
-    shift = 1e-10 * coarse.diagonal() + np.finfo(float).tiny
-    PT = P.T.tocsr()
-    if coarse.shape[0] <= DENSE_COARSE:
-        # small: dense Cholesky (a 3D coarse problem is nearly dense: every aggregate
-        # touches its 26 neighbours), no fill-in analysis
-        import scipy.linalg as sla
 
-        dense = coarse.toarray()
-        dense[np.diag_indices_from(dense)] += shift
-        cho = sla.cho_factor(dense, lower=True, check_finite=False)
-        return lambda r: (
-            jacobi(r)
-            + sparse_product(P, sla.cho_solve(cho, sparse_product(PT, r), check_finite=False))
-        )
-    # SuperLU while small, PARDISO above (docs/benchmarks.md "Krylov estimate")
-    factor = solvers.factorize(sp.triu(coarse + sp.diags(shift), format="csr"))
-    return lambda r: jacobi(r) + sparse_product(P, factor.solve(sparse_product(PT, r)))
+class CoarseSpace:
+    """The rigid motions of aggregates of particles: the coarse space of ``"two-level"``.
+
+    ``P`` (ndof, n_coarse) holds the rigid-body motions (:func:`rigid_body_modes`) of every
+    aggregate about its own centre; it depends on the unknowns and positions only, so a
+    sweep over contact laws builds it once. Arguments as for :func:`two_level`.
+    """
+
+    def __init__(
+        self,
+        dof: NDArray[np.int64],
+        positions: NDArray[np.float64],
+        radii: NDArray[np.float64],
+        rotations: bool,
+        aggregates: NDArray[np.int64],
+    ) -> None:
+        labels, agg = np.unique(aggregates, return_inverse=True)
+        centre = np.zeros((labels.size, positions.shape[1]))
+        np.add.at(centre, agg, positions)
+        centre /= np.bincount(agg, minlength=labels.size)[:, None]
+        local = rigid_body_modes(dof, positions - centre[agg], radii, rotations)  # (ndof, nm)
+        nm = local.shape[1]
+        owner = np.full(local.shape[0], -1, np.int64)
+        valid = dof >= 0
+        owner[dof[valid]] = np.broadcast_to(agg[:, None], dof.shape)[valid]
+        rows = np.repeat(np.arange(local.shape[0]), nm)
+        cols = (owner[:, None] * nm + np.arange(nm)).ravel()
+        shape = (local.shape[0], labels.size * nm)
+        P = sp.csr_matrix((local.ravel(), (rows, cols)), shape=shape)
+        self.P = P[:, np.flatnonzero(np.asarray(abs(P).sum(axis=0)).ravel() > 0)].tocsr()
+        self.PT = self.P.T.tocsr()
+
+    def matrix(
+        self, W: sp.csr_matrix, strained_rows: NDArray[np.int64] | None = None
+    ) -> sp.csr_matrix:
+        """``P^T K P = (W P)^T (W P)`` for ``K = W^T W`` (only ``strained_rows`` of ``W``)."""
+        Ws = W if strained_rows is None else W[strained_rows]
+        WP = (Ws @ self.P).tocsr()
+        return (WP.T @ WP).tocsr()
+
+    def operator(self, jacobi: Operator, coarse: sp.csr_matrix) -> Operator:
+        """``r -> J r + P coarse^-1 P^T r``: the coarse matrix factorised once.
+
+        Dense Cholesky up to :data:`DENSE_COARSE` unknowns, else
+        :func:`granmod.solvers.factorize`; both of ``coarse`` plus ``1e-10`` of its diagonal.
+        """
+        from . import solvers
+
+        P, PT = self.P, self.PT
+        shift = 1e-10 * coarse.diagonal() + np.finfo(float).tiny
+        if coarse.shape[0] <= DENSE_COARSE:
+            # small: dense Cholesky (a 3D coarse problem is nearly dense: every aggregate
+            # touches its 26 neighbours), no fill-in analysis
+            import scipy.linalg as sla
+
+            dense = coarse.toarray()
+            dense[np.diag_indices_from(dense)] += shift
+            cho = sla.cho_factor(dense, lower=True, check_finite=False)
+            return lambda r: (
+                jacobi(r)
+                + sparse_product(P, sla.cho_solve(cho, sparse_product(PT, r), check_finite=False))
+            )
+        # SuperLU while small, PARDISO above (docs/benchmarks.md "Krylov estimate")
+        factor = solvers.factorize(sp.triu(coarse + sp.diags(shift), format="csr"))
+        return lambda r: jacobi(r) + sparse_product(P, factor.solve(sparse_product(PT, r)))
 
 
 @dataclass(frozen=True)
@@ -670,6 +793,8 @@ __all__ = [
     "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
     "TALL_CHUNK_BYTES",
+    "BlockJacobi",
+    "CoarseSpace",
     "GramProduct",
     "NetworkOperators",
     "block_conjugate_gradients",
@@ -690,4 +815,5 @@ __all__ = [
     "tall_update",
     "threads_for_sparse_products",
     "two_level",
+    "with_pattern",
 ]

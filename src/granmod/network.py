@@ -23,6 +23,7 @@ its methods as arguments, so one network serves every contact law of a sweep.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -414,9 +415,45 @@ class ContactNetwork:
         dof : (N, p) int array
             :meth:`dof_numbering`.
         """
+        return self.energy_operators([sqrt_stiffness], dof)[0]
+
+    def energy_operators(
+        self, sqrt_stiffnesses: Sequence[NDArray[np.float64]], dof: NDArray[np.int64]
+    ) -> list[sp.csr_matrix]:
+        """:meth:`energy_operator` of each of ``sqrt_stiffnesses``, sharing one pattern.
+
+        ``W`` is linear in the square-root stiffness and its pattern is that of the unknowns:
+        the matrices share their ``indices`` and ``indptr`` arrays (the same objects), built
+        once.
+        """
         m, d, p = self.n_contacts, self.dim, self.dofs_per_particle
         ndof = int(dof.max()) + 1 if dof.size else 0
-        vals = np.empty((m, d, 2 * p))  # [W_a, W_b] of end_maps, written in place
+        cols = np.concatenate([dof[self.tail], dof[self.head]], axis=1)  # (M, 2p)
+        held = cols < 0
+        per_row = np.repeat(2 * p - held.sum(axis=1), d)
+        indptr = np.concatenate([[0], np.cumsum(per_row)])
+        itype = np.int32 if max(ndof, indptr[-1]) < 2**31 - 1 else np.int64
+        indices = np.broadcast_to(cols.astype(itype)[:, None, :], (m, d, 2 * p)).ravel()
+        gone = None
+        if held.any():
+            c, e = np.nonzero(held)  # flat positions of (contact c, row i, column e)
+            gone = np.sort(((c[:, None] * d + np.arange(d)) * (2 * p) + e[:, None]).ravel())
+            indices = _without(indices, gone)
+        indptr = indptr.astype(itype)
+        out = []
+        for sqrt_stiffness in sqrt_stiffnesses:
+            data = self._energy_operator_values(sqrt_stiffness).ravel()
+            if gone is not None:
+                data = _without(data, gone)
+            W = sp.csr_matrix((data, indices, indptr), shape=(m * d, ndof))
+            W.indices, W.indptr = indices, indptr  # the very arrays: one pattern, shared
+            out.append(W)
+        return out
+
+    def _energy_operator_values(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(M, d, 2p) ``[W_a, W_b]`` of :meth:`end_maps`, written in place."""
+        d, p = self.dim, self.dofs_per_particle
+        vals = np.empty((self.n_contacts, d, 2 * p))
         vals[:, :, :d] = sqrt_stiffness
         if self.rotations:
             np.matmul(sqrt_stiffness, self.rotation_arm, out=vals[:, :, d:p])
@@ -424,18 +461,7 @@ class ContactNetwork:
             vals[:, :, p + d :] *= -1.0
         vals[:, :, p : p + d] = sqrt_stiffness
         vals[:, :, :p] *= -1.0
-        cols = np.concatenate([dof[self.tail], dof[self.head]], axis=1)  # (M, 2p)
-        held = cols < 0
-        per_row = np.repeat(2 * p - held.sum(axis=1), d)
-        indptr = np.concatenate([[0], np.cumsum(per_row)])
-        itype = np.int32 if max(ndof, indptr[-1]) < 2**31 - 1 else np.int64
-        indices = np.broadcast_to(cols.astype(itype)[:, None, :], (m, d, 2 * p)).ravel()
-        data = vals.ravel()
-        if held.any():
-            c, e = np.nonzero(held)  # flat positions of (contact c, row i, column e)
-            gone = np.sort(((c[:, None] * d + np.arange(d)) * (2 * p) + e[:, None]).ravel())
-            indices, data = _without(indices, gone), _without(data, gone)
-        return sp.csr_matrix((data, indices, indptr.astype(itype)), shape=(m * d, ndof))
+        return vals
 
     def diagonal_blocks(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N, p, p) diagonal blocks of the stiffness from the square-root contact stiffnesses.

@@ -564,7 +564,7 @@ class FluctuationSystem:
         strains each is made of (default: the ``d²`` unit strains themselves).
         """
         g0 = self.fixed_energy_factor if load is None else self.fixed_energy_factor @ load
-        return np.asarray(g0 + self.matrix_free_operator @ x)
+        return g0 + iterative.sparse_product(self.matrix_free_operator, x)
 
     def stiffness_matrix(self) -> sp.csr_matrix:
         """The full symmetric ``K`` (from :attr:`upper`, or ``W^T W`` if not assembled)."""
@@ -582,6 +582,33 @@ class FluctuationSystem:
         return centre_kinematics(self.core).relative_displacements(self.particle_field(x))
 
 
+def _preconditioner_geometry(
+    system: FluctuationSystem,
+    packing: Packing,
+    name: str,
+    length_scale: float,
+    max_aggregates: float | None,
+) -> tuple[NDArray[np.float64], NDArray[np.int64] | None, NDArray[np.int64] | None]:
+    """Positions (system units), aggregates and strained rows of ``W`` for ``name``.
+
+    ``"two-level"``: box aggregates of the cell (:func:`granmod.iterative.box_aggregates`,
+    about :data:`~granmod.iterative.AGGREGATE_SIZE` particles each and at most
+    ``max_aggregates``, by default :data:`~granmod.iterative.MAX_AGGREGATES`) and positions
+    wrapped into the cell (consistent within a box); else the unwrapped positions of the
+    pieces and no aggregates.
+    """
+    d = packing.dim
+    if name != "two-level":
+        y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
+        return y, None, None
+    frac = (packing.positions @ np.linalg.inv(packing.cell).T) % 1.0
+    y = frac @ packing.cell.T / length_scale  # wrapped: consistent within a box
+    most = iterative.MAX_AGGREGATES[d] if max_aggregates is None else max_aggregates
+    per_box = max(iterative.AGGREGATE_SIZE[d], packing.n_particles / most)
+    aggregates = iterative.box_aggregates(frac, per_box)
+    return y, aggregates, iterative.strained_rows(system.core, aggregates, system.dof)
+
+
 def system_preconditioner(
     system: FluctuationSystem,
     packing: Packing,
@@ -595,22 +622,12 @@ def system_preconditioner(
     ``"jacobi"`` and ``"two-level"`` take the diagonal blocks of the contacts (from ``K``,
     the full symmetric matrix, where it is given: it may hold more than ``W^T W``, e.g. the
     geometric stiffness of prestress) and, for ``"two-level"``, box aggregates of the cell
-    (:func:`granmod.iterative.box_aggregates`, about :data:`~granmod.iterative.AGGREGATE_SIZE`
-    particles each and at most ``max_aggregates``, by default
-    :data:`~granmod.iterative.MAX_AGGREGATES`); ``"amg"`` needs ``K``. Positions are divided
-    by ``length_scale`` (the system's length unit).
+    (:func:`_preconditioner_geometry`); ``"amg"`` needs ``K``. Positions are divided by
+    ``length_scale`` (the system's length unit).
     """
-    d = packing.dim
-    strained, aggregates = None, None
-    if name == "two-level":
-        frac = (packing.positions @ np.linalg.inv(packing.cell).T) % 1.0
-        y = frac @ packing.cell.T / length_scale  # wrapped: consistent within a box
-        most = iterative.MAX_AGGREGATES[d] if max_aggregates is None else max_aggregates
-        per_box = max(iterative.AGGREGATE_SIZE[d], packing.n_particles / most)
-        aggregates = iterative.box_aggregates(frac, per_box)
-        strained = iterative.strained_rows(system.core, aggregates, system.dof)
-    else:
-        y = (packing.positions + system.reduction.images @ packing.cell.T) / length_scale
+    y, aggregates, strained = _preconditioner_geometry(
+        system, packing, name, length_scale, max_aggregates
+    )
     blocks = None
     if name in ("jacobi", "two-level"):
         blocks = (
@@ -629,6 +646,69 @@ def system_preconditioner(
         strained_rows=strained,
     )
     return iterative.preconditioner(name, ops)
+
+
+class FamilyPreconditioner:
+    """The preconditioner ``name`` of every law of a :class:`LawFamilySystem`.
+
+    Built once: the block-Jacobi pattern, both parts of the diagonal blocks and, for
+    ``"two-level"``, the coarse space and both parts of its matrix; a law's preconditioner
+    then inverts ``B_n + beta B_t`` and factorises ``P^T K_n P + beta P^T K_t P``. The same
+    operator as :func:`system_preconditioner` of the law's system, to round-off.
+
+    Parameters
+    ----------
+    family : LawFamilySystem
+    packing : Packing
+    name : {"jacobi", "two-level", "none"}
+    length_scale : float
+        The systems' length unit.
+    max_aggregates : float, optional
+        As for :func:`system_preconditioner`.
+    """
+
+    #: The preconditioners a family builds from its parts (``"amg"`` needs each law's K).
+    NAMES: ClassVar[tuple[str, ...]] = ("jacobi", "two-level", "none")
+
+    def __init__(
+        self,
+        family: LawFamilySystem,
+        packing: Packing,
+        name: str,
+        length_scale: float,
+        max_aggregates: float | None = None,
+    ) -> None:
+        if name not in self.NAMES:
+            raise ParameterError(f"a law family's preconditioner is one of {self.NAMES}: {name!r}")
+        self.name = name
+        normal, tangential = family.normal, family.tangential
+        if name == "none":
+            return
+        self.jacobi = iterative.BlockJacobi(normal.dof)
+        self.blocks = (normal.diagonal_blocks(), tangential.diagonal_blocks())
+        self.coarse: iterative.CoarseSpace | None = None
+        if name == "two-level":
+            y, aggregates, rows = _preconditioner_geometry(
+                normal, packing, name, length_scale, max_aggregates
+            )
+            assert aggregates is not None
+            self.coarse = iterative.CoarseSpace(
+                normal.dof, y, packing.radii / length_scale, normal.network.rotations, aggregates
+            )
+            self.coarse_parts = tuple(
+                self.coarse.matrix(part.matrix_free_operator, rows)
+                for part in (normal, tangential)
+            )
+
+    def at(self, beta: float) -> iterative.Operator:
+        """The preconditioner of the law ``beta``."""
+        if self.name == "none":
+            return lambda r: r
+        jacobi = self.jacobi.operator(self.blocks[0] + beta * self.blocks[1])
+        if self.coarse is None:
+            return jacobi
+        normal, tangential = self.coarse_parts
+        return self.coarse.operator(jacobi, (normal + beta * tangential).tocsr())
 
 
 def assemble_system(
@@ -666,6 +746,21 @@ def assemble_system(
         dof = core.dof_numbering(has_t, has_r, order)
     sqrt_k = contact_stiffness_tensors(core.normals, np.sqrt(kn[ci]), np.sqrt(ks[ci]))
     W = core.energy_operator(sqrt_k, dof)
+    system = _system_of(net, reduction, core, dof, K, sqrt_k, W, prescribed)
+    return replace(system, upper=upper, energy_operator=W if keep_energy_operator else None)
+
+
+def _system_of(
+    net: ContactNetwork,
+    reduction: NetworkReduction,
+    core: ContactNetwork,
+    dof: NDArray[np.int64],
+    K: NDArray[np.float64],
+    sqrt_k: NDArray[np.float64],
+    W: sp.csr_matrix,
+    prescribed: NDArray[np.float64] | None = None,
+) -> FluctuationSystem:
+    """The matrix-free system of the ``core`` contacts' stiffnesses ``K`` (roots, their ``W``)."""
     # the forces of the affine (plus prescribed) field: f = -S^T K D_0 = -W^T G_0
     affine = core.affine_map()
     fixed = affine if prescribed is None else core.relative_displacements(prescribed)
@@ -677,14 +772,80 @@ def assemble_system(
         core=core,
         stiffness=K,
         sqrt_stiffness=sqrt_k,
-        upper=upper,
+        upper=None,
         dof=dof,
         rhs=np.asarray(-(W.T @ G0)),
         force_scale=np.sqrt(np.einsum("ciq,ciq->q", faff, faff)),
-        energy_operator=W if keep_energy_operator else None,
+        energy_operator=W,
         fixed_energy_factor=G0,
         prescribed=prescribed,
     )
+
+
+@dataclass(frozen=True)
+class LawFamilySystem:
+    """The fluctuation systems of one network under the laws ``(Kn, beta Ks)``, ``beta > 0``.
+
+    A contact's square-root stiffness is ``sqrt(Kn) n n + sqrt(beta Ks) (I - n n)``, linear
+    in its two parts, and so is the energy operator: ``W(beta) = W_n + sqrt(beta) W_t``, both
+    of one sparsity pattern (that of the unknowns). Since ``n n (I - n n) = 0`` the cross
+    terms of every product of the parts vanish: ``K(beta) = K_n + beta K_t``, and the same
+    holds for the affine forces, the diagonal blocks and the coarse matrices of the
+    preconditioners (:class:`FamilyPreconditioner`; docs/theory.md §8, "Sweeps of Ks/Kn"). The
+    reduction, the numbering and both parts are built once; a law's system is then a few
+    sums of arrays, equal to :func:`assemble_system` of that law to round-off.
+
+    Attributes
+    ----------
+    normal, tangential : FluctuationSystem
+        Matrix-free systems of the reference law's ``Kn`` alone and of its ``Ks`` alone,
+        with its reduction and numbering (rotation unknowns wherever it has ``Ks > 0``).
+    """
+
+    normal: FluctuationSystem
+    tangential: FluctuationSystem
+
+    @classmethod
+    def build(
+        cls,
+        net: ContactNetwork,
+        reduction: NetworkReduction,
+        kn: NDArray[np.float64],
+        ks: NDArray[np.float64],
+    ) -> LawFamilySystem:
+        """Both parts for the reference law of scaled ``kn``, ``ks`` (M,), ``ks`` not all 0."""
+        if not np.any(ks > 0):
+            raise ParameterError("a law family scales Ks: the reference law has Ks = 0")
+        ci = np.flatnonzero(reduction.core_c)
+        core = net.subset(ci)
+        has_t, has_r = reduction.has_translation, reduction.has_rotation
+        dof = core.dof_numbering(has_t, has_r, core.locality_order())
+        zero = np.zeros(ci.size)
+        parts = ((kn[ci], zero), (zero, ks[ci]))
+        tensors = [contact_stiffness_tensors(core.normals, *k) for k in parts]
+        roots = [contact_stiffness_tensors(core.normals, *np.sqrt(k)) for k in parts]
+        W = core.energy_operators(roots, dof)  # one pattern, shared
+        normal, tangential = (
+            _system_of(net, reduction, core, dof, *part)
+            for part in zip(tensors, roots, W, strict=True)
+        )
+        return cls(normal, tangential)
+
+    def at(self, beta: float) -> FluctuationSystem:
+        """The system of the law ``(Kn, beta Ks)``."""
+        n, t = self.normal, self.tangential
+        root = float(np.sqrt(beta))
+        Wn, Wt = n.matrix_free_operator, t.matrix_free_operator
+        W = iterative.with_pattern(Wn.data + root * Wt.data, Wn)
+        return replace(
+            n,
+            stiffness=n.stiffness + beta * t.stiffness,
+            sqrt_stiffness=n.sqrt_stiffness + root * t.sqrt_stiffness,
+            rhs=n.rhs + beta * t.rhs,
+            force_scale=np.hypot(n.force_scale, beta * t.force_scale),
+            energy_operator=W,
+            fixed_energy_factor=n.fixed_energy_factor + root * t.fixed_energy_factor,
+        )
 
 
 # --------------------------------------------------------------------------- prestress

@@ -54,11 +54,12 @@ reports its number and estimated error.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from .. import iterative, progress
@@ -77,7 +78,9 @@ from ..results import CalculationOutput
 from ..tensors import voigt_to_full
 from .base import Calculator, secant_start
 from .discrete import (
+    FamilyPreconditioner,
     FluctuationSystem,
+    LawFamilySystem,
     _clean_stiffness,
     _prestress_energy,
     add_prestress,
@@ -133,6 +136,158 @@ def relative_error_estimate(C_k: NDArray[np.float64], tail: float) -> float:
     """``tail / (|C_k|_F - tail)``: relative to a lower bound of ``|C|_F`` (inf if none)."""
     lower = float(np.linalg.norm(C_k)) - tail
     return tail / lower if lower > 0 else float("inf")
+
+
+# ------------------------------------------------------------------------- set-up
+@dataclass(frozen=True)
+class _LawSetup:
+    """What one law's iteration is built from: a fresh set-up, or a law of a family."""
+
+    system: FluctuationSystem
+    affine: NDArray[np.float64]  # (M d, n_voigt) G_0 of every contact: the uniform field
+    #: the preconditioner of the (possibly prestressed) system and its assembled K (or None)
+    preconditioner: Callable[[FluctuationSystem, sp.csr_matrix | None], iterative.Operator]
+    gram_product: Callable[[], iterative.GramProduct]
+
+
+def _fresh_setup(
+    packing: Packing,
+    kn: NDArray[np.float64],
+    ks: NDArray[np.float64],
+    name: str,
+    length_scale: float,
+    prestress: bool,
+) -> _LawSetup:
+    """The network, its reduction and system for the scaled ``kn``, ``ks``, built afresh.
+
+    Only multigrid and prestress need the assembled matrix; the rest runs on ``K = W^T W``.
+    """
+    P = voigt_to_full(packing.dim)
+    tang = ks > 0
+    net = ContactNetwork.from_packing(
+        packing, rotations=bool(tang.any()), length_scale=length_scale
+    )
+    reduction = reduce_network(net, tang)
+    system = assemble_system(net, reduction, kn, ks, assemble=name == "amg" or prestress)
+    sqK_all = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(ks))
+    affine = (sqK_all @ net.affine_map() @ P).reshape(-1, P.shape[1])
+
+    def build(solved: FluctuationSystem, K: sp.csr_matrix | None) -> iterative.Operator:
+        return system_preconditioner(solved, packing, name, length_scale, K)
+
+    return _LawSetup(
+        system, affine, build, lambda: iterative.GramProduct(system.matrix_free_operator)
+    )
+
+
+class KrylovFamily:
+    """The set-up shared by the laws of a sweep (:func:`sweep_krylov`).
+
+    The first law that uses it builds the :class:`~granmod.calculators.discrete.
+    LawFamilySystem` of the network (the reduction, the numbering of the unknowns, the
+    normal and tangential parts of ``W`` and its products, of the affine field and of the
+    preconditioner, :class:`~granmod.calculators.discrete.FamilyPreconditioner`). A later
+    law takes its system as sums of those parts when it is on the same :class:`Packing`
+    object, with the same preconditioner, its scaled ``Kn`` equal to the first law's and its
+    scaled ``Ks`` a positive multiple ``beta`` of the first's (to 1e-12: a Ks/Kn sweep of
+    one law); any other law is set up afresh, as without a family. Not for prestress or
+    ``"amg"`` (each law's assembled matrix).
+    """
+
+    #: Relative tolerance of the proportionality of a law's stiffnesses to the first's.
+    RTOL: ClassVar[float] = 1e-12
+
+    def __init__(self) -> None:
+        self._packing: Packing | None = None
+        self._name = ""
+        self._kn = np.empty(0)
+        self._ks = np.empty(0)
+        self._system: LawFamilySystem | None = None
+        self._affine: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._preconditioner: FamilyPreconditioner | None = None
+        self._products: tuple[iterative.GramProduct, iterative.GramProduct] | None = None
+
+    def law_setup(
+        self,
+        packing: Packing,
+        kn: NDArray[np.float64],
+        ks: NDArray[np.float64],
+        name: str,
+        length_scale: float,
+    ) -> _LawSetup | None:
+        """The set-up of the law of scaled ``kn``, ``ks`` from the family's parts, or None."""
+        if name not in FamilyPreconditioner.NAMES or not np.any(ks > 0):
+            return None
+        if self._system is None:
+            self._build(packing, kn, ks, name, length_scale)
+        beta = self._beta(packing, kn, ks, name)
+        if beta is None:
+            return None
+        assert self._system is not None
+        assert self._affine is not None
+        root = float(np.sqrt(beta))
+        affine = self._affine[0] + root * self._affine[1]
+        return _LawSetup(
+            self._system.at(beta),
+            affine,
+            lambda _system, _K: self._family_preconditioner(packing, length_scale).at(beta),
+            lambda: self._gram_products()[0].combined(self._gram_products()[1], root),
+        )
+
+    def _build(
+        self,
+        packing: Packing,
+        kn: NDArray[np.float64],
+        ks: NDArray[np.float64],
+        name: str,
+        length_scale: float,
+    ) -> None:
+        """The parts of the reference law (the first): network, reduction, system, affine."""
+        P = voigt_to_full(packing.dim)
+        net = ContactNetwork.from_packing(packing, rotations=True, length_scale=length_scale)
+        reduction = reduce_network(net, ks > 0)
+        self._system = LawFamilySystem.build(net, reduction, kn, ks)
+        affine = net.affine_map() @ P
+        self._affine = tuple(  # type: ignore[assignment]
+            (contact_stiffness_tensors(net.normals, *roots) @ affine).reshape(-1, P.shape[1])
+            for roots in ((np.sqrt(kn), 0.0), (0.0, np.sqrt(ks)))
+        )
+        self._packing, self._name, self._kn, self._ks = packing, name, kn, ks
+
+    def _beta(
+        self, packing: Packing, kn: NDArray[np.float64], ks: NDArray[np.float64], name: str
+    ) -> float | None:
+        """``beta`` with ``ks = beta ks_ref`` and ``kn = kn_ref``, or None if not of the family."""
+        if packing is not self._packing or name != self._name or ks.shape != self._ks.shape:
+            return None
+        beta = float(ks.sum() / self._ks.sum())
+        if not (beta > 0 and np.allclose(kn, self._kn, rtol=self.RTOL, atol=0.0)):
+            return None
+        return beta if np.allclose(ks, beta * self._ks, rtol=self.RTOL, atol=0.0) else None
+
+    def _family_preconditioner(
+        self, packing: Packing, length_scale: float
+    ) -> FamilyPreconditioner:
+        """The preconditioner's parts, built by the first law that iterates."""
+        if self._preconditioner is None:
+            assert self._system is not None
+            self._preconditioner = FamilyPreconditioner(
+                self._system, packing, self._name, length_scale
+            )
+        return self._preconditioner
+
+    def _gram_products(self) -> tuple[iterative.GramProduct, iterative.GramProduct]:
+        """Products with both parts' ``W`` (sorted rows, transposes), built once."""
+        if self._products is None:
+            assert self._system is not None
+            normal, tangential = iterative.GramProduct.of_one_pattern(
+                [
+                    part.matrix_free_operator
+                    for part in (self._system.normal, self._system.tangential)
+                ]
+            )
+            self._products = (normal, tangential)
+        return self._products
 
 
 # ------------------------------------------------------------------------ calculator
@@ -197,6 +352,9 @@ class KrylovCalculator(Calculator):
     #: (every iterate is still an admissible field, so ``C_k`` stays an upper bound);
     #: diagnostic ``warm_start``. None (the default): start from the affine field.
     initial: NDArray[np.float64] | None = None
+    #: The set-up shared with the other laws of a sweep (:class:`KrylovFamily`, given by
+    #: :func:`sweep_krylov`); None (the default): every set-up is built afresh.
+    family: KrylovFamily | None = None
     #: The final iterate of the last :meth:`compute` in the reduced unknowns (scaled), for
     #: :attr:`initial` of the next law; None before.
     solution: NDArray[np.float64] | None = None
@@ -241,28 +399,30 @@ class KrylovCalculator(Calculator):
         R0 = float(packing.radii.mean())
         k0 = float(kn.mean())
         kn_s, ks_s = kn / k0, ks / k0
-        tang = ks > 0
         unit = k0 * R0**2 / packing.volume
-        net = ContactNetwork.from_packing(packing, rotations=bool(tang.any()), length_scale=R0)
-        reduction = reduce_network(net, tang)
         name = self._preconditioner_name(d)
-        # only multigrid and prestress need the assembled matrix; the rest runs on K = W^T W
         prestress = bool(prm["prestress"])
-        system = assemble_system(net, reduction, kn_s, ks_s, assemble=name == "amg" or prestress)
+        setup = None
+        if self.family is not None and not prestress:
+            setup = self.family.law_setup(packing, kn_s, ks_s, name, R0)
+        if setup is None:
+            setup = _fresh_setup(packing, kn_s, ks_s, name, R0, prestress)
+        net, reduction = setup.system.network, setup.system.reduction
+        system = setup.system
         force = self.law.contact_forces(packing) / (k0 * R0) if prestress else None
         if force is not None:
             system = add_prestress(system, force)
+            setup = replace(setup, system=system)
 
         # iteration 0: the affine field of the whole network (the uniform-strain estimate)
-        sqK_all = contact_stiffness_tensors(net.normals, np.sqrt(kn_s), np.sqrt(ks_s))
-        G0 = (sqK_all @ net.affine_map() @ P).reshape(-1, P.shape[1])
+        G0 = setup.affine
         s_ref = iterative.tall_norm(G0)
         C0 = unit * (G0.T @ G0)
         geometric_all = None if force is None else pair_hessian(net.branch, 0.0, force)
         if geometric_all is not None:
             C0 += unit * (P.T @ uniform_geometric_energy(net.branch, geometric_all) @ P)
         t1 = time.perf_counter()
-        it = self._iterate(system, packing, C0, P, unit, name, R0)
+        it = self._iterate(setup, C0, P, unit)
         self.history = it.history
         t2 = time.perf_counter()
 
@@ -359,17 +519,15 @@ class KrylovCalculator(Calculator):
 
     def _iterate(
         self,
-        system: FluctuationSystem,
-        packing: Packing,
+        setup: _LawSetup,
         C0: NDArray[np.float64],
         P: NDArray[np.float64],
         unit: float,
-        preconditioner: str,
-        length_scale: float,
     ) -> _Iterate:
         """Block CG until the error estimate is below ``rtol`` (or ``iterations`` are done)."""
         t_start = time.perf_counter()
         prm = self.parameters
+        system = setup.system
         fixed = prm["iterations"]
         nv = P.shape[1]
         x = np.zeros((system.ndof, nv))
@@ -377,7 +535,7 @@ class KrylovCalculator(Calculator):
         if fixed == 0 or system.ndof == 0:
             return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
         K = system.stiffness_matrix() if system.upper is not None else None
-        M = system_preconditioner(system, packing, preconditioner, length_scale, K)
+        M = setup.preconditioner(system, K)
         # products with K = W^T W through W (the assembled K with prestress); the Gram form
         # of the iterate from the energy decrease of each step (q x q): C_k = C_{k-1} - D_k
         G0 = system.fixed_energy_factor @ P
@@ -392,9 +550,9 @@ class KrylovCalculator(Calculator):
             assert K is not None
             product: iterative.Operator = K.dot
         else:
-            product = iterative.GramProduct(system.matrix_free_operator)
+            product = setup.gram_product()
         rhs = system.rhs @ P
-        setup = time.perf_counter() - t_start
+        setup_seconds = time.perf_counter() - t_start
         x0 = self._warm_start(system, nv)
         if x0 is not None:  # E(X) = X^T K X - X^T B - B^T X; C(X) = C(0) + unit E(X)
             r0 = rhs - product(x0)
@@ -420,7 +578,7 @@ class KrylovCalculator(Calculator):
                     )
         if x0 is not None:
             x = x0 + x if k else x0
-        return _Iterate(k, x, est, history, warm=x0 is not None, setup_seconds=setup)
+        return _Iterate(k, x, est, history, warm=x0 is not None, setup_seconds=setup_seconds)
 
     def _warm_start(self, system: FluctuationSystem, nv: int) -> NDArray[np.float64] | None:
         """:attr:`initial` where it applies (``rtol`` mode, its shape, no prestress)."""
@@ -451,6 +609,9 @@ def sweep_krylov(
     bound with its own error estimate; it differs from a fresh :class:`KrylovCalculator`
     computation by at most about ``rtol`` (another admissible field), not to round-off. A
     law whose unknowns differ (``Ks = 0`` drops the rotations) starts from the affine field.
+    The laws share one set-up (:class:`KrylovFamily`: the network's reduction, numbering and
+    the normal and tangential parts of its operators, docs/theory.md §8), so that a later
+    law of a Ks/Kn sweep builds only its preconditioner's inverse blocks and coarse factor.
 
     Parameters
     ----------
@@ -481,11 +642,13 @@ def sweep_krylov(
     """
     results: list[xr.Dataset] = []
     solved: list[tuple[float, NDArray[np.float64]]] = []
+    family = KrylovFamily()
     with iterative.reused_heap():  # one heap for all laws: their blocks have equal sizes
         for law in laws:
             ratio = float(np.mean(law.ks) / np.mean(law.kn))
             calc = KrylovCalculator(law, **parameters)
             calc.initial = secant_start(solved, ratio, log=True)
+            calc.family = family
             results.append(calc.compute(packing, fields=fields, loads=loads).result)
             if calc.solution is not None:
                 solved.append((ratio, calc.solution))
@@ -501,6 +664,7 @@ __all__ = [
     "MAX_AGGREGATES",
     "PRECONDITIONERS",
     "KrylovCalculator",
+    "KrylovFamily",
     "relative_error_estimate",
     "sweep_krylov",
     "tail_estimate",
