@@ -297,21 +297,31 @@ def test_diagonal_blocks_with_bonds_to_own_images(shape):
     np.testing.assert_allclose(net.diagonal_blocks(sqrt_k), expected, rtol=0, atol=1e-12)
 
 
-@settings(max_examples=60, deadline=None)
-@given(n=st.integers(0, 300), data=st.data(), mask=st.booleans())
-def test_without_equals_the_mask(n, data, mask):
-    """Cutting runs out of a 1-D array equals boolean masking, on both paths (few
-    positions, and the mask beyond the limit)."""
-    import granmod.network as network
-
-    values = np.arange(n, dtype=float) * 1.5
-    chosen = data.draw(st.sets(st.integers(0, n - 1), max_size=n)) if n else set()
-    positions = np.array(sorted(chosen), dtype=np.int64)
-    keep = np.ones(n, bool)
-    keep[positions] = False
-    limit = network._FEW_REMOVED
-    try:
-        network._FEW_REMOVED = -1 if mask else limit
-        np.testing.assert_array_equal(network._without(values, positions), values[keep])
-    finally:
-        network._FEW_REMOVED = limit
+@pytest.mark.parametrize("dim", [2, 3])
+def test_energy_operator_with_held_components_is_the_end_maps(dim):
+    """W equals the contacts' end maps placed on the unknowns, column by column; a held
+    component (translations of one particle, rotations of another) is an explicit zero in
+    column 0, and every part of energy_operators shares one pattern."""
+    net = network(dim)
+    rng = np.random.default_rng(8)
+    every = np.ones(net.n_particles, bool)
+    has_t, has_r = every.copy(), every.copy()
+    has_t[0], has_r[1] = False, False
+    dof = net.dof_numbering(has_t, has_r, net.locality_order())
+    root = contact_stiffness_tensors(net.normals, rng.uniform(0.5, 2, net.n_contacts), 0.3)
+    W = net.energy_operator(root, dof)
+    Wa, Wb = net.end_maps(root)
+    d = net.dim
+    expected = np.zeros(W.shape)
+    for c in range(net.n_contacts):  # a reference, contact by contact
+        for end, block in ((net.tail[c], Wa[c]), (net.head[c], Wb[c])):
+            for k, col in enumerate(dof[end]):
+                if col >= 0:
+                    expected[c * d : (c + 1) * d, col] += block[:, k]
+    np.testing.assert_allclose(W.toarray(), expected, rtol=0, atol=1e-14)
+    assert np.all(np.diff(W.indptr) == 2 * dof.shape[1])
+    held = (np.concatenate([dof[net.tail], dof[net.head]], axis=1) < 0).any()
+    assert held
+    other = net.energy_operators([root, 2.0 * root], dof)
+    assert other[0].indices is other[1].indices
+    np.testing.assert_allclose(other[1].toarray(), 2.0 * expected, rtol=0, atol=1e-14)

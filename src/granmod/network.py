@@ -26,7 +26,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -405,8 +404,9 @@ class ContactNetwork:
         The energy factor of a fluctuation field: ``G = G_aff + W x`` with ``G^T G / 2`` its
         energy, ``W^T W`` the stiffness and ``-W^T G_aff`` the affine forces. Built row by row
         in CSR order (each contact component touches the ``2 p`` unknowns of its two ends;
-        held components, ``dof < 0``, are left out; a bond to a particle's own image keeps
-        both entries of a column, which every product sums).
+        a held component, ``dof < 0``, is an explicit zero in column 0, so that every row
+        has ``2 p`` entries and nothing is cut out of the arrays; a bond to a particle's own
+        image keeps both entries of a column, which every product sums).
 
         Parameters
         ----------
@@ -429,23 +429,18 @@ class ContactNetwork:
         m, d, p = self.n_contacts, self.dim, self.dofs_per_particle
         ndof = int(dof.max()) + 1 if dof.size else 0
         cols = np.concatenate([dof[self.tail], dof[self.head]], axis=1)  # (M, 2p)
-        held = cols < 0
-        per_row = np.repeat(2 * p - held.sum(axis=1), d)
-        indptr = np.concatenate([[0], np.cumsum(per_row)])
-        itype = np.int32 if max(ndof, indptr[-1]) < 2**31 - 1 else np.int64
-        indices = np.broadcast_to(cols.astype(itype)[:, None, :], (m, d, 2 * p)).ravel()
-        gone = None
-        if held.any():
-            c, e = np.nonzero(held)  # flat positions of (contact c, row i, column e)
-            gone = np.sort(((c[:, None] * d + np.arange(d)) * (2 * p) + e[:, None]).ravel())
-            indices = _without(indices, gone)
-        indptr = indptr.astype(itype)
+        held_c, held_e = np.nonzero(cols < 0)  # few: the pinned particles' components
+        rows = m * d
+        itype = np.int32 if max(ndof, rows * 2 * p) < 2**31 - 1 else np.int64
+        indptr = np.arange(0, rows * 2 * p + 1, 2 * p, dtype=itype)
+        cols = cols.astype(itype)
+        cols[held_c, held_e] = 0  # an explicit zero in column 0: nothing is cut out
+        indices = np.broadcast_to(cols[:, None, :], (m, d, 2 * p)).ravel()
         out = []
         for sqrt_stiffness in sqrt_stiffnesses:
-            data = self._energy_operator_values(sqrt_stiffness).ravel()
-            if gone is not None:
-                data = _without(data, gone)
-            W = sp.csr_matrix((data, indices, indptr), shape=(m * d, ndof))
+            vals = self._energy_operator_values(sqrt_stiffness)
+            vals[held_c, :, held_e] = 0.0
+            W = sp.csr_matrix((vals.ravel(), indices, indptr), shape=(rows, ndof))
             W.indices, W.indptr = indices, indptr  # the very arrays: one pattern, shared
             out.append(W)
         return out
@@ -454,13 +449,11 @@ class ContactNetwork:
         """(M, d, 2p) ``[W_a, W_b]`` of :meth:`end_maps`, written in place."""
         d, p = self.dim, self.dofs_per_particle
         vals = np.empty((self.n_contacts, d, 2 * p))
-        vals[:, :, :d] = sqrt_stiffness
-        if self.rotations:
-            np.matmul(sqrt_stiffness, self.rotation_arm, out=vals[:, :, d:p])
+        np.negative(sqrt_stiffness, out=vals[:, :, :d])  # W_a = -[K^1/2, K^1/2 j]
+        vals[:, :, p : p + d] = sqrt_stiffness  # W_b = [K^1/2, -K^1/2 j]
+        if self.rotations:  # both ends' rotation part is -K^1/2 j
+            np.matmul(vals[:, :, :d], self.rotation_arm, out=vals[:, :, d:p])
             vals[:, :, p + d :] = vals[:, :, d:p]
-            vals[:, :, p + d :] *= -1.0
-        vals[:, :, p : p + d] = sqrt_stiffness
-        vals[:, :, :p] *= -1.0
         return vals
 
     def diagonal_blocks(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -516,27 +509,6 @@ def _one_end_incidence(ends: NDArray[np.int64], n_particles: int) -> sp.csr_matr
     """(N, M) CSR matrix with a 1 at (``ends[c]``, c): sums per-contact rows per particle."""
     m = ends.size
     return sp.csr_matrix((np.ones(m), (ends, np.arange(m))), shape=(n_particles, m))
-
-
-#: Up to this many entries :func:`_without` copies the runs between them; beyond, a mask.
-_FEW_REMOVED = 4096
-
-
-def _without(values: NDArray[Any], positions: NDArray[np.int64]) -> NDArray[Any]:
-    """``values`` (1-D) without the entries at the sorted, distinct ``positions``.
-
-    Few positions (the held components of a pinned particle) are cut out by copying the
-    runs between them: one pass, where a boolean mask over the whole array (``np.delete``
-    builds one) costs a branch per entry; with it ``W`` of 3·10^5 contacts took 0.32-0.42 s
-    to build, 0.27-0.31 s with the runs (docs/benchmarks.md, "Ks/Kn sweeps with krylov").
-    """
-    if positions.size > _FEW_REMOVED:
-        keep = np.ones(values.size, bool)
-        keep[positions] = False
-        return values[keep]
-    starts = np.concatenate([[0], positions + 1])
-    stops = np.concatenate([positions, [values.size]])
-    return np.concatenate([values[a:b] for a, b in zip(starts, stops, strict=True)])
 
 
 @dataclass(frozen=True)
