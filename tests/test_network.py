@@ -112,9 +112,8 @@ def test_assembled_energy_is_the_sum_of_contact_energies(dim, rotations):
         dense[hi * p : (hi + 1) * p, lo * p : (lo + 1) * p] += blk.T
     perm = dof.ravel()
     np.testing.assert_allclose(dense, full.toarray()[np.ix_(perm, perm)], atol=1e-12)
-    # and so do the diagonal blocks from the energy operator's end maps
-    sqrt_k = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(0.3))
-    np.testing.assert_allclose(net.diagonal_blocks(sqrt_k), pb.diag, rtol=0, atol=1e-12)
+    # and so do the diagonal blocks summed from the contacts' end blocks alone
+    np.testing.assert_allclose(net.diagonal_blocks(K), pb.diag, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -130,7 +129,8 @@ def test_assembled_energy_is_the_sum_of_contact_energies(dim, rotations):
     ids=["2d", "3d", "3d-no-rotations", "own-image", "hexagonal"],
 )
 def test_every_route_to_the_diagonal_blocks_gives_the_assembled_ones(net):
-    """From K (cluster, assembly) and from K^1/2 (krylov): the diagonal blocks of the matrix."""
+    """From the element blocks (cluster, assembly), from the end blocks alone (krylov) and
+    as W^T W of the energy operator: the diagonal blocks of the matrix."""
     rng = np.random.default_rng(3)
     kn, ks = rng.uniform(0.5, 2, net.n_contacts), rng.uniform(0.1, 1, net.n_contacts)
     K = contact_stiffness_tensors(net.normals, kn, ks)
@@ -140,7 +140,10 @@ def test_every_route_to_the_diagonal_blocks_gives_the_assembled_ones(net):
     full = solvers.full_from_upper(upper).toarray()
     assembled = np.stack([full[np.ix_(d, d)] for d in dof])
     np.testing.assert_allclose(net.particle_blocks(K).diag, assembled, atol=1e-12)
-    np.testing.assert_allclose(net.diagonal_blocks(root), assembled, atol=1e-12)
+    np.testing.assert_allclose(net.diagonal_blocks(K), assembled, atol=1e-12)
+    W = net.energy_operator(root, dof)
+    gram = (W.T @ W).toarray()
+    np.testing.assert_allclose(np.stack([gram[np.ix_(d, d)] for d in dof]), assembled, atol=1e-12)
     iu, ju = np.triu_indices(net.dofs_per_particle)
     np.testing.assert_allclose(net.particle_blocks_upper(K)[0], assembled[:, iu, ju], atol=1e-12)
 
@@ -293,8 +296,8 @@ def test_diagonal_blocks_with_bonds_to_own_images(shape):
     every = np.ones(net.n_particles, bool)
     upper, dof = net.assemble_upper(contact_stiffness_tensors(net.normals, kn, ks), every, every)
     expected = diagonal_blocks_of(solvers.full_from_upper(upper), dof)
-    sqrt_k = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(ks))
-    np.testing.assert_allclose(net.diagonal_blocks(sqrt_k), expected, rtol=0, atol=1e-12)
+    K = contact_stiffness_tensors(net.normals, kn, ks)
+    np.testing.assert_allclose(net.diagonal_blocks(K), expected, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

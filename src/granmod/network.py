@@ -207,12 +207,38 @@ class ContactNetwork:
         The energy of a contact is ``1/2 [x_a; x_b]^T [[K_aa, K_ab], [K_ab^T, K_bb]] [x_a; x_b]``
         for its fluctuation part.
         """
-        Sa, Sb = self.arm_maps()
-        KSa, KSb = K @ Sa, K @ Sb
-        Kaa = np.swapaxes(Sa, 1, 2) @ KSa
-        Kbb = np.swapaxes(Sb, 1, 2) @ KSb
-        Kab = -(np.swapaxes(Sa, 1, 2) @ KSb)
-        return Kaa, Kbb, Kab
+        Kaa, Kbb = self.end_blocks(K)
+        return Kaa, Kbb, self._cross_blocks(Kaa)
+
+    def end_blocks(
+        self, K: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(M, p, p) ``K_aa = S_a^T K S_a`` and ``K_bb = S_b^T K S_b`` of the (M, d, d) ``K``.
+
+        With ``S_a = [I, j]``, ``S_b = [I, -j]`` (:meth:`arm_maps`): ``K_aa = [[K, K j], [j^T
+        K, j^T K j]]``, and ``K_bb`` is ``K_aa`` with its translation-rotation blocks negated;
+        only the (M, d, r) product ``K j`` and ``j^T (K j)`` are formed.
+        """
+        d, p = self.dim, self.dofs_per_particle
+        Kaa = np.empty((self.n_contacts, p, p))
+        Kaa[:, :d, :d] = K
+        if self.rotations:
+            j = self.rotation_arm
+            Kj = K @ j
+            Kaa[:, :d, d:] = Kj
+            Kaa[:, d:, :d] = np.swapaxes(Kj, 1, 2)
+            np.matmul(np.swapaxes(j, 1, 2), Kj, out=Kaa[:, d:, d:])
+        Kbb = Kaa.copy()
+        Kbb[:, :d, d:] *= -1.0
+        Kbb[:, d:, :d] *= -1.0
+        return Kaa, Kbb
+
+    def _cross_blocks(self, Kaa: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``K_ab = -S_a^T K S_b = -[[K, -K j], [j^T K, -j^T K j]]`` from :meth:`end_blocks`."""
+        d = self.dim
+        Kab = -Kaa
+        Kab[:, :, d:] *= -1.0
+        return Kab
 
     def affine_forces(self, K: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         """Right-hand sides of the fluctuation problem per contact end, each (M, p, d²).
@@ -456,22 +482,15 @@ class ContactNetwork:
             vals[:, :, p + d :] = vals[:, :, d:p]
         return vals
 
-    def diagonal_blocks(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(N, p, p) diagonal blocks of the stiffness from the square-root contact stiffnesses.
+    def diagonal_blocks(self, K: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, p, p) diagonal blocks of the stiffness from the (M, d, d) contact stiffnesses.
 
-        ``W_a^T W_a`` and ``W_b^T W_b`` of :meth:`end_maps` (``= K_aa``, ``K_bb``), summed by
-        :meth:`summed_diagonal`; no full element blocks are formed. The two ends differ only
-        in the sign of the arm (``W_a = -[K^1/2, K^1/2 j]``, ``W_b = [K^1/2, -K^1/2 j]``), so
-        ``K_bb`` is ``K_aa`` with its translation-rotation blocks negated: one product.
+        The contacts' :meth:`end_blocks` summed by :meth:`summed_diagonal` (a bond to the
+        particle's own image adds its cross terms); no full element blocks are formed.
         """
-        Wa, Wb = self.end_maps(sqrt_stiffness)
+        Kaa, Kbb = self.end_blocks(K)
         own = np.flatnonzero(self.tail == self.head)
-        cross = np.matmul(np.swapaxes(Wa[own], 1, 2), Wb[own])  # W_a^T W_b = K_ab
-        Kaa = np.matmul(np.swapaxes(Wa, 1, 2), Wa)  # half the time of the einsum
-        d = self.dim
-        sign = np.ones((self.dofs_per_particle,) * 2)
-        sign[:d, d:] = sign[d:, :d] = -1.0
-        return self.summed_diagonal(Kaa, Kaa * sign, cross)
+        return self.summed_diagonal(Kaa, Kbb, self._cross_blocks(Kaa[own]))
 
     def particle_blocks_upper(
         self, K: NDArray[np.float64]

@@ -575,7 +575,7 @@ class FluctuationSystem:
 
     def diagonal_blocks(self) -> NDArray[np.float64]:
         """(N, p, p) every particle's diagonal block of ``K`` (held components included)."""
-        return self.core.diagonal_blocks(self.sqrt_stiffness)
+        return self.core.diagonal_blocks(self.stiffness)
 
     def centre_relative_displacements(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """(Mc, d, q) relative displacements of the core contacts' centres (no rotations)."""

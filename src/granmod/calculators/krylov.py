@@ -144,7 +144,9 @@ class _LawSetup:
     """What one law's iteration is built from: a fresh set-up, or a law of a family."""
 
     system: FluctuationSystem
-    affine: NDArray[np.float64]  # (M d, n_voigt) G_0 of every contact: the uniform field
+    #: row blocks of the (M d, n_voigt) ``G_0`` of every contact, the uniform field (its
+    #: Gram forms do not depend on the order of the rows)
+    affine: tuple[NDArray[np.float64], ...]
     #: the preconditioner of the (possibly prestressed) system and its assembled K (or None)
     preconditioner: Callable[[FluctuationSystem, sp.csr_matrix | None], iterative.Operator]
     gram_product: Callable[[], iterative.GramProduct]
@@ -161,6 +163,8 @@ def _fresh_setup(
     """The network, its reduction and system for the scaled ``kn``, ``ks``, built afresh.
 
     Only multigrid and prestress need the assembled matrix; the rest runs on ``K = W^T W``.
+    The uniform field's ``G_0`` is the system's for the core contacts and is formed only
+    for the others (rattlers', danglers' and finite clusters' contacts).
     """
     P = voigt_to_full(packing.dim)
     tang = ks > 0
@@ -169,8 +173,13 @@ def _fresh_setup(
     )
     reduction = reduce_network(net, tang)
     system = assemble_system(net, reduction, kn, ks, assemble=name == "amg" or prestress)
-    sqK_all = contact_stiffness_tensors(net.normals, np.sqrt(kn), np.sqrt(ks))
-    affine = (sqK_all @ net.affine_map() @ P).reshape(-1, P.shape[1])
+    rest = np.flatnonzero(~reduction.core_c)
+    others = net.subset(rest)
+    sqK = contact_stiffness_tensors(others.normals, np.sqrt(kn[rest]), np.sqrt(ks[rest]))
+    affine = (
+        system.fixed_energy_factor @ P,
+        (sqK @ others.affine_map() @ P).reshape(-1, P.shape[1]),
+    )
 
     def build(solved: FluctuationSystem, K: sp.csr_matrix | None) -> iterative.Operator:
         return system_preconditioner(solved, packing, name, length_scale, K)
@@ -226,7 +235,7 @@ class KrylovFamily:
         assert self._system is not None
         assert self._affine is not None
         root = float(np.sqrt(beta))
-        affine = self._affine[0] + root * self._affine[1]
+        affine = (self._affine[0] + root * self._affine[1],)
         return _LawSetup(
             self._system.at(beta),
             affine,
@@ -415,9 +424,11 @@ class KrylovCalculator(Calculator):
             setup = replace(setup, system=system)
 
         # iteration 0: the affine field of the whole network (the uniform-strain estimate)
-        G0 = setup.affine
-        s_ref = iterative.tall_norm(G0)
-        C0 = unit * (G0.T @ G0)
+        gram0 = np.zeros((P.shape[1],) * 2)
+        for block in setup.affine:
+            gram0 += iterative.tall_gram(block, block)[0]
+        s_ref = float(np.sqrt(max(np.linalg.eigvalsh(gram0).max(initial=0.0), 0.0)))
+        C0 = unit * gram0
         geometric_all = None if force is None else pair_hessian(net.branch, 0.0, force)
         if geometric_all is not None:
             C0 += unit * (P.T @ uniform_geometric_energy(net.branch, geometric_all) @ P)
@@ -427,7 +438,7 @@ class KrylovCalculator(Calculator):
         t2 = time.perf_counter()
 
         self.solution = None if it.affine else it.x
-        C, mech = self._stiffness(system, it, G0, s_ref, geometric_all)
+        C, mech = self._stiffness(system, it, setup.affine, s_ref, geometric_all)
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:
             fields = self._fields(packing, system, it, (kn, ks), strains, geometric_all)
@@ -454,7 +465,7 @@ class KrylovCalculator(Calculator):
         self,
         system: FluctuationSystem,
         it: _Iterate,
-        G0: NDArray[np.float64],
+        affine: tuple[NDArray[np.float64], ...],
         s_ref: float,
         geometric_all: NDArray[np.float64] | None,
     ) -> tuple[NDArray[np.float64], Any]:
@@ -467,7 +478,7 @@ class KrylovCalculator(Calculator):
         d = system.network.dim
         P = voigt_to_full(d)
         Q = np.linalg.pinv(P)  # full strain -> Voigt (engineering shear)
-        G = G0 if it.affine else system.energy_factor(it.x, P)
+        G = np.concatenate(affine) if it.affine else system.energy_factor(it.x, P)
         rtol = self.parameters["zero_modulus_rtol"]
         C, mech = _clean_stiffness(np.linalg.qr(G, mode="r") @ Q, d, rtol, s_ref)
         if geometric_all is not None and it.affine:
