@@ -144,9 +144,10 @@ class _LawSetup:
     """What one law's iteration is built from: a fresh set-up, or a law of a family."""
 
     system: FluctuationSystem
-    #: row blocks of the (M d, n_voigt) ``G_0`` of every contact, the uniform field (its
-    #: Gram forms do not depend on the order of the rows)
-    affine: tuple[NDArray[np.float64], ...]
+    #: the uniform field's ``G_0`` (rows, n_voigt) of the core contacts (the system's) and of
+    #: the others; together every contact's (their Gram forms need no order of the rows)
+    affine_core: NDArray[np.float64]
+    affine_rest: NDArray[np.float64]
     #: the preconditioner of the (possibly prestressed) system and its assembled K (or None)
     preconditioner: Callable[[FluctuationSystem, sp.csr_matrix | None], iterative.Operator]
     gram_product: Callable[[], iterative.GramProduct]
@@ -173,20 +174,35 @@ def _fresh_setup(
     )
     reduction = reduce_network(net, tang)
     system = assemble_system(net, reduction, kn, ks, assemble=name == "amg" or prestress)
-    rest = np.flatnonzero(~reduction.core_c)
-    others = net.subset(rest)
-    sqK = contact_stiffness_tensors(others.normals, np.sqrt(kn[rest]), np.sqrt(ks[rest]))
-    affine = (
-        system.fixed_energy_factor @ P,
-        (sqK @ others.affine_map() @ P).reshape(-1, P.shape[1]),
-    )
 
     def build(solved: FluctuationSystem, K: sp.csr_matrix | None) -> iterative.Operator:
         return system_preconditioner(solved, packing, name, length_scale, K)
 
     return _LawSetup(
-        system, affine, build, lambda: iterative.GramProduct(system.matrix_free_operator)
+        system,
+        system.fixed_energy_factor @ P,
+        _uniform_field_outside_core(system, kn, ks, P),
+        build,
+        lambda: iterative.GramProduct(system.matrix_free_operator),
     )
+
+
+def _uniform_field_outside_core(
+    system: FluctuationSystem,
+    kn: NDArray[np.float64],
+    ks: NDArray[np.float64],
+    P: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """(rows, n_voigt) ``G_0`` of the contacts outside the core.
+
+    Rattlers', danglers' and finite clusters' contacts, for the scaled ``kn``, ``ks`` (M,)
+    of every contact; with the core's (:attr:`FluctuationSystem.fixed_energy_factor`) the
+    uniform field of the network.
+    """
+    rest = np.flatnonzero(~system.reduction.core_c)
+    others = system.network.subset(rest)
+    sqK = contact_stiffness_tensors(others.normals, np.sqrt(kn[rest]), np.sqrt(ks[rest]))
+    return (sqK @ others.affine_map() @ P).reshape(-1, P.shape[1])
 
 
 class KrylovFamily:
@@ -212,7 +228,8 @@ class KrylovFamily:
         self._kn = np.empty(0)
         self._ks = np.empty(0)
         self._system: LawFamilySystem | None = None
-        self._affine: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        #: the uniform field outside the core, normal and tangential parts
+        self._rest: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._preconditioner: FamilyPreconditioner | None = None
         self._products: tuple[iterative.GramProduct, iterative.GramProduct] | None = None
 
@@ -233,14 +250,15 @@ class KrylovFamily:
         if beta is None:
             return None
         assert self._system is not None
-        assert self._affine is not None
+        assert self._rest is not None
         root = float(np.sqrt(beta))
-        affine = (self._affine[0] + root * self._affine[1],)
+        system = self._system.at(beta)
         return _LawSetup(
-            self._system.at(beta),
-            affine,
+            system,
+            system.fixed_energy_factor @ voigt_to_full(packing.dim),
+            self._rest[0] + root * self._rest[1],
             lambda _system, _K: self._family_preconditioner(packing, length_scale).at(beta),
-            lambda: self._gram_products()[0].combined(self._gram_products()[1], root),
+            lambda: self._gram_product(root),
         )
 
     def _build(
@@ -251,15 +269,15 @@ class KrylovFamily:
         name: str,
         length_scale: float,
     ) -> None:
-        """The parts of the reference law (the first): network, reduction, system, affine."""
+        """The reference law's (the first's) network, reduction, system and uniform field."""
         P = voigt_to_full(packing.dim)
         net = ContactNetwork.from_packing(packing, rotations=True, length_scale=length_scale)
         reduction = reduce_network(net, ks > 0)
         self._system = LawFamilySystem.build(net, reduction, kn, ks)
-        affine = net.affine_map() @ P
-        self._affine = tuple(  # type: ignore[assignment]
-            (contact_stiffness_tensors(net.normals, *roots) @ affine).reshape(-1, P.shape[1])
-            for roots in ((np.sqrt(kn), 0.0), (0.0, np.sqrt(ks)))
+        zero = np.zeros_like(kn)
+        self._rest = (
+            _uniform_field_outside_core(self._system.normal, kn, zero, P),
+            _uniform_field_outside_core(self._system.tangential, zero, ks, P),
         )
         self._packing, self._name, self._kn, self._ks = packing, name, kn, ks
 
@@ -284,6 +302,11 @@ class KrylovFamily:
                 self._system, packing, self._name, length_scale
             )
         return self._preconditioner
+
+    def _gram_product(self, root: float) -> iterative.GramProduct:
+        """Products with ``W_n + root W_t`` from both parts' products, built once."""
+        normal, tangential = self._gram_products()
+        return normal.combined(tangential, root)
 
     def _gram_products(self) -> tuple[iterative.GramProduct, iterative.GramProduct]:
         """Products with both parts' ``W`` (sorted rows, transposes), built once."""
@@ -424,21 +447,20 @@ class KrylovCalculator(Calculator):
             setup = replace(setup, system=system)
 
         # iteration 0: the affine field of the whole network (the uniform-strain estimate)
-        gram0 = np.zeros((P.shape[1],) * 2)
-        for block in setup.affine:
-            gram0 += iterative.tall_gram(block, block)[0]
+        gram_core = iterative.tall_gram(setup.affine_core, setup.affine_core)[0]
+        gram0 = gram_core + iterative.tall_gram(setup.affine_rest, setup.affine_rest)[0]
         s_ref = float(np.sqrt(max(np.linalg.eigvalsh(gram0).max(initial=0.0), 0.0)))
         C0 = unit * gram0
         geometric_all = None if force is None else pair_hessian(net.branch, 0.0, force)
         if geometric_all is not None:
             C0 += unit * (P.T @ uniform_geometric_energy(net.branch, geometric_all) @ P)
         t1 = time.perf_counter()
-        it = self._iterate(setup, C0, P, unit)
+        it = self._iterate(setup, C0, gram_core, P, unit)
         self.history = it.history
         t2 = time.perf_counter()
 
         self.solution = None if it.affine else it.x
-        C, mech = self._stiffness(system, it, setup.affine, s_ref, geometric_all)
+        C, mech = self._stiffness(system, it, setup, s_ref, geometric_all)
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:
             fields = self._fields(packing, system, it, (kn, ks), strains, geometric_all)
@@ -465,7 +487,7 @@ class KrylovCalculator(Calculator):
         self,
         system: FluctuationSystem,
         it: _Iterate,
-        affine: tuple[NDArray[np.float64], ...],
+        setup: _LawSetup,
         s_ref: float,
         geometric_all: NDArray[np.float64] | None,
     ) -> tuple[NDArray[np.float64], Any]:
@@ -478,7 +500,10 @@ class KrylovCalculator(Calculator):
         d = system.network.dim
         P = voigt_to_full(d)
         Q = np.linalg.pinv(P)  # full strain -> Voigt (engineering shear)
-        G = np.concatenate(affine) if it.affine else system.energy_factor(it.x, P)
+        if it.affine:
+            G = np.concatenate([setup.affine_core, setup.affine_rest])
+        else:
+            G = system.energy_factor(it.x, P)
         rtol = self.parameters["zero_modulus_rtol"]
         C, mech = _clean_stiffness(np.linalg.qr(G, mode="r") @ Q, d, rtol, s_ref)
         if geometric_all is not None and it.affine:
@@ -532,10 +557,15 @@ class KrylovCalculator(Calculator):
         self,
         setup: _LawSetup,
         C0: NDArray[np.float64],
+        gram_core: NDArray[np.float64],
         P: NDArray[np.float64],
         unit: float,
     ) -> _Iterate:
-        """Block CG until the error estimate is below ``rtol`` (or ``iterations`` are done)."""
+        """Block CG until the error estimate is below ``rtol`` (or ``iterations`` are done).
+
+        ``gram_core`` is ``G_0^T G_0`` of the core's uniform field (:attr:`_LawSetup.
+        affine_core`), the energy form at the affine field of the core before prestress.
+        """
         t_start = time.perf_counter()
         prm = self.parameters
         system = setup.system
@@ -549,8 +579,7 @@ class KrylovCalculator(Calculator):
         M = setup.preconditioner(system, K)
         # products with K = W^T W through W (the assembled K with prestress); the Gram form
         # of the iterate from the energy decrease of each step (q x q): C_k = C_{k-1} - D_k
-        G0 = system.fixed_energy_factor @ P
-        core0 = G0.T @ G0
+        core0 = gram_core
         if system.geometric is not None:
             centres = system.centre_relative_displacements(np.zeros((system.ndof, P.shape[0])))
             core0 = core0 + P.T @ geometric_energy(centres, system.geometric)[0] @ P
