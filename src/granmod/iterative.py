@@ -218,12 +218,23 @@ class GramProduct:
         out = [cls(W) for W in Ws]
         first = out[0]
         for other in out[1:]:
+            if not first.same_pattern(other):
+                raise ValueError("GramProduct.of_one_pattern: the W differ in their pattern")
             for a, b in ((first.W, other.W), (first.WT, other.WT)):
-                if not (a.shape == b.shape and _same_array(a.indptr, b.indptr)
-                        and _same_array(a.indices, b.indices)):  # fmt: skip
-                    raise ValueError("GramProduct.of_one_pattern: the W differ in their pattern")
                 b.indices, b.indptr = a.indices, a.indptr
         return out
+
+    def same_pattern(self, other: GramProduct) -> bool:
+        """Whether ``other``'s ``W`` and ``W^T`` hold this one's sparsity pattern.
+
+        At no cost where they share the index arrays (:meth:`of_one_pattern`).
+        """
+        return all(
+            a.shape == b.shape
+            and _same_array(a.indptr, b.indptr)
+            and _same_array(a.indices, b.indices)
+            for a, b in ((self.W, other.W), (self.WT, other.WT))
+        )
 
     def combined(self, other: GramProduct, weight: float) -> GramProduct:
         """The products of ``W + weight W'``, ``W'`` the matrix of ``other``.
@@ -234,13 +245,7 @@ class GramProduct:
         a transpose; the index arrays are shared, not copied (compared only where they are
         not the same arrays).
         """
-        same = all(
-            a.shape == b.shape
-            and _same_array(a.indptr, b.indptr)
-            and _same_array(a.indices, b.indices)
-            for a, b in ((self.W, other.W), (self.WT, other.WT))
-        )
-        if not same:
+        if not self.same_pattern(other):
             raise ValueError("GramProduct.combined: the two W differ in their sparsity pattern")
         out = object.__new__(GramProduct)
         out.shape = self.shape
