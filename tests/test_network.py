@@ -302,7 +302,7 @@ def test_diagonal_blocks_with_bonds_to_own_images(shape):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_energy_operator_with_held_components_is_the_end_maps(dim):
-    """W equals the contacts' end maps placed on the unknowns, column by column; a held
+    """W equals the contacts' end maps (from the arm maps) placed on the unknowns; a held
     component (translations of one particle, rotations of another) is an explicit zero in
     column 0, and every part of energy_operators shares one pattern."""
     net = network(dim)
@@ -313,7 +313,10 @@ def test_energy_operator_with_held_components_is_the_end_maps(dim):
     dof = net.dof_numbering(has_t, has_r, net.locality_order())
     root = contact_stiffness_tensors(net.normals, rng.uniform(0.5, 2, net.n_contacts), 0.3)
     W = net.energy_operator(root, dof)
-    Wa, Wb = net.end_maps(root)
+    Sa, Sb = net.arm_maps()
+    Wa, Wb = -(root @ Sa), root @ Sb  # W x = K^1/2 (S_b x_b - S_a x_a)
+    np.testing.assert_allclose(np.concatenate(net.end_maps(root), axis=2),
+                               np.concatenate([Wa, Wb], axis=2), rtol=0, atol=1e-14)  # fmt: skip
     d = net.dim
     expected = np.zeros(W.shape)
     for c in range(net.n_contacts):  # a reference, contact by contact

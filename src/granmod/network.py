@@ -412,15 +412,12 @@ class ContactNetwork:
         """(M, d, p) ``W_a = -K^1/2 S_a``, ``W_b = K^1/2 S_b``: each end's part of ``W``.
 
         With ``S_a = [I, j]`` and ``S_b = [I, -j]`` (:meth:`arm_maps`): ``W_a = -[K^1/2,
-        K^1/2 j]``, ``W_b = [K^1/2, -K^1/2 j]`` (one product for both ends).
+        K^1/2 j]``, ``W_b = [K^1/2, -K^1/2 j]`` (one product for both ends): the two
+        halves of :meth:`_energy_operator_values`.
         """
-        if not self.rotations:
-            return -sqrt_stiffness, sqrt_stiffness.copy()
-        kj = sqrt_stiffness @ self.rotation_arm
-        return (
-            -np.concatenate([sqrt_stiffness, kj], axis=2),
-            np.concatenate([sqrt_stiffness, -kj], axis=2),
-        )
+        vals = self._energy_operator_values(sqrt_stiffness)
+        p = self.dofs_per_particle
+        return vals[:, :, :p], vals[:, :, p:]
 
     def energy_operator(
         self, sqrt_stiffness: NDArray[np.float64], dof: NDArray[np.int64]
@@ -472,7 +469,7 @@ class ContactNetwork:
         return out
 
     def _energy_operator_values(self, sqrt_stiffness: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(M, d, 2p) ``[W_a, W_b]`` of :meth:`end_maps`, written in place."""
+        """(M, d, 2p) ``[W_a, W_b]`` (:meth:`end_maps`), written in place."""
         d, p = self.dim, self.dofs_per_particle
         vals = np.empty((self.n_contacts, d, 2 * p))
         np.negative(sqrt_stiffness, out=vals[:, :, :d])  # W_a = -[K^1/2, K^1/2 j]
