@@ -252,6 +252,42 @@ def stages(packing, ks_kn: float, preconditioner: str, iterations: int = 10) -> 
                       "load_average": os.getloadavg()[0]}))  # fmt: skip
 
 
+def overlap(packing, ks_kn: float, preconditioner: str, repeats: int = 3) -> None:
+    """Wall time of the two halves of krylov's set-up, one after the other and side by side.
+
+    The products (:class:`granmod.iterative.GramProduct`) and the preconditioner of one
+    fresh set-up, built ``repeats`` times each way, alternated.
+    """
+    from granmod import iterative
+    from granmod.calculators.krylov import _fresh_setup
+    from granmod.laws import LinearContactLaw
+
+    kn, ks = LinearContactLaw.from_ratio(1.0, ks_kn).per_contact(packing)
+    k0, R0 = float(kn.mean()), float(packing.radii.mean())
+    setup = _fresh_setup(packing, kn / k0, ks / k0, preconditioner, R0, False)
+
+    def build_preconditioner():
+        return setup.preconditioner(setup.system, None)
+
+    for _ in range(repeats):
+        t = time.perf_counter()
+        M = build_preconditioner()
+        t1 = time.perf_counter()
+        gram = setup.gram_product()
+        serial = (t1 - t, time.perf_counter() - t1)
+        del M, gram
+        t = time.perf_counter()
+        gram, M = iterative.built_concurrently(setup.gram_product, build_preconditioner)
+        together = time.perf_counter() - t
+        del M, gram
+        print(json.dumps({"n": packing.n_particles, "dim": packing.dim,
+                          "preconditioner": preconditioner,
+                          "serial_preconditioner_s": round(serial[0], 3),
+                          "serial_products_s": round(serial[1], 3),
+                          "serial_s": round(sum(serial), 3), "together_s": round(together, 3),
+                          "load_average": os.getloadavg()[0]}), flush=True)  # fmt: skip
+
+
 def sweep(packing, ratios: list[float], rtol: float, preconditioner: str) -> None:
     """A Ks/Kn sweep: cold solves and :func:`sweep_krylov` alternated, then one error check.
 
@@ -311,7 +347,16 @@ def main() -> None:
         "--sweep", action="store_true",
         help="the --ks-kn values as one sweep: cold solves against sweep_krylov",
     )  # fmt: skip
+    ap.add_argument(
+        "--overlap", action="store_true",
+        help="the set-up's products and preconditioner built serially and side by side",
+    )  # fmt: skip
     args = ap.parse_args()
+    if args.overlap:
+        packing = make_packing(args.n[0], args.dim, args.generated, args.packing)
+        for pc in args.preconditioner:
+            overlap(packing, args.ks_kn[0], pc)
+        return
     if args.sweep:
         packing = make_packing(args.n[0], args.dim, args.generated, args.packing)
         for pc in args.preconditioner:

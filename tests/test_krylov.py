@@ -3,6 +3,7 @@ the bound decreases, the error estimate is honoured, and convergence reaches dis
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import numpy as np
@@ -396,6 +397,68 @@ def test_reused_heap_keeps_freed_blocks_for_the_next_and_nests():
     assert outside >= 16  # 4 KiB or 2 MiB pages: at least 32 faults for 64 MiB
     assert inner_done < outside / 4
     assert after >= outside / 4
+
+
+def test_built_concurrently_gives_both_results_and_every_error():
+    """The background builder runs in another thread; its result and the foreground's come
+    back in order, and an error of either is raised after both ended."""
+    import threading
+
+    from granmod import iterative
+
+    main = threading.get_ident()
+    seen: list[int] = []
+
+    def background() -> str:
+        seen.append(threading.get_ident())
+        return "products"
+
+    assert iterative.built_concurrently(background, lambda: 7) == ("products", 7)
+    assert len(seen) == 1
+    assert seen[0] != main
+
+    ended: list[str] = []
+
+    def slow_background() -> None:
+        time.sleep(0.05)
+        ended.append("background")
+
+    def failing() -> None:
+        raise ValueError("foreground failed")
+
+    with pytest.raises(ValueError, match="foreground failed"):
+        iterative.built_concurrently(slow_background, failing)
+    assert ended == ["background"]
+
+    def failing_background() -> None:
+        raise ParameterError("background failed")
+
+    with pytest.raises(ParameterError, match="background failed"):
+        iterative.built_concurrently(failing_background, lambda: 1)
+
+
+def test_iterative_set_up_in_two_threads_equals_the_serial_one(monkeypatch):
+    """Products and preconditioner built side by side give the stiffness of the serial
+    build to the last bit (krylov, both preconditioners of W, and discrete's iterative
+    route)."""
+    from granmod import iterative
+
+    p = random_packing(seed=5, n_side=8, dim=3)
+    law = LinearContactLaw.from_ratio(1.0, 0.1)
+
+    def compute_all() -> list[np.ndarray]:
+        out = [
+            KrylovCalculator(law, rtol=1e-4, preconditioner=name).compute(p, fields=False)
+            for name in ("jacobi", "two-level")
+        ]
+        out.append(DiscreteCalculator(law, solver="iterative").compute(p, fields=False))
+        return [o.result["stiffness_voigt"].values for o in out]
+
+    together = compute_all()
+    monkeypatch.setattr(iterative, "built_concurrently", lambda b, f: (b(), f()))
+    serial = compute_all()
+    for a, b in zip(together, serial, strict=True):
+        assert np.array_equal(a, b)
 
 
 def test_reused_heap_is_a_no_op_without_glibc(monkeypatch):

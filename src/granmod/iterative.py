@@ -10,6 +10,7 @@ every iteration) and by ``discrete`` with ``solver="iterative"`` (to discrete's 
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import ctypes
 import functools
@@ -17,7 +18,7 @@ import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -279,6 +280,29 @@ def rows_by_first_column(W: sp.csr_matrix) -> NDArray[np.int64]:
     if filled.any():
         first[filled] = np.minimum.reduceat(W.indices, W.indptr[:-1][filled])
     return np.argsort(first, kind="stable")
+
+
+_Built = TypeVar("_Built")
+_Other = TypeVar("_Other")
+
+
+def built_concurrently(
+    background: Callable[[], _Built], foreground: Callable[[], _Other]
+) -> tuple[_Built, _Other]:
+    """``(background(), foreground())``, the first run in a thread of its own meanwhile.
+
+    For the two independent halves of an iterative solver's set-up, the products
+    (:class:`GramProduct`: the sort and the transpose of ``W``) and the preconditioner (the
+    diagonal blocks and their inverses): both spend their time in numpy's and scipy's
+    compiled loops, which release the GIL, so that on two cores the pair takes about the
+    time of the longer (docs/benchmarks.md, "Set-up on both cores"). Each builds objects
+    of its own from read-only inputs; the results are those of running them one after the
+    other. An exception of either is raised once both have ended.
+    """
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        started = pool.submit(background)
+        other = foreground()
+        return started.result(), other
 
 
 # -------------------------------------------------------------------- preconditioners
@@ -805,6 +829,7 @@ __all__ = [
     "block_conjugate_gradients",
     "block_jacobi",
     "box_aggregates",
+    "built_concurrently",
     "column_norms",
     "diagonal_blocks_of",
     "preconditioner",

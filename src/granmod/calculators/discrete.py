@@ -1513,15 +1513,22 @@ class DiscreteCalculator(Calculator):
         name = self._iterative_preconditioner()
         K = system.stiffness_matrix() if system.upper is not None else None
         matrix_free = system.energy_operator is not None and system.geometric is None
-        if matrix_free:
-            product: iterative.Operator = iterative.GramProduct(system.matrix_free_operator)
-            nnz = system.matrix_free_operator.nnz
+
+        def build_preconditioner() -> iterative.Operator:
+            most = self.exact_max_aggregates[packing.dim]
+            return system_preconditioner(system, packing, name, R0, K, max_aggregates=most)
+
+        if matrix_free:  # the products built beside the preconditioner
+            W = system.matrix_free_operator
+            gram, M = iterative.built_concurrently(
+                lambda: iterative.GramProduct(W), build_preconditioner
+            )
+            product: iterative.Operator = gram
+            nnz = W.nnz
         else:
             matrix = K if K is not None else system.stiffness_matrix()
             product, nnz = matrix.dot, matrix.nnz
-        M = system_preconditioner(
-            system, packing, name, R0, K, max_aggregates=self.exact_max_aggregates[packing.dim]
-        )
+            M = build_preconditioner()
         t_setup = time.perf_counter() - t0
         scale = np.where(system.force_scale > 0, system.force_scale, 1.0)
         limit = self._max_iterations(iterate=True)

@@ -576,9 +576,18 @@ class KrylovCalculator(Calculator):
         if fixed == 0 or system.ndof == 0:
             return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
         K = system.stiffness_matrix() if system.upper is not None else None
-        M = setup.preconditioner(system, K)
-        # products with K = W^T W through W (the assembled K with prestress); the Gram form
-        # of the iterate from the energy decrease of each step (q x q): C_k = C_{k-1} - D_k
+        # products with K = W^T W through W (the assembled K with prestress), built beside
+        # the preconditioner
+        if system.geometric is not None:
+            assert K is not None
+            product: iterative.Operator = K.dot
+            M = setup.preconditioner(system, K)
+        else:
+            product, M = iterative.built_concurrently(
+                setup.gram_product, lambda: setup.preconditioner(system, K)
+            )
+        # the Gram form of the iterate from the energy decrease of each step (q x q):
+        # C_k = C_{k-1} - D_k
         core0 = gram_core
         if system.geometric is not None:
             centres = system.centre_relative_displacements(np.zeros((system.ndof, P.shape[0])))
@@ -586,11 +595,6 @@ class KrylovCalculator(Calculator):
         history = [C0, unit * core0]
         limit = int(fixed) if fixed is not None else int(prm["max_iter"])
         k, est = 0, float("nan")
-        if system.geometric is not None:
-            assert K is not None
-            product: iterative.Operator = K.dot
-        else:
-            product = setup.gram_product()
         rhs = system.rhs @ P
         setup_seconds = time.perf_counter() - t_start
         x0 = self._warm_start(system, nv)
