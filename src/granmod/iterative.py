@@ -327,12 +327,16 @@ class BlockJacobi:
         # are in CSR order
         self.sequence = ContactNetwork.numbering_order(dof)
         seq_dof = dof[self.sequence]
-        rows = np.broadcast_to(seq_dof[:, :, None], (n, p, p))
-        cols = np.broadcast_to(seq_dof[:, None, :], (n, p, p))
-        self.filled = (rows >= 0) & (cols >= 0)
-        r = rows[self.filled]
-        self.indices = cols[self.filled]
-        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=self.ndof))])
+        valid = seq_dof >= 0
+        #: (N p p,) the entries of the blocks (in sequence) that are kept; None: all
+        self.filled: NDArray[np.bool_] | None = (valid[:, :, None] & valid[:, None, :]).ravel()
+        self.indices = np.broadcast_to(seq_dof[:, None, :], (n, p, p)).reshape(-1)
+        if self.filled.all():
+            self.filled = None
+        else:
+            self.indices = self.indices[self.filled]
+        per_row = valid.sum(axis=1)  # a particle's unknowns: its rows and its columns
+        self.indptr = np.concatenate([[0], np.cumsum(np.repeat(per_row, per_row))])
 
     def inverse(self, blocks: NDArray[np.float64]) -> sp.csr_matrix:
         """The block-diagonal inverse of the (N, p, p) ``blocks`` (pseudo-inverse if singular).
@@ -344,7 +348,9 @@ class BlockJacobi:
         blocks = np.where(held[:, :, None] | held[:, None, :], 0.0, blocks)
         blocks[:, np.arange(p), np.arange(p)] += held
         inv, _ = batched_pinv_psd(blocks)
-        data = inv[self.sequence][self.filled]
+        data = inv[self.sequence].reshape(-1)
+        if self.filled is not None:
+            data = data[self.filled]
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.ndof, self.ndof))
 
     def operator(self, blocks: NDArray[np.float64]) -> Operator:
@@ -456,7 +462,7 @@ def strained_rows(
 
 
 def two_level(
-    blocks: NDArray[np.float64],
+    blocks: NDArray[np.float64] | Callable[[], NDArray[np.float64]],
     dof: NDArray[np.int64],
     W: sp.csr_matrix,
     positions: NDArray[np.float64],
@@ -475,9 +481,14 @@ def two_level(
     :func:`granmod.solvers.factorize`. The coarse space carries the long waves that block
     Jacobi alone resolves only over many iterations (plateaus of the energy).
 
+    The coarse space, its matrix and factor are built beside the block-Jacobi inverse
+    (:func:`built_concurrently`).
+
     Parameters
     ----------
-    blocks, dof
+    blocks : (N, p, p) array, or a function returning it
+        As for :func:`block_jacobi`; a function is called beside the coarse space's build.
+    dof
         As for :func:`block_jacobi`.
     W : (m, ndof) sparse matrix
         Energy operator: ``K = W^T W``.
@@ -492,8 +503,21 @@ def two_level(
         (:func:`strained_rows`); the others, inside one aggregate, are zero in ``W P`` and
         are skipped in forming ``P^T K P``. Default: all.
     """
-    space = CoarseSpace(dof, positions, radii, rotations, aggregates)
-    return space.operator(block_jacobi(blocks, dof), space.matrix(W, strained_rows))
+
+    def coarse_correction() -> Operator:
+        space = CoarseSpace(dof, positions, radii, rotations, aggregates)
+        return space.correction(space.matrix(W, strained_rows))
+
+    def jacobi() -> Operator:
+        return block_jacobi(blocks() if callable(blocks) else blocks, dof)
+
+    correction, smoother = built_concurrently(coarse_correction, jacobi)
+    return _sum_of(smoother, correction)
+
+
+def _sum_of(first: Operator, second: Operator) -> Operator:
+    """``r -> first(r) + second(r)``."""
+    return lambda r: first(r) + second(r)
 
 
 class CoarseSpace:
@@ -513,19 +537,30 @@ class CoarseSpace:
         aggregates: NDArray[np.int64],
     ) -> None:
         labels, agg = np.unique(aggregates, return_inverse=True)
-        centre = np.zeros((labels.size, positions.shape[1]))
-        np.add.at(centre, agg, positions)
-        centre /= np.bincount(agg, minlength=labels.size)[:, None]
+        counts = np.bincount(agg, minlength=labels.size)
+        centre = (
+            np.column_stack(
+                [np.bincount(agg, weights=y, minlength=labels.size) for y in positions.T]
+            )
+            / counts[:, None]
+        )
         local = rigid_body_modes(dof, positions - centre[agg], radii, rotations)  # (ndof, nm)
-        nm = local.shape[1]
-        owner = np.full(local.shape[0], -1, np.int64)
+        ndof, nm = local.shape
+        owner = np.full(ndof, -1, np.int64)
         valid = dof >= 0
         owner[dof[valid]] = np.broadcast_to(agg[:, None], dof.shape)[valid]
-        rows = np.repeat(np.arange(local.shape[0]), nm)
-        cols = (owner[:, None] * nm + np.arange(nm)).ravel()
-        shape = (local.shape[0], labels.size * nm)
-        P = sp.csr_matrix((local.ravel(), (rows, cols)), shape=shape)
-        self.P = P[:, np.flatnonzero(np.asarray(abs(P).sum(axis=0)).ravel() > 0)].tocsr()
+        # the nonzero entries, row by row (columns ascending within a row); a mode that
+        # moves no unknown of its aggregate is no column
+        values = local.ravel()
+        filled = values != 0.0
+        cols = (owner[:, None] * nm + np.arange(nm)).ravel()[filled]
+        used = np.zeros(labels.size * nm, bool)
+        used[cols] = True
+        column = np.cumsum(used) - 1
+        per_row = np.count_nonzero(filled.reshape(ndof, nm), axis=1)
+        indptr = np.concatenate([[0], np.cumsum(per_row)])
+        shape = (ndof, int(used.sum()))
+        self.P = sp.csr_matrix((values[filled], column[cols], indptr), shape=shape)
         self.PT = self.P.T.tocsr()
 
     def matrix(
@@ -537,7 +572,11 @@ class CoarseSpace:
         return (WP.T @ WP).tocsr()
 
     def operator(self, jacobi: Operator, coarse: sp.csr_matrix) -> Operator:
-        """``r -> J r + P coarse^-1 P^T r``: the coarse matrix factorised once.
+        """``r -> J r + P coarse^-1 P^T r``: the coarse matrix factorised once."""
+        return _sum_of(jacobi, self.correction(coarse))
+
+    def correction(self, coarse: sp.csr_matrix) -> Operator:
+        """``r -> P coarse^-1 P^T r``: the coarse matrix factorised once.
 
         Dense Cholesky up to :data:`DENSE_COARSE` unknowns, else
         :func:`granmod.solvers.factorize`; both of ``coarse`` plus ``1e-10`` of its diagonal.
@@ -554,13 +593,12 @@ class CoarseSpace:
             dense = coarse.toarray()
             dense[np.diag_indices_from(dense)] += shift
             cho = sla.cho_factor(dense, lower=True, check_finite=False)
-            return lambda r: (
-                jacobi(r)
-                + sparse_product(P, sla.cho_solve(cho, sparse_product(PT, r), check_finite=False))
+            return lambda r: sparse_product(
+                P, sla.cho_solve(cho, sparse_product(PT, r), check_finite=False)
             )
         # SuperLU while small, PARDISO above (docs/benchmarks.md "Krylov estimate")
         factor = solvers.factorize(sp.triu(coarse + sp.diags(shift), format="csr"))
-        return lambda r: jacobi(r) + sparse_product(P, factor.solve(sparse_product(PT, r)))
+        return lambda r: sparse_product(P, factor.solve(sparse_product(PT, r)))
 
 
 @dataclass(frozen=True)
@@ -581,8 +619,10 @@ class NetworkOperators:
         The full symmetric stiffness (``"amg"``).
     W : (m, ndof) sparse matrix, optional
         Energy operator, ``K = W^T W`` (``"two-level"``).
-    blocks : (N, p, p) array, optional
-        Every particle's diagonal block (``"jacobi"``, ``"two-level"``; from ``K`` if absent).
+    blocks : (N, p, p) array, or a function returning it, optional
+        Every particle's diagonal block (``"jacobi"``, ``"two-level"``; from ``K`` if absent);
+        a function is called when the preconditioner is built (for ``"two-level"``, beside
+        its coarse space).
     aggregates : (N,) int array, optional
         Aggregate of every particle (``"two-level"``).
     strained_rows : int array, optional
@@ -596,12 +636,14 @@ class NetworkOperators:
     rotations: bool
     K: sp.csr_matrix | None = None
     W: sp.csr_matrix | None = None
-    blocks: NDArray[np.float64] | None = None
+    blocks: NDArray[np.float64] | Callable[[], NDArray[np.float64]] | None = None
     aggregates: NDArray[np.int64] | None = None
     strained_rows: NDArray[np.int64] | None = None
 
     def diagonal_blocks(self) -> NDArray[np.float64]:
-        """The diagonal blocks, given or taken from ``K``."""
+        """The diagonal blocks, given (or computed by the given function) or from ``K``."""
+        if callable(self.blocks):
+            return self.blocks()
         if self.blocks is not None:
             return self.blocks
         if self.K is None:
@@ -617,7 +659,7 @@ def preconditioner(name: str, ops: NetworkOperators) -> Operator:
         if ops.W is None or ops.aggregates is None:
             raise ParameterError("preconditioner='two-level' needs W and the aggregates")
         return two_level(
-            ops.diagonal_blocks(), ops.dof, ops.W, ops.positions, ops.radii, ops.rotations,
+            ops.diagonal_blocks, ops.dof, ops.W, ops.positions, ops.radii, ops.rotations,
             ops.aggregates, ops.strained_rows,
         )  # fmt: skip
     if name == "amg":

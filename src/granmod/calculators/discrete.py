@@ -628,12 +628,12 @@ def system_preconditioner(
     y, aggregates, strained = _preconditioner_geometry(
         system, packing, name, length_scale, max_aggregates
     )
-    blocks = None
-    if name in ("jacobi", "two-level"):
-        blocks = (
-            iterative.diagonal_blocks_of(K, system.dof) if K is not None
-            else system.diagonal_blocks()
-        )  # fmt: skip
+
+    def blocks() -> NDArray[np.float64]:  # computed where the preconditioner needs them
+        if K is not None:
+            return iterative.diagonal_blocks_of(K, system.dof)
+        return system.diagonal_blocks()
+
     ops = iterative.NetworkOperators(
         dof=system.dof,
         positions=y,
@@ -641,7 +641,7 @@ def system_preconditioner(
         rotations=system.network.rotations,
         K=K,
         W=system.energy_operator,
-        blocks=blocks,
+        blocks=blocks if name in ("jacobi", "two-level") else None,
         aggregates=aggregates,
         strained_rows=strained,
     )
