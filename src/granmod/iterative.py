@@ -216,7 +216,11 @@ class GramProduct:
         instead gathers them at random, 4x slower at 10^7 entries), then its index arrays
         are replaced by the first's, so that :meth:`combined` recognises them at no cost.
         """
-        out = [cls(W) for W in Ws]
+        out = [cls(W) for W in Ws[2:]]
+        if len(Ws) >= 2:  # the first two side by side (a family's normal and tangential parts)
+            out[:0] = built_concurrently(lambda: cls(Ws[0]), lambda: cls(Ws[1]))
+        else:
+            out[:0] = [cls(W) for W in Ws]
         first = out[0]
         for other in out[1:]:
             if not first.same_pattern(other):
@@ -512,10 +516,10 @@ def two_level(
         return block_jacobi(blocks() if callable(blocks) else blocks, dof)
 
     correction, smoother = built_concurrently(coarse_correction, jacobi)
-    return _sum_of(smoother, correction)
+    return sum_of(smoother, correction)
 
 
-def _sum_of(first: Operator, second: Operator) -> Operator:
+def sum_of(first: Operator, second: Operator) -> Operator:
     """``r -> first(r) + second(r)``."""
     return lambda r: first(r) + second(r)
 
@@ -573,7 +577,7 @@ class CoarseSpace:
 
     def operator(self, jacobi: Operator, coarse: sp.csr_matrix) -> Operator:
         """``r -> J r + P coarse^-1 P^T r``: the coarse matrix factorised once."""
-        return _sum_of(jacobi, self.correction(coarse))
+        return sum_of(jacobi, self.correction(coarse))
 
     def correction(self, coarse: sp.csr_matrix) -> Operator:
         """``r -> P coarse^-1 P^T r``: the coarse matrix factorised once.
@@ -881,6 +885,7 @@ __all__ = [
     "smoothed_aggregation",
     "sparse_product",
     "strained_rows",
+    "sum_of",
     "tall_gram",
     "tall_norm",
     "tall_product",

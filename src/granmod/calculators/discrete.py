@@ -684,31 +684,46 @@ class FamilyPreconditioner:
         normal, tangential = family.normal, family.tangential
         if name == "none":
             return
-        self.jacobi = iterative.BlockJacobi(normal.dof)
-        self.blocks = (normal.diagonal_blocks(), tangential.diagonal_blocks())
         self.coarse: iterative.CoarseSpace | None = None
-        if name == "two-level":
+        self.coarse_parts: tuple[sp.csr_matrix, sp.csr_matrix] | None = None
+
+        def coarse() -> None:  # the coarse space and both parts of its matrix
             y, aggregates, rows = _preconditioner_geometry(
                 normal, packing, name, length_scale, max_aggregates
             )
             assert aggregates is not None
-            self.coarse = iterative.CoarseSpace(
+            space = iterative.CoarseSpace(
                 normal.dof, y, packing.radii / length_scale, normal.network.rotations, aggregates
             )
-            self.coarse_parts = tuple(
-                self.coarse.matrix(part.matrix_free_operator, rows)
-                for part in (normal, tangential)
+            self.coarse_parts = (
+                space.matrix(normal.matrix_free_operator, rows),
+                space.matrix(tangential.matrix_free_operator, rows),
+            )
+            self.coarse = space
+
+        def jacobi() -> None:  # the block pattern and both parts of the blocks
+            self.jacobi = iterative.BlockJacobi(normal.dof)
+            self.blocks = iterative.built_concurrently(
+                normal.diagonal_blocks, tangential.diagonal_blocks
             )
 
+        iterative.built_concurrently(coarse if name == "two-level" else lambda: None, jacobi)
+
     def at(self, beta: float) -> iterative.Operator:
-        """The preconditioner of the law ``beta``."""
+        """The preconditioner of the law ``beta`` (its coarse factor beside its blocks)."""
         if self.name == "none":
             return lambda r: r
-        jacobi = self.jacobi.operator(self.blocks[0] + beta * self.blocks[1])
-        if self.coarse is None:
-            return jacobi
-        normal, tangential = self.coarse_parts
-        return self.coarse.operator(jacobi, (normal + beta * tangential).tocsr())
+
+        def smoother() -> iterative.Operator:
+            return self.jacobi.operator(self.blocks[0] + beta * self.blocks[1])
+
+        if self.coarse is None or self.coarse_parts is None:
+            return smoother()
+        space, (normal, tangential) = self.coarse, self.coarse_parts
+        correction, jacobi = iterative.built_concurrently(
+            lambda: space.correction((normal + beta * tangential).tocsr()), smoother
+        )
+        return iterative.sum_of(jacobi, correction)
 
 
 def assemble_system(
@@ -825,9 +840,9 @@ class LawFamilySystem:
         tensors = [contact_stiffness_tensors(core.normals, *k) for k in parts]
         roots = [contact_stiffness_tensors(core.normals, *np.sqrt(k)) for k in parts]
         W = core.energy_operators(roots, dof)  # one pattern, shared
-        normal, tangential = (
-            _system_of(net, reduction, core, dof, *part)
-            for part in zip(tensors, roots, W, strict=True)
+        normal, tangential = iterative.built_concurrently(
+            lambda: _system_of(net, reduction, core, dof, tensors[0], roots[0], W[0]),
+            lambda: _system_of(net, reduction, core, dof, tensors[1], roots[1], W[1]),
         )
         return cls(normal, tangential)
 
