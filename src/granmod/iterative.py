@@ -213,14 +213,15 @@ class GramProduct:
 
         Each is sorted and transposed as by the constructor (scipy's sort and transpose of
         one pattern order the values alike; applying one permutation of the values to all
-        instead gathers them at random, 4x slower at 10^7 entries), then its index arrays
+        instead gathers them at random, 4x slower at 10^7 entries), the first two side by
+        side (:func:`built_concurrently`); then its index arrays
         are replaced by the first's, so that :meth:`combined` recognises them at no cost.
         """
-        out = [cls(W) for W in Ws[2:]]
         if len(Ws) >= 2:  # the first two side by side (a family's normal and tangential parts)
-            out[:0] = built_concurrently(lambda: cls(Ws[0]), lambda: cls(Ws[1]))
+            first_two = list(built_concurrently(lambda: cls(Ws[0]), lambda: cls(Ws[1])))
         else:
-            out[:0] = [cls(W) for W in Ws]
+            first_two = [cls(W) for W in Ws]
+        out = first_two + [cls(W) for W in Ws[2:]]
         first = out[0]
         for other in out[1:]:
             if not first.same_pattern(other):
