@@ -516,13 +516,19 @@ def two_level(
     def jacobi() -> Operator:
         return block_jacobi(blocks() if callable(blocks) else blocks, dof)
 
-    correction, smoother = built_concurrently(coarse_correction, jacobi)
-    return sum_of(smoother, correction)
+    return additive_two_level(coarse_correction, jacobi)
 
 
-def sum_of(first: Operator, second: Operator) -> Operator:
-    """``r -> first(r) + second(r)``."""
-    return lambda r: first(r) + second(r)
+def additive_two_level(
+    coarse_correction: Callable[[], Operator], smoother: Callable[[], Operator]
+) -> Operator:
+    """``r -> J r + P coarse^-1 P^T r`` from the builders of its two terms, run side by side.
+
+    ``coarse_correction`` builds ``r -> P coarse^-1 P^T r`` (:meth:`CoarseSpace.correction`)
+    in a thread of its own while ``smoother`` builds ``J`` (:func:`built_concurrently`).
+    """
+    correction, jacobi = built_concurrently(coarse_correction, smoother)
+    return lambda r: jacobi(r) + correction(r)
 
 
 class CoarseSpace:
@@ -575,10 +581,6 @@ class CoarseSpace:
         Ws = W if strained_rows is None else W[strained_rows]
         WP = (Ws @ self.P).tocsr()
         return (WP.T @ WP).tocsr()
-
-    def operator(self, jacobi: Operator, coarse: sp.csr_matrix) -> Operator:
-        """``r -> J r + P coarse^-1 P^T r``: the coarse matrix factorised once."""
-        return sum_of(jacobi, self.correction(coarse))
 
     def correction(self, coarse: sp.csr_matrix) -> Operator:
         """``r -> P coarse^-1 P^T r``: the coarse matrix factorised once.
@@ -873,6 +875,7 @@ __all__ = [
     "CoarseSpace",
     "GramProduct",
     "NetworkOperators",
+    "additive_two_level",
     "block_conjugate_gradients",
     "block_jacobi",
     "box_aggregates",
@@ -886,7 +889,6 @@ __all__ = [
     "smoothed_aggregation",
     "sparse_product",
     "strained_rows",
-    "sum_of",
     "tall_gram",
     "tall_norm",
     "tall_product",

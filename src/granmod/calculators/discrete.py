@@ -684,30 +684,45 @@ class FamilyPreconditioner:
         normal, tangential = family.normal, family.tangential
         if name == "none":
             return
-        self.coarse: iterative.CoarseSpace | None = None
-        self.coarse_parts: tuple[sp.csr_matrix, sp.csr_matrix] | None = None
 
-        def coarse() -> None:  # the coarse space and both parts of its matrix
-            y, aggregates, rows = _preconditioner_geometry(
-                normal, packing, name, length_scale, max_aggregates
-            )
-            assert aggregates is not None
-            space = iterative.CoarseSpace(
-                normal.dof, y, packing.radii / length_scale, normal.network.rotations, aggregates
-            )
-            self.coarse_parts = (
-                space.matrix(normal.matrix_free_operator, rows),
-                space.matrix(tangential.matrix_free_operator, rows),
-            )
-            self.coarse = space
-
-        def jacobi() -> None:  # the block pattern and both parts of the blocks
-            self.jacobi = iterative.BlockJacobi(normal.dof)
-            self.blocks = iterative.built_concurrently(
+        def smoother_parts() -> tuple[iterative.BlockJacobi, tuple[NDArray[np.float64], ...]]:
+            blocks = iterative.built_concurrently(
                 normal.diagonal_blocks, tangential.diagonal_blocks
             )
+            return iterative.BlockJacobi(normal.dof), blocks
 
-        iterative.built_concurrently(coarse if name == "two-level" else lambda: None, jacobi)
+        # the coarse space and both parts of its matrix beside the block pattern and both
+        # parts of the blocks
+        coarse, smoother = iterative.built_concurrently(
+            lambda: self._coarse_parts(family, packing, length_scale, max_aggregates),
+            smoother_parts,
+        )
+        self.coarse = coarse
+        self.jacobi, self.blocks = smoother
+
+    def _coarse_parts(
+        self,
+        family: LawFamilySystem,
+        packing: Packing,
+        length_scale: float,
+        max_aggregates: float | None,
+    ) -> tuple[iterative.CoarseSpace, tuple[sp.csr_matrix, sp.csr_matrix]] | None:
+        """``"two-level"``'s coarse space and both parts of its matrix (else None)."""
+        if self.name != "two-level":
+            return None
+        normal, tangential = family.normal, family.tangential
+        y, aggregates, rows = _preconditioner_geometry(
+            normal, packing, self.name, length_scale, max_aggregates
+        )
+        assert aggregates is not None
+        space = iterative.CoarseSpace(
+            normal.dof, y, packing.radii / length_scale, normal.network.rotations, aggregates
+        )
+        parts = (
+            space.matrix(normal.matrix_free_operator, rows),
+            space.matrix(tangential.matrix_free_operator, rows),
+        )
+        return space, parts
 
     def at(self, beta: float) -> iterative.Operator:
         """The preconditioner of the law ``beta`` (its coarse factor beside its blocks)."""
@@ -717,13 +732,12 @@ class FamilyPreconditioner:
         def smoother() -> iterative.Operator:
             return self.jacobi.operator(self.blocks[0] + beta * self.blocks[1])
 
-        if self.coarse is None or self.coarse_parts is None:
+        if self.coarse is None:
             return smoother()
-        space, (normal, tangential) = self.coarse, self.coarse_parts
-        correction, jacobi = iterative.built_concurrently(
+        space, (normal, tangential) = self.coarse
+        return iterative.additive_two_level(
             lambda: space.correction((normal + beta * tangential).tocsr()), smoother
         )
-        return iterative.sum_of(jacobi, correction)
 
 
 def assemble_system(
