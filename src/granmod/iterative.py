@@ -754,7 +754,11 @@ def tall_norm(A: NDArray[np.float64]) -> float:
     Accurate to about ``1e-16 |A|_2`` (what a floor or a reference scale needs), at the cost
     of one product: the SVD of the tall block costs 20-25 times as much.
     """
-    gram = tall_gram(A, A)[0]
+    return norm_of_gram(tall_gram(A, A)[0])
+
+
+def norm_of_gram(gram: NDArray[np.float64]) -> float:
+    """``|A|_2`` from the (q, q) Gram matrix ``A^T A``: the root of its largest eigenvalue."""
     return float(np.sqrt(max(np.linalg.eigvalsh(gram).max(initial=0.0), 0.0)))
 
 
@@ -882,6 +886,7 @@ __all__ = [
     "built_concurrently",
     "column_norms",
     "diagonal_blocks_of",
+    "norm_of_gram",
     "preconditioner",
     "reused_heap",
     "rigid_body_modes",

@@ -449,7 +449,7 @@ class KrylovCalculator(Calculator):
         # iteration 0: the affine field of the whole network (the uniform-strain estimate)
         gram_core = iterative.tall_gram(setup.affine_core, setup.affine_core)[0]
         gram0 = gram_core + iterative.tall_gram(setup.affine_rest, setup.affine_rest)[0]
-        s_ref = float(np.sqrt(max(np.linalg.eigvalsh(gram0).max(initial=0.0), 0.0)))
+        s_ref = iterative.norm_of_gram(gram0)  # |G_0|_2, the springs' scale
         C0 = unit * gram0
         geometric_all = None if force is None else pair_hessian(net.branch, 0.0, force)
         if geometric_all is not None:
