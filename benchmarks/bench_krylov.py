@@ -16,6 +16,8 @@ python benchmarks/bench_krylov.py --dim 3 --n 100000 --generated --save p.nc --k
 python benchmarks/bench_krylov.py --dim 3 --packing p.nc --ks-kn 0.01 1   # the same packing
 python benchmarks/bench_krylov.py --honesty    # the error estimate against the true error
 python benchmarks/bench_krylov.py --packing p.nc --stages --preconditioner jacobi   # CPU by stage
+python benchmarks/bench_krylov.py --packing p.nc --pairs 3 --ks-kn 0.1 --rtol 0.01 \
+    --preconditioner two-level jacobi --precision double single   # A/B, fresh processes
 
 ``--honesty`` runs every preconditioner to ``rtol = 1e-9`` on 2D and 3D networks over
 Ks/Kn = 1e-3 ... 1, keeps the iterates ``C_k`` and replays the stopping rule for ``rtol`` =
@@ -29,6 +31,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
+import subprocess
+import sys
 import time
 import warnings
 
@@ -327,6 +332,51 @@ def sweep(packing, ratios: list[float], rtol: float, preconditioner: str) -> Non
         print(json.dumps({"sweep_true_errors_vs_rtol_1e-4": errors}), flush=True)
 
 
+def solve_once(packing, ks_kn: float, rtol: float, preconditioner: str, precision: str) -> None:
+    """Two krylov solves in this process (the second in steady state), as one JSON line."""
+    from granmod.calculators.krylov import KrylovCalculator
+    from granmod.laws import LinearContactLaw
+
+    law = LinearContactLaw.from_ratio(1.0, ks_kn)
+    runs = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for _ in range(2):
+            calc = KrylovCalculator(law, rtol=rtol, preconditioner=preconditioner,
+                                    precision=precision)  # fmt: skip
+            t = time.perf_counter()
+            ds = calc.compute(packing, fields=False).result
+            runs.append({
+                "wall": round(time.perf_counter() - t, 3),
+                **{k: round(float(ds[k]), 3)
+                   for k in ("time_setup", "time_iterations", "time_fields")},
+                "iterations": int(ds["iterations"]),
+                "precision": str(ds["precision"].values),
+                "error_estimate": float(ds["error_estimate"]),
+                "C11": float(ds["stiffness_voigt"].values[0, 0]),
+            })  # fmt: skip
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    print(json.dumps({"n": packing.n_particles, "dim": packing.dim, "ks_kn": ks_kn,
+                      "preconditioner": preconditioner, "precision": precision, "runs": runs,
+                      "peak_rss_gib": round(rss, 2), "load_average": os.getloadavg()[0]}),
+          flush=True)  # fmt: skip
+
+
+def precision_pairs(args: argparse.Namespace) -> None:
+    """``--precision`` values alternated, one :func:`solve_once` per fresh process."""
+    if args.packing is None:
+        raise SystemExit("--pairs needs --packing (one packing for every process)")
+    for _ in range(args.pairs):
+        for pc in args.preconditioner:
+            for precision in args.precision:
+                subprocess.run(
+                    [sys.executable, __file__, "--solve-once", "--packing", args.packing,
+                     "--ks-kn", str(args.ks_kn[0]), "--rtol", str(args.rtol[0]),
+                     "--preconditioner", pc, "--precision", precision],
+                    check=True,
+                )  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dim", type=int, default=2)
@@ -351,7 +401,25 @@ def main() -> None:
         "--overlap", action="store_true",
         help="the set-up's products and preconditioner built serially and side by side",
     )  # fmt: skip
+    ap.add_argument(
+        "--precision", nargs="+", default=["double", "single"],
+        help="krylov's precision option, for --pairs",
+    )  # fmt: skip
+    ap.add_argument(
+        "--pairs", type=int, default=0,
+        help="alternate the --precision values in fresh processes, this many rounds "
+        "(one --ks-kn and --rtol, --packing)",
+    )  # fmt: skip
+    ap.add_argument("--solve-once", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.solve_once:
+        packing = make_packing(args.n[0], args.dim, args.generated, args.packing)
+        solve_once(packing, args.ks_kn[0], args.rtol[0], args.preconditioner[0],
+                   args.precision[0])  # fmt: skip
+        return
+    if args.pairs:
+        precision_pairs(args)
+        return
     if args.overlap:
         packing = make_packing(args.n[0], args.dim, args.generated, args.packing)
         for pc in args.preconditioner:

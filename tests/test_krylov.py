@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -261,7 +262,7 @@ def test_two_level_coarse_from_the_strained_rows_is_the_full_coarse(name, ks_kn)
     contacts between boxes, to own images, of the pin) gives the same preconditioner as
     from every row of W."""
     from granmod.calculators.discrete import assemble_system, reduce_network
-    from granmod.iterative import box_aggregates, strained_rows, two_level
+    from granmod.iterative import NetworkOperators, box_aggregates, strained_rows, two_level
     from granmod.network import ContactNetwork
 
     p = PACKINGS[name]()
@@ -272,10 +273,11 @@ def test_two_level_coarse_from_the_strained_rows_is_the_full_coarse(name, ks_kn)
     agg = box_aggregates(frac, 16.0)
     rows = strained_rows(system.core, agg, system.dof)
     assert 0 < rows.size < system.energy_operator.shape[0]  # some rows are skipped
-    args = (system.diagonal_blocks(), system.dof, system.energy_operator, frac @ p.cell.T,
-            p.radii, net.rotations, agg)  # fmt: skip
+    ops = NetworkOperators(system.dof, frac @ p.cell.T, p.radii, net.rotations,
+                           W=system.energy_operator, blocks=system.diagonal_blocks(),
+                           aggregates=agg)  # fmt: skip
     r = np.random.default_rng(0).standard_normal((system.ndof, 3))
-    full, skipped = two_level(*args)(r), two_level(*args, strained_rows=rows)(r)
+    full, skipped = two_level(ops)(r), two_level(replace(ops, strained_rows=rows))(r)
     np.testing.assert_allclose(skipped, full, rtol=0, atol=1e-9 * np.abs(full).max())
 
 
@@ -919,3 +921,126 @@ def test_family_sweep_equals_fresh_solves(name):
             np.testing.assert_allclose(
                 ds[var].values, want, rtol=0, atol=1e-11 * np.abs(want).max(), err_msg=var
             )
+
+
+# ------------------------------------------------------------------ single precision
+@pytest.mark.parametrize("name", sorted(PACKINGS))
+@pytest.mark.parametrize("ks_kn", [1e-3, 0.3])
+@pytest.mark.parametrize("preconditioner", ["jacobi", "two-level"])
+def test_single_precision_iterations_bound_discrete_as_double_does(name, ks_kn, preconditioner):
+    """Iterations in single precision (tall blocks and products in float32) give an upper
+    bound of discrete within rtol, equal to the double-precision iterations' stiffness far
+    below rtol (the same Krylov space to round-off), and say so in ``precision``."""
+    p = PACKINGS[name]()
+    ref = voigt(discrete(p, ks_kn))
+    scale = np.linalg.norm(ref)
+    runs = {
+        prec: krylov(p, ks_kn, rtol=1e-2, preconditioner=preconditioner, precision=prec)
+        for prec in ("single", "double")
+    }
+    assert str(runs["single"]["precision"].values) == "single"
+    assert str(runs["double"]["precision"].values) == "double"
+    for ds in runs.values():
+        C = voigt(ds)
+        assert np.linalg.eigvalsh(C - ref).min() >= -1e-10 * scale
+        assert np.linalg.norm(C - ref) <= 1e-2 * scale
+        assert np.isfinite(float(ds["error_estimate"]))
+    single, double = voigt(runs["single"]), voigt(runs["double"])
+    assert np.linalg.norm(single - double) <= 1e-4 * scale
+
+
+def test_single_precision_goes_on_in_double_below_its_round_off():
+    """At an rtol single precision cannot certify, the iteration goes on in double from the
+    single-precision iterate and still reaches discrete within rtol."""
+    p = PACKINGS["2d"]()
+    ref = voigt(discrete(p, 0.3))
+    ds = krylov(p, 0.3, rtol=1e-9, preconditioner="two-level", precision="single")
+    assert str(ds["precision"].values) == "single+double"
+    assert float(ds["error_estimate"]) <= 1e-9
+    assert np.linalg.norm(voigt(ds) - ref) <= 1e-9 * np.linalg.norm(ref)
+
+
+def test_single_precision_drift_joins_the_error_estimate(monkeypatch):
+    """The distance between the stiffness the single-precision recurrence tracked and the
+    Gram form of its final iterate is added to the tail of the error estimate; where the
+    sum exceeds rtol the iteration goes on in double precision from that iterate."""
+    from granmod.calculators import krylov as krylov_module
+
+    p = PACKINGS["3d"]()
+    ref = voigt(discrete(p, 0.3))
+    base = krylov(p, 0.3, rtol=1e-2, precision="single")
+    assert str(base["precision"].values) == "single"
+    drifts = []
+
+    def large_drift(gram, tracked):
+        drifts.append(np.linalg.norm(gram - tracked) / np.linalg.norm(gram))
+        return 0.02 * float(np.linalg.norm(gram))  # 2 % of |C|: above rtol on its own
+
+    monkeypatch.setattr(krylov_module, "recurrence_drift", large_drift)
+    ds = krylov(p, 0.3, rtol=1e-2, precision="single")
+    assert str(ds["precision"].values) == "single+double"
+    assert int(ds["iterations"]) > int(base["iterations"])
+    assert float(ds["error_estimate"]) <= 1e-2
+    assert np.linalg.norm(voigt(ds) - ref) <= 1e-2 * np.linalg.norm(ref)
+    assert len(drifts) == 1
+    assert drifts[0] < 1e-5  # the true drift: round-off
+
+
+def test_auto_precision_is_single_only_where_it_is_safe_and_pays(monkeypatch):
+    """precision="auto" iterates in single precision in rtol mode from single_min_rtol, from
+    single_min_dof unknowns, with every contact frictional at Ks/Kn from single_min_ks_kn,
+    and not with multigrid; in double otherwise."""
+    p = PACKINGS["2d"]()
+
+    def used(ks_kn=0.3, **params):
+        return str(krylov(p, ks_kn, **params)["precision"].values)
+
+    assert used(rtol=1e-2) == "double"  # a small network: below single_min_dof
+    monkeypatch.setattr(KrylovCalculator, "single_min_dof", 0)
+    assert used(rtol=1e-2) == "single"
+    assert used(rtol=1e-2, preconditioner="jacobi") == "single"
+    assert used(rtol=1e-4) == "double"  # below single_min_rtol ("auto" is amg there)
+    assert used(rtol=1e-4, preconditioner="two-level") == "double"
+    assert used(rtol=1e-2, preconditioner="amg") == "double"
+    assert used(iterations=3) == "double"
+    assert used(1e-5, rtol=1e-2) == "double"  # soft contacts
+    assert used(0.0, rtol=1e-2) == "double"  # frictionless
+    assert used(rtol=1e-2, precision="double") == "double"
+
+
+def test_single_precision_tall_products_keep_their_type():
+    """The tall block steps run in the blocks' floating-point type and accumulate their
+    Gram matrices in double; the sparse products of float32 blocks stay float32."""
+    import scipy.sparse as sp
+
+    from granmod.iterative import (
+        MKL_PRODUCT_MIN_NNZ,
+        GramProduct,
+        sparse_product,
+        tall_gram,
+        tall_product,
+        tall_update,
+    )
+
+    rng = np.random.default_rng(5)
+    A64, B64 = rng.normal(size=(50_000, 3)), rng.normal(size=(50_000, 3))
+    A, B = A64.astype(np.float32), B64.astype(np.float32)
+    S = rng.normal(size=(3, 3))
+    (G,) = tall_gram(A, B)
+    assert G.dtype == np.float64
+    np.testing.assert_allclose(G, A64.T @ B64, rtol=0, atol=1e-4 * np.abs(A64.T @ B64).max())
+    assert tall_product(A, S).dtype == np.float32
+    X = B.copy()
+    assert tall_update(X, A, S).dtype == np.float32
+    np.testing.assert_allclose(X, B64 + A64 @ S, rtol=0, atol=1e-5)
+    W = sp.random(40_000, 50_000, density=2 * MKL_PRODUCT_MIN_NNZ / 2e9, format="csr", rng=rng)
+    product = GramProduct(W)
+    single = product.astype(np.float32)
+    assert product.astype(np.float64) is product
+    assert single.same_pattern(product)
+    got = single(A)
+    assert got.dtype == np.float32
+    want = product(A64)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5 * np.abs(want).max())
+    assert sparse_product(single.W, A).dtype == np.float32
+

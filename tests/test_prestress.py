@@ -362,3 +362,16 @@ def test_prestressed_tangential_stiffness_makes_the_pair_hessian():
     np.testing.assert_allclose(
         contact_stiffness_tensors(normals, kn, lowered), K_plus_G, atol=1e-14
     )
+
+
+def test_prestressed_krylov_refuses_single_precision(small_pressed):
+    """Prestressed products go through the assembled matrix (geometric stiffness included):
+    single-precision iterations are refused, naming the option; "auto" iterates in double."""
+    from granmod.errors import ParameterError
+
+    packing, law = small_pressed
+    contacts, linear = law.apply(packing)
+    with pytest.raises(ParameterError, match="precision"):
+        _krylov(linear, contacts, rtol=1e-2, precision="single")
+    auto = _krylov(linear, contacts, rtol=1e-2)
+    assert str(auto.result["precision"].values) == "double"

@@ -32,6 +32,9 @@ from .network import ContactNetwork
 PRECONDITIONERS = ("jacobi", "two-level", "amg", "none")
 
 Operator = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+#: Floating-point types of the iterations' blocks: double, or single for the tall blocks and
+#: sparse products of a krylov estimate (:func:`block_conjugate_gradients`).
+FLOAT_TYPES = (np.float64, np.float32)
 #: Offset of the aggregation grid, in boxes (the golden section: irrational).
 GRID_SHIFT = (np.sqrt(5.0) - 1.0) / 2.0
 #: A search block of at most this condition number is orthonormalised by one Cholesky-QR
@@ -79,15 +82,21 @@ def _mkl_sparse_dense() -> Any:
 
 
 def sparse_product(A: sp.csr_matrix, X: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``A @ X`` of a CSR matrix and a dense (n,) or (n, q) float64 block.
+    """``A @ X`` of a CSR matrix and a dense (n,) or (n, q) block.
 
-    Through MKL's sparse BLAS (``mkl_sparse_d_mm``, via sparse_dot_mkl) for matrices of at
-    least :data:`MKL_PRODUCT_MIN_NNZ` non-zeros where MKL is available: 1.9x scipy's kernel
-    on one thread and 2.5x on two (docs/benchmarks.md, "The exact iterative route and krylov
-    with MKL's products"), the same sums in the same order; scipy otherwise (and for 64-bit
-    indices, which MKL's 32-bit interface does not take).
+    Through MKL's sparse BLAS (``mkl_sparse_d_mm``, and ``mkl_sparse_s_mm`` where both are
+    float32, via sparse_dot_mkl) for matrices of at least :data:`MKL_PRODUCT_MIN_NNZ`
+    non-zeros where MKL is available: 1.9x scipy's kernel on one thread and 2.5x on two
+    (docs/benchmarks.md, "The exact iterative route and krylov with MKL's products"), the
+    same sums in the same order; scipy otherwise (and for 64-bit indices, which MKL's 32-bit
+    interface does not take, or for mixed floating-point types).
     """
-    mkl_ready = A.format == "csr" and A.indices.dtype == np.int32 and X.dtype == np.float64
+    mkl_ready = (
+        A.format == "csr"
+        and A.indices.dtype == np.int32
+        and X.dtype == A.dtype
+        and X.dtype in FLOAT_TYPES
+    )
     if A.nnz >= MKL_PRODUCT_MIN_NNZ and mkl_ready:
         dot = _mkl_sparse_dense()
         if dot is not None:
@@ -230,6 +239,18 @@ class GramProduct:
                 b.indices, b.indptr = a.indices, a.indptr
         return out
 
+    def astype(self, dtype: type) -> GramProduct:
+        """These products with ``W`` and ``W^T`` in the floating-point type ``dtype``.
+
+        The index arrays are shared; itself where it already has that type.
+        """
+        if self.W.dtype == dtype:
+            return self
+        out = object.__new__(GramProduct)
+        out.shape = self.shape
+        out.W, out.WT = (as_type(a, dtype) for a in (self.W, self.WT))
+        return out
+
     def same_pattern(self, other: GramProduct) -> bool:
         """Whether ``other``'s ``W`` and ``W^T`` hold this one's sparsity pattern.
 
@@ -260,6 +281,11 @@ class GramProduct:
             for a, b in ((self.W, other.W), (self.WT, other.WT))
         )
         return out
+
+
+def as_type(A: sp.csr_matrix, dtype: type) -> sp.csr_matrix:
+    """``A`` with values of the floating-point type ``dtype`` (itself if it has it)."""
+    return A if A.dtype == dtype else with_pattern(A.data.astype(dtype), A)
 
 
 def _same_array(a: NDArray[Any], b: NDArray[Any]) -> bool:
@@ -343,10 +369,11 @@ class BlockJacobi:
         per_row = valid.sum(axis=1)  # a particle's unknowns: its rows and its columns
         self.indptr = np.concatenate([[0], np.cumsum(np.repeat(per_row, per_row))])
 
-    def inverse(self, blocks: NDArray[np.float64]) -> sp.csr_matrix:
+    def inverse(self, blocks: NDArray[np.float64], dtype: type = np.float64) -> sp.csr_matrix:
         """The block-diagonal inverse of the (N, p, p) ``blocks`` (pseudo-inverse if singular).
 
-        Held components' rows and columns are left out.
+        Held components' rows and columns are left out; inverted in double precision, stored
+        as ``dtype``.
         """
         p = self.dof.shape[1]
         held = self.held
@@ -356,15 +383,20 @@ class BlockJacobi:
         data = inv[self.sequence].reshape(-1)
         if self.filled is not None:
             data = data[self.filled]
-        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.ndof, self.ndof))
+        shape = (self.ndof, self.ndof)
+        return sp.csr_matrix(
+            (data.astype(dtype, copy=False), self.indices, self.indptr), shape=shape
+        )
 
-    def operator(self, blocks: NDArray[np.float64]) -> Operator:
-        """``r -> J r`` with ``J`` the :meth:`inverse` of ``blocks``."""
-        M = self.inverse(blocks)
+    def operator(self, blocks: NDArray[np.float64], dtype: type = np.float64) -> Operator:
+        """``r -> J r`` with ``J`` the :meth:`inverse` of ``blocks`` (stored as ``dtype``)."""
+        M = self.inverse(blocks, dtype)
         return lambda v: sparse_product(M, v)
 
 
-def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operator:
+def block_jacobi(
+    blocks: NDArray[np.float64], dof: NDArray[np.int64], dtype: type = np.float64
+) -> Operator:
     """The inverse of every particle's diagonal block (pseudo-inverse if singular).
 
     Parameters
@@ -374,8 +406,10 @@ def block_jacobi(blocks: NDArray[np.float64], dof: NDArray[np.int64]) -> Operato
         included (their rows and columns are left out).
     dof : (N, p) int array
         Unknown of every particle component (-1: held, not an unknown).
+    dtype : type
+        Floating-point type of the stored inverse (and of the blocks it is applied to).
     """
-    return BlockJacobi(dof).operator(blocks)
+    return BlockJacobi(dof).operator(blocks, dtype)
 
 
 def diagonal_blocks_of(K: sp.csr_matrix, dof: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -466,16 +500,7 @@ def strained_rows(
     return (np.flatnonzero(cross)[:, None] * net.dim + np.arange(net.dim)).ravel()
 
 
-def two_level(
-    blocks: NDArray[np.float64] | Callable[[], NDArray[np.float64]],
-    dof: NDArray[np.int64],
-    W: sp.csr_matrix,
-    positions: NDArray[np.float64],
-    radii: NDArray[np.float64],
-    rotations: bool,
-    aggregates: NDArray[np.int64],
-    strained_rows: NDArray[np.int64] | None = None,
-) -> Operator:
+def two_level(ops: NetworkOperators) -> Operator:
     """Block Jacobi plus an exact coarse correction on the rigid motions of aggregates.
 
     ``M r = J r + P (P^T K P)^-1 P^T r`` (additive two-level, symmetric positive definite):
@@ -487,34 +512,27 @@ def two_level(
     Jacobi alone resolves only over many iterations (plateaus of the energy).
 
     The coarse space, its matrix and factor are built beside the block-Jacobi inverse
-    (:func:`built_concurrently`).
+    (:func:`built_concurrently`; a function for ``ops.blocks`` is called then).
 
     Parameters
     ----------
-    blocks : (N, p, p) array, or a function returning it
-        As for :func:`block_jacobi`; a function is called beside the coarse space's build.
-    dof
-        As for :func:`block_jacobi`.
-    W : (m, ndof) sparse matrix
-        Energy operator: ``K = W^T W``.
-    positions : (N, d) array
-        Particle positions, consistent within every aggregate (length unit of ``radii``).
-    radii : (N,) array
-    rotations : bool
-    aggregates : (N,) int array
-        Aggregate of every particle (e.g. :func:`box_aggregates`).
-    strained_rows : int array, optional
-        The rows of ``W`` that a rigid motion of an aggregate can strain
-        (:func:`strained_rows`); the others, inside one aggregate, are zero in ``W P`` and
-        are skipped in forming ``P^T K P``. Default: all.
+    ops : NetworkOperators
+        With ``W`` (``K = W^T W``), the ``aggregates`` (e.g. :func:`box_aggregates`),
+        positions consistent within every aggregate and, optionally, the ``strained_rows``
+        of ``W`` (:func:`strained_rows`; the others, inside one aggregate, are zero in ``W
+        P`` and are skipped in forming ``P^T K P``). ``J`` and ``P`` are stored in
+        ``ops.dtype``, the coarse factor stays in double precision.
     """
+    W, aggregates = ops.W, ops.aggregates
+    if W is None or aggregates is None:
+        raise ParameterError("preconditioner='two-level' needs W and the aggregates")
 
     def coarse_correction() -> Operator:
-        space = CoarseSpace(dof, positions, radii, rotations, aggregates)
-        return space.correction(space.matrix(W, strained_rows))
+        space = CoarseSpace(ops.dof, ops.positions, ops.radii, ops.rotations, aggregates)
+        return space.correction(space.matrix(W, ops.strained_rows), ops.dtype)
 
     def jacobi() -> Operator:
-        return block_jacobi(blocks() if callable(blocks) else blocks, dof)
+        return block_jacobi(ops.diagonal_blocks(), ops.dof, ops.dtype)
 
     return additive_two_level(coarse_correction, jacobi)
 
@@ -582,15 +600,17 @@ class CoarseSpace:
         WP = (Ws @ self.P).tocsr()
         return (WP.T @ WP).tocsr()
 
-    def correction(self, coarse: sp.csr_matrix) -> Operator:
+    def correction(self, coarse: sp.csr_matrix, dtype: type = np.float64) -> Operator:
         """``r -> P coarse^-1 P^T r``: the coarse matrix factorised once.
 
         Dense Cholesky up to :data:`DENSE_COARSE` unknowns, else
-        :func:`granmod.solvers.factorize`; both of ``coarse`` plus ``1e-10`` of its diagonal.
+        :func:`granmod.solvers.factorize`; both of ``coarse`` plus ``1e-10`` of its diagonal,
+        in double precision. ``P`` is applied in ``dtype``, the type of the ``r`` it takes and
+        of what it returns.
         """
         from . import solvers
 
-        P, PT = self.P, self.PT
+        P, PT = as_type(self.P, dtype), as_type(self.PT, dtype)
         shift = 1e-10 * coarse.diagonal() + np.finfo(float).tiny
         if coarse.shape[0] <= DENSE_COARSE:
             # small: dense Cholesky (a 3D coarse problem is nearly dense: every aggregate
@@ -600,12 +620,18 @@ class CoarseSpace:
             dense = coarse.toarray()
             dense[np.diag_indices_from(dense)] += shift
             cho = sla.cho_factor(dense, lower=True, check_finite=False)
-            return lambda r: sparse_product(
-                P, sla.cho_solve(cho, sparse_product(PT, r), check_finite=False)
-            )
-        # SuperLU while small, PARDISO above (docs/benchmarks.md "Krylov estimate")
-        factor = solvers.factorize(sp.triu(coarse + sp.diags(shift), format="csr"))
-        return lambda r: sparse_product(P, factor.solve(sparse_product(PT, r)))
+
+            def solve(b: NDArray[np.float64]) -> NDArray[np.float64]:
+                return np.asarray(sla.cho_solve(cho, b, check_finite=False))
+
+        else:  # SuperLU while small, PARDISO above (docs/benchmarks.md "Krylov estimate")
+            solve = solvers.factorize(sp.triu(coarse + sp.diags(shift), format="csr")).solve
+
+        def apply(r: NDArray[np.float64]) -> NDArray[np.float64]:
+            coarse_r = sparse_product(PT, r).astype(np.float64, copy=False)
+            return sparse_product(P, solve(coarse_r).astype(dtype, copy=False))
+
+        return apply
 
 
 @dataclass(frozen=True)
@@ -635,6 +661,9 @@ class NetworkOperators:
     strained_rows : int array, optional
         Rows of ``W`` that can strain an aggregate's rigid motion (``"two-level"``,
         :func:`two_level`).
+    dtype : type
+        Floating-point type of the blocks the preconditioner takes and returns
+        (:data:`FLOAT_TYPES`).
     """
 
     dof: NDArray[np.int64]
@@ -646,6 +675,7 @@ class NetworkOperators:
     blocks: NDArray[np.float64] | Callable[[], NDArray[np.float64]] | None = None
     aggregates: NDArray[np.int64] | None = None
     strained_rows: NDArray[np.int64] | None = None
+    dtype: type = np.float64
 
     def diagonal_blocks(self) -> NDArray[np.float64]:
         """The diagonal blocks, given (or computed by the given function) or from ``K``."""
@@ -659,21 +689,24 @@ class NetworkOperators:
 
 
 def preconditioner(name: str, ops: NetworkOperators) -> Operator:
-    """The preconditioner ``name`` (:data:`PRECONDITIONERS`) built from ``ops``."""
+    """The preconditioner ``name`` (:data:`PRECONDITIONERS`) built from ``ops``.
+
+    It takes and returns blocks of ``ops.dtype`` (``"amg"`` runs in double precision and
+    casts).
+    """
     if name == "jacobi":
-        return block_jacobi(ops.diagonal_blocks(), ops.dof)
+        return block_jacobi(ops.diagonal_blocks(), ops.dof, ops.dtype)
     if name == "two-level":
-        if ops.W is None or ops.aggregates is None:
-            raise ParameterError("preconditioner='two-level' needs W and the aggregates")
-        return two_level(
-            ops.diagonal_blocks, ops.dof, ops.W, ops.positions, ops.radii, ops.rotations,
-            ops.aggregates, ops.strained_rows,
-        )  # fmt: skip
+        return two_level(ops)
     if name == "amg":
         if ops.K is None:
             raise ParameterError("preconditioner='amg' needs the assembled matrix K")
         modes = rigid_body_modes(ops.dof, ops.positions, ops.radii, ops.rotations)
-        return smoothed_aggregation(ops.K, modes)
+        cycle = smoothed_aggregation(ops.K, modes)
+        if ops.dtype == np.float64:
+            return cycle
+        dtype = ops.dtype
+        return lambda r: cycle(r.astype(np.float64)).astype(dtype)
     if name == "none":
         return lambda r: r
     raise ParameterError(f"preconditioner must be one of {PRECONDITIONERS}, got {name!r}")
@@ -701,6 +734,7 @@ def tall_gram(A: NDArray[np.float64], *Bs: NDArray[np.float64]) -> list[NDArray[
     0.8-0.9x on another, whose ``dgemm`` is slow on these shapes even in cache
     (docs/benchmarks.md, "Tall block products by row chunks"); every ``B`` reads the chunk
     of ``A`` from cache. The sums run in another order than ``A.T @ B``: equal to round-off.
+    Each chunk's product is in the blocks' type, their sum in double precision.
     """
     n, p = A.shape
     out = [np.zeros((p, B.shape[1])) for B in Bs]
@@ -723,8 +757,8 @@ def tall_update(
     """
     n, q = X.shape
     chunks = _row_chunks(n, max(q, A.shape[1]))
-    S = sign * S
-    buffer = np.empty((chunks[0].stop if chunks else 0, q))
+    S = (sign * S).astype(X.dtype, copy=False)
+    buffer = np.empty((chunks[0].stop if chunks else 0, q), X.dtype)
     for rows in chunks:
         b = buffer[: rows.stop - rows.start]
         np.matmul(A[rows], S, out=b)
@@ -733,8 +767,9 @@ def tall_update(
 
 
 def tall_product(A: NDArray[np.float64], S: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``A @ S`` for the tall (n, p) ``A`` and small (p, q) ``S``, by row chunks."""
-    out = np.empty((A.shape[0], S.shape[1]))
+    """``A @ S`` for the tall (n, p) ``A`` and small (p, q) ``S``, by row chunks (``A``'s type)."""
+    S = S.astype(A.dtype, copy=False)
+    out = np.empty((A.shape[0], S.shape[1]), A.dtype)
     for rows in _row_chunks(A.shape[0], max(A.shape[1], S.shape[1])):
         np.matmul(A[rows], S, out=out[rows])
     return out
@@ -807,6 +842,17 @@ def _svd_basis(W: NDArray[np.float64], floor: float) -> NDArray[np.float64]:
     return tall_product(np.ascontiguousarray(Q), U[:, sv > floor])
 
 
+#: Smallest relative tolerance of a direction's norm and energy in single precision (about
+#: ten units of float32 round-off).
+SINGLE_RTOL_FLOOR = 1e-6
+
+
+def _preconditioned(M: Operator, R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``M R`` in the type of ``R``."""
+    Z = M(R)
+    return Z if Z.dtype == R.dtype else Z.astype(R.dtype)
+
+
 def block_conjugate_gradients(
     K: Operator | None,
     M: Operator,
@@ -833,14 +879,25 @@ def block_conjugate_gradients(
     system) or after ``max_iter``. The step is ``alpha = A^+ P^T R`` and ``D_k = (P^T R)^T
     A^+ (P^T R)``, all in ``q x q`` matrices: no rotation of the block. The yielded ``X`` and
     ``R`` are updated in place by the next iteration (copy what is to be kept).
+
+    The tall blocks are of ``B``'s type (:data:`FLOAT_TYPES`; ``K`` and ``M`` take and
+    return it), the ``q x q`` matrices and ``D_k`` are double. In single precision neither
+    tolerance is taken below :data:`SINGLE_RTOL_FLOOR`: the round-off of a product.
     """
     if factor is not None:
         K = GramProduct(factor)
     if K is None:
         raise ParameterError("block_conjugate_gradients needs K or its factor W")
+    if B.dtype not in FLOAT_TYPES:
+        raise ParameterError(
+            f"block_conjugate_gradients: B must be float64 or float32, got {B.dtype}"
+        )
+    if B.dtype == np.float32:
+        deflation_rtol = max(deflation_rtol, SINGLE_RTOL_FLOOR)
+        energy_rtol = max(energy_rtol, SINGLE_RTOL_FLOOR)
     X = np.zeros_like(B)
     R = B.copy()
-    Z = M(R)
+    Z = _preconditioned(M, R)
     floor = deflation_rtol * max(tall_norm(Z), np.finfo(float).tiny)
     P = _orthonormal_block(Z, floor)
     for _ in range(max_iter):
@@ -859,7 +916,7 @@ def block_conjugate_gradients(
         tall_update(X, P, alpha)
         tall_update(R, Q, alpha, -1.0)
         yield X, R, Y.T @ Y
-        Z = M(R)
+        Z = _preconditioned(M, R)
         if Z is R:  # the identity preconditioner: R is updated in place
             Z = R.copy()
         tall_update(Z, P, S @ (S.T @ tall_gram(Q, Z)[0]), -1.0)
@@ -869,17 +926,20 @@ def block_conjugate_gradients(
 __all__ = [
     "AGGREGATE_SIZE",
     "DENSE_COARSE",
+    "FLOAT_TYPES",
     "HEAP_BLOCK_LIMIT",
     "MAX_AGGREGATES",
     "MKL_PRODUCT_MIN_NNZ",
     "ONE_PASS_CONDITION",
     "PRECONDITIONERS",
+    "SINGLE_RTOL_FLOOR",
     "TALL_CHUNK_BYTES",
     "BlockJacobi",
     "CoarseSpace",
     "GramProduct",
     "NetworkOperators",
     "additive_two_level",
+    "as_type",
     "block_conjugate_gradients",
     "block_jacobi",
     "box_aggregates",

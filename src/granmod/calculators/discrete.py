@@ -616,6 +616,7 @@ def system_preconditioner(
     length_scale: float,
     K: sp.csr_matrix | None = None,
     max_aggregates: float | None = None,
+    dtype: type = np.float64,
 ) -> iterative.Operator:
     """The preconditioner ``name`` (:data:`granmod.iterative.PRECONDITIONERS`) of ``system``.
 
@@ -623,7 +624,8 @@ def system_preconditioner(
     the full symmetric matrix, where it is given: it may hold more than ``W^T W``, e.g. the
     geometric stiffness of prestress) and, for ``"two-level"``, box aggregates of the cell
     (:func:`_preconditioner_geometry`); ``"amg"`` needs ``K``. Positions are divided by
-    ``length_scale`` (the system's length unit).
+    ``length_scale`` (the system's length unit). It takes and returns blocks of ``dtype``
+    (:data:`granmod.iterative.FLOAT_TYPES`).
     """
     y, aggregates, strained = _preconditioner_geometry(
         system, packing, name, length_scale, max_aggregates
@@ -644,6 +646,7 @@ def system_preconditioner(
         blocks=blocks if name in ("jacobi", "two-level") else None,
         aggregates=aggregates,
         strained_rows=strained,
+        dtype=dtype,
     )
     return iterative.preconditioner(name, ops)
 
@@ -724,19 +727,22 @@ class FamilyPreconditioner:
         )
         return space, parts
 
-    def at(self, beta: float) -> iterative.Operator:
-        """The preconditioner of the law ``beta`` (its coarse factor beside its blocks)."""
+    def at(self, beta: float, dtype: type = np.float64) -> iterative.Operator:
+        """The preconditioner of the law ``beta`` (its coarse factor beside its blocks).
+
+        It takes and returns blocks of ``dtype`` (:data:`granmod.iterative.FLOAT_TYPES`).
+        """
         if self.name == "none":
             return lambda r: r
 
         def smoother() -> iterative.Operator:
-            return self.jacobi.operator(self.blocks[0] + beta * self.blocks[1])
+            return self.jacobi.operator(self.blocks[0] + beta * self.blocks[1], dtype)
 
         if self.coarse is None:
             return smoother()
         space, (normal, tangential) = self.coarse
         return iterative.additive_two_level(
-            lambda: space.correction((normal + beta * tangential).tocsr()), smoother
+            lambda: space.correction((normal + beta * tangential).tocsr(), dtype), smoother
         )
 
 

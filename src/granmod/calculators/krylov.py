@@ -63,7 +63,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from .. import iterative, progress
-from ..errors import ConvergenceError
+from ..errors import ConvergenceError, ParameterError
 from ..iterative import AGGREGATE_SIZE, MAX_AGGREGATES
 from ..laws import contact_stiffness_tensors
 from ..network import ContactNetwork
@@ -110,6 +110,8 @@ MAX_CONTRACTION = 0.999
 ESTIMATE_SAFETY = 3.0
 #: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
 PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
+#: Floating-point types of the iterations (``"auto"``: :meth:`KrylovCalculator.precision_of`).
+PRECISIONS = ("auto", "double", "single")
 
 
 # ------------------------------------------------------------------- error estimate
@@ -132,6 +134,15 @@ def tail_estimate(history: list[NDArray[np.float64]], window: int = ERROR_WINDOW
     return ESTIMATE_SAFETY * recent * max(1.0, rho / (1.0 - rho))
 
 
+def recurrence_drift(gram: NDArray[np.float64], tracked: NDArray[np.float64]) -> float:
+    """``|gram - tracked|_F``: an iterate's Gram form against the recurrence's stiffness.
+
+    The stiffness the energy decreases of the steps tracked and the Gram form of the final
+    iterate differ by the round-off of the iterations.
+    """
+    return float(np.linalg.norm(gram - tracked))
+
+
 def relative_error_estimate(C_k: NDArray[np.float64], tail: float) -> float:
     """``tail / (|C_k|_F - tail)``: relative to a lower bound of ``|C|_F`` (inf if none)."""
     lower = float(np.linalg.norm(C_k)) - tail
@@ -148,9 +159,11 @@ class _LawSetup:
     #: the others; together every contact's (their Gram forms need no order of the rows)
     affine_core: NDArray[np.float64]
     affine_rest: NDArray[np.float64]
-    #: the preconditioner of the (possibly prestressed) system and its assembled K (or None)
-    preconditioner: Callable[[FluctuationSystem, sp.csr_matrix | None], iterative.Operator]
-    gram_product: Callable[[], iterative.GramProduct]
+    #: the preconditioner of the (possibly prestressed) system and its assembled K (or None),
+    #: for blocks of the given floating-point type
+    preconditioner: Callable[[FluctuationSystem, sp.csr_matrix | None, type], iterative.Operator]
+    #: the products with K = W^T W in the given floating-point type
+    gram_product: Callable[[type], iterative.GramProduct]
 
 
 def _fresh_setup(
@@ -175,15 +188,17 @@ def _fresh_setup(
     reduction = reduce_network(net, tang)
     system = assemble_system(net, reduction, kn, ks, assemble=name == "amg" or prestress)
 
-    def build(solved: FluctuationSystem, K: sp.csr_matrix | None) -> iterative.Operator:
-        return system_preconditioner(solved, packing, name, length_scale, K)
+    def build(
+        solved: FluctuationSystem, K: sp.csr_matrix | None, dtype: type
+    ) -> iterative.Operator:
+        return system_preconditioner(solved, packing, name, length_scale, K, dtype=dtype)
 
     return _LawSetup(
         system,
         system.fixed_energy_factor @ P,
         _uniform_field_outside_core(system, kn, ks, P),
         build,
-        lambda: iterative.GramProduct(system.matrix_free_operator),
+        lambda dtype: iterative.GramProduct(iterative.as_type(system.matrix_free_operator, dtype)),
     )
 
 
@@ -257,8 +272,10 @@ class KrylovFamily:
             system,
             system.fixed_energy_factor @ voigt_to_full(packing.dim),
             self._rest[0] + root * self._rest[1],
-            lambda _system, _K: self._family_preconditioner(packing, length_scale).at(beta),
-            lambda: self._gram_product(root),
+            lambda _system, _K, dtype: self._family_preconditioner(packing, length_scale).at(
+                beta, dtype
+            ),
+            lambda dtype: self._gram_product(root).astype(dtype),
         )
 
     def _build(
@@ -331,6 +348,7 @@ class _Iterate:
     history: list[NDArray[np.float64]]
     warm: bool = False  # started from ``KrylovCalculator.initial``
     setup_seconds: float = 0.0  # preconditioner and products built before the first step
+    precision: str = "double"  # of the iterations: "double", "single" or "single+double"
 
     @property
     def affine(self) -> bool:
@@ -362,6 +380,19 @@ class KrylovCalculator(Calculator):
         products go through the assembled matrix (``K`` is more than ``W^T W``), and the
         bound holds while the prestressed network is stable (its Hessian positive
         semi-definite on the fluctuations).
+    precision : {"auto", "double", "single"}
+        Floating-point type of the iterations' tall blocks and sparse products (``W``, the
+        block-Jacobi inverse, the coarse space; the ``q x q`` matrices of block CG and the
+        coarse factor stay double). The reported stiffness is always the Gram form of the
+        final iterate in double precision, an upper bound whatever the iterations' round-off;
+        in single precision its distance from the stiffness the iterations tracked (the
+        recurrence's drift) is added to the error estimate, and where the sum exceeds
+        ``rtol`` the iteration goes on in double precision from the single-precision iterate
+        (diagnostic ``precision``: ``"single"``, ``"double"`` or ``"single+double"``).
+        ``"auto"``: single in ``rtol`` mode for ``rtol`` at least :attr:`single_min_rtol`,
+        systems of at least :attr:`single_min_dof` unknowns with every contact frictional and
+        Ks/Kn at least :attr:`single_min_ks_kn`, without prestress and other than with
+        ``"amg"``; double otherwise.
 
     Examples
     --------
@@ -397,6 +428,14 @@ class KrylovCalculator(Calculator):
     auto: ClassVar[dict[int, str]] = {2: "two-level", 3: "two-level"}
     auto_tight: ClassVar[str] = "amg"
     auto_tight_rtol: ClassVar[float] = 1e-3
+    #: ``precision="auto"`` iterates in single precision from this ``rtol`` (the energy
+    #: error of a single-precision iterate is far below it), from this many unknowns (below,
+    #: the iterations are not bound by memory traffic), and with every contact frictional at
+    #: Ks/Kn at least ``single_min_ks_kn`` (no soft modes near the round-off of a product);
+    #: docs/benchmarks.md, "Krylov in single precision".
+    single_min_rtol: ClassVar[float] = 1e-3
+    single_min_dof: ClassVar[int] = 100_000
+    single_min_ks_kn: ClassVar[float] = 1e-4
     default_parameters: ClassVar[dict[str, Any]] = {
         "rtol": 1e-2,
         "iterations": None,
@@ -404,6 +443,7 @@ class KrylovCalculator(Calculator):
         "max_iter": 10_000,
         "zero_modulus_rtol": 1e-18,
         "prestress": False,
+        "precision": "auto",
     }
 
     option_specs: ClassVar[dict[str, Option]] = {
@@ -413,6 +453,7 @@ class KrylovCalculator(Calculator):
         "max_iter": Option.integer(low=1),
         "zero_modulus_rtol": FRACTION,
         "prestress": Option.boolean(),
+        "precision": Option.choice(*PRECISIONS),
     }
 
     @iterative.reused_heap()
@@ -455,12 +496,18 @@ class KrylovCalculator(Calculator):
         if geometric_all is not None:
             C0 += unit * (P.T @ uniform_geometric_energy(net.branch, geometric_all) @ P)
         t1 = time.perf_counter()
-        it = self._iterate(setup, C0, gram_core, P, unit)
-        self.history = it.history
+        precision = self.precision_of(system, name, kn_s, ks_s)
+        it = self._iterate(setup, C0, gram_core, P, unit, precision)
         t2 = time.perf_counter()
-
+        C, mech, R = self._stiffness(system, it, setup, s_ref, geometric_all)
+        if it.precision == "single" and not it.affine:
+            t_check = time.perf_counter()
+            it = self._checked_single(setup, it, R, C0, gram_core, P, unit)
+            if it.precision != "single":  # went on in double precision
+                C, mech, R = self._stiffness(system, it, setup, s_ref, geometric_all)
+            t2 += time.perf_counter() - t_check  # the continuation is iteration time
+        self.history = it.history
         self.solution = None if it.affine else it.x
-        C, mech = self._stiffness(system, it, setup, s_ref, geometric_all)
         fields: dict[str, NDArray[np.float64]] = {}
         if strains is not None:
             fields = self._fields(packing, system, it, (kn, ks), strains, geometric_all)
@@ -475,6 +522,7 @@ class KrylovCalculator(Calculator):
                 "upper_bound": True,
                 "warm_start": int(it.warm),
                 "preconditioner": name,
+                "precision": it.precision,
                 # the preconditioner and W^T are set up in _iterate: set-up, not iterations
                 "time_setup": t1 - t0 + it.setup_seconds,
                 "time_iterations": t2 - t1 - it.setup_seconds,
@@ -490,12 +538,13 @@ class KrylovCalculator(Calculator):
         setup: _LawSetup,
         s_ref: float,
         geometric_all: NDArray[np.float64] | None,
-    ) -> tuple[NDArray[np.float64], Any]:
+    ) -> tuple[NDArray[np.float64], Any, NDArray[np.float64]]:
         """The Gram (energy) form of the final iterate (scaled), cleaned of zero modes.
 
         Iteration 0 is the affine field of every contact, a later one the core's trial field
         ``G_0 + W x``; with prestress the geometric energy of its centres' motion is added
-        (every contact's at iteration 0, as for ``uniform``).
+        (every contact's at iteration 0, as for ``uniform``). Also returns the triangle
+        ``R`` (n_voigt, n_voigt) of the energy factor, ``R^T R`` its raw Voigt Gram form.
         """
         d = system.network.dim
         P = voigt_to_full(d)
@@ -505,12 +554,13 @@ class KrylovCalculator(Calculator):
         else:
             G = system.energy_factor(it.x, P)
         rtol = self.parameters["zero_modulus_rtol"]
-        C, mech = _clean_stiffness(np.linalg.qr(G, mode="r") @ Q, d, rtol, s_ref)
+        R = np.asarray(np.linalg.qr(G, mode="r"))
+        C, mech = _clean_stiffness(R @ Q, d, rtol, s_ref)
         if geometric_all is not None and it.affine:
             C = C + uniform_geometric_energy(system.network.branch, geometric_all)
         elif system.geometric is not None:
             C = C + _prestress_energy(system, it.x @ Q, mech, d)[1]
-        return C, mech
+        return C, mech, R
 
     def _fields(
         self,
@@ -553,6 +603,70 @@ class KrylovCalculator(Calculator):
         )
         return self.auto_tight if tight else self.auto[dim]
 
+    def precision_of(
+        self,
+        system: FluctuationSystem,
+        preconditioner: str,
+        kn: NDArray[np.float64],
+        ks: NDArray[np.float64],
+    ) -> str:
+        """``"single"`` or ``"double"``: the iterations' precision (option ``precision``).
+
+        ``kn``, ``ks`` (M,) are every contact's stiffnesses; ``"auto"`` as in the class
+        docstring.
+        """
+        prm = self.parameters
+        if prm["precision"] == "single" and system.geometric is not None:
+            raise ParameterError(
+                "krylov: precision='single' with prestress is not available (the products "
+                "go through the assembled matrix, prestress included); use 'double'"
+            )
+        if prm["precision"] != "auto":
+            return str(prm["precision"])
+        fits = (
+            prm["iterations"] is None
+            and prm["rtol"] >= self.single_min_rtol
+            and system.geometric is None
+            and preconditioner != "amg"
+            and system.ndof >= self.single_min_dof
+            and bool(np.all(ks >= self.single_min_ks_kn * kn))
+        )
+        return "single" if fits else "double"
+
+    def _checked_single(
+        self,
+        setup: _LawSetup,
+        it: _Iterate,
+        R: NDArray[np.float64],
+        C0: NDArray[np.float64],
+        gram_core: NDArray[np.float64],
+        P: NDArray[np.float64],
+        unit: float,
+    ) -> _Iterate:
+        """A single-precision iterate with the recurrence's drift in its error estimate.
+
+        The stiffness the iterations tracked (``history[-1]``, from the energy decrease of
+        each step) and the Gram form of the final iterate ``unit R^T R`` (double) differ by
+        the round-off of single precision; that distance joins the tail of the estimate
+        (``|C_gram - C| <= |C_gram - C_k| + |C_k - C|``). Where the sum exceeds ``rtol`` (in
+        ``rtol`` mode), the iteration goes on in double precision from the iterate.
+        """
+        gram = unit * (R.T @ R)
+        tail = 0.0 if it.error_estimate == 0.0 else tail_estimate(it.history[1:])
+        estimate = relative_error_estimate(gram, tail + recurrence_drift(gram, it.history[-1]))
+        if self.parameters["iterations"] is not None or estimate <= self.parameters["rtol"]:
+            return replace(it, error_estimate=estimate)
+        more = self._iterate(setup, C0, gram_core, P, unit, "double", start=it.x)
+        return _Iterate(
+            it.iterations + more.iterations,
+            more.x,
+            more.error_estimate,
+            it.history + more.history[2:],
+            warm=it.warm,
+            setup_seconds=it.setup_seconds + more.setup_seconds,
+            precision="single+double",
+        )
+
     def _iterate(
         self,
         setup: _LawSetup,
@@ -560,11 +674,16 @@ class KrylovCalculator(Calculator):
         gram_core: NDArray[np.float64],
         P: NDArray[np.float64],
         unit: float,
+        precision: str = "double",
+        start: NDArray[np.float64] | None = None,
     ) -> _Iterate:
         """Block CG until the error estimate is below ``rtol`` (or ``iterations`` are done).
 
         ``gram_core`` is ``G_0^T G_0`` of the core's uniform field (:attr:`_LawSetup.
         affine_core`), the energy form at the affine field of the core before prestress.
+        The tall blocks are of the ``precision`` (``"single"``, ``"double"``); ``start``
+        (ndof, n_voigt): the iterate to go on from (default: :attr:`initial` where it
+        applies, else the affine field).
         """
         t_start = time.perf_counter()
         prm = self.parameters
@@ -575,16 +694,17 @@ class KrylovCalculator(Calculator):
         history = [C0]
         if fixed == 0 or system.ndof == 0:
             return _Iterate(0, x, float("nan") if fixed == 0 else 0.0, history)
+        dtype = np.float32 if precision == "single" else np.float64
         K = system.stiffness_matrix() if system.upper is not None else None
         # products with K = W^T W through W (the assembled K with prestress), built beside
         # the preconditioner
         if system.geometric is not None:
             assert K is not None
             product: iterative.Operator = K.dot
-            M = setup.preconditioner(system, K)
+            M = setup.preconditioner(system, K, dtype)
         else:
             product, M = iterative.built_concurrently(
-                setup.gram_product, lambda: setup.preconditioner(system, K)
+                lambda: setup.gram_product(dtype), lambda: setup.preconditioner(system, K, dtype)
             )
         # the Gram form of the iterate from the energy decrease of each step (q x q):
         # C_k = C_{k-1} - D_k
@@ -597,13 +717,13 @@ class KrylovCalculator(Calculator):
         k, est = 0, float("nan")
         rhs = system.rhs @ P
         setup_seconds = time.perf_counter() - t_start
-        x0 = self._warm_start(system, nv)
+        x0 = self._warm_start(system, nv) if start is None else np.asarray(start, float)
         if x0 is not None:  # E(X) = X^T K X - X^T B - B^T X; C(X) = C(0) + unit E(X)
-            r0 = rhs - product(x0)
+            r0 = rhs - product(x0.astype(dtype)).astype(np.float64)
             energy = -(x0.T @ (rhs + r0))
             history = [C0, unit * (core0 + 0.5 * (energy + energy.T))]
             rhs = r0
-        iterates = iterative.block_conjugate_gradients(product, M, rhs, limit)
+        iterates = iterative.block_conjugate_gradients(product, M, rhs.astype(dtype), limit)
         nnz = K.nnz if K is not None else system.matrix_free_operator.nnz
         with iterative.threads_for_sparse_products(nnz):
             for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
@@ -620,9 +740,13 @@ class KrylovCalculator(Calculator):
                         f"krylov: estimated relative error {est:.3g} above rtol "
                         f"{prm['rtol']:.3g} after max_iter={limit} iterations"
                     )
+        x = x.astype(np.float64)
         if x0 is not None:
             x = x0 + x if k else x0
-        return _Iterate(k, x, est, history, warm=x0 is not None, setup_seconds=setup_seconds)
+        return _Iterate(
+            k, x, est, history, warm=x0 is not None, setup_seconds=setup_seconds,
+            precision=precision,
+        )  # fmt: skip
 
     def _warm_start(self, system: FluctuationSystem, nv: int) -> NDArray[np.float64] | None:
         """:attr:`initial` where it applies (``rtol`` mode, its shape, no prestress)."""
@@ -706,9 +830,11 @@ __all__ = [
     "ERROR_WINDOW",
     "ESTIMATE_SAFETY",
     "MAX_AGGREGATES",
+    "PRECISIONS",
     "PRECONDITIONERS",
     "KrylovCalculator",
     "KrylovFamily",
+    "recurrence_drift",
     "relative_error_estimate",
     "sweep_krylov",
     "tail_estimate",
