@@ -1043,4 +1043,3 @@ def test_single_precision_tall_products_keep_their_type():
     want = product(A64)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5 * np.abs(want).max())
     assert sparse_product(single.W, A).dtype == np.float32
-
