@@ -19,11 +19,12 @@ python benchmarks/bench_krylov.py --packing p.nc --stages --preconditioner jacob
 python benchmarks/bench_krylov.py --packing p.nc --pairs 3 --ks-kn 0.1 --rtol 0.01 \
     --preconditioner two-level jacobi --precision double single   # A/B, fresh processes
 
-``--honesty`` runs every preconditioner to ``rtol = 1e-9`` on 2D and 3D networks over
-Ks/Kn = 1e-3 ... 1, keeps the iterates ``C_k`` and replays the stopping rule for ``rtol`` =
-1e-1 ... 1e-6: how often the iterate it stops at is further than ``rtol`` from discrete,
-by how much at worst, and how many iterations it takes against the first iterate that is
-within ``rtol``.
+``--honesty`` runs every preconditioner for 1000 iterations (or to convergence) on 2D and 3D
+networks (two seeds each) over Ks/Kn = 0, 1e-6, 1e-4, 1e-3 ... 1, keeps the iterates
+``C_k`` and replays the stopping rule for ``rtol`` = 1e-1 ... 1e-6: how often the iterate it
+stops at is further than ``rtol`` from discrete, by how much at worst, and how many
+iterations it takes against the first iterate that is within ``rtol``; every such stop is
+printed, and the summary is split at Ks/Kn = 1e-3.
 """
 
 from __future__ import annotations
@@ -137,37 +138,70 @@ def run(
     return rows
 
 
-def honesty(sizes: dict[int, list[int]], preconditioners: list[str]) -> None:
+def _last_window_tail(history: list, window: int = 4) -> float:
+    """The earlier estimate: the geometric tail at the last window's contraction (x3)."""
+    from granmod.calculators.krylov import ESTIMATE_SAFETY, MAX_CONTRACTION
+
+    k = len(history) - 1
+    if k < 2 * window:
+        return float("nan")
+    recent = float(np.linalg.norm(history[k - window] - history[k]))
+    if recent == 0.0:
+        return 0.0
+    before = float(np.linalg.norm(history[k - 2 * window] - history[k - window]))
+    rho = min(recent / before, MAX_CONTRACTION) if before > 0 else 0.0
+    return ESTIMATE_SAFETY * recent * max(1.0, rho / (1.0 - rho))
+
+
+def honesty(sizes: dict[int, list[int]], preconditioners: list[str], cap: int = 1000) -> None:
+    """Replay of the stopping rule on the iterates of ``cap`` iterations (or to convergence).
+
+    Networks of every size, two seeds, Ks/Kn from 0 (frictionless) to 1; stops whose rtol
+    the true error does not reach within the iterates are not counted. Two rules on the same
+    iterates: krylov's (:class:`~granmod.calculators.krylov.ErrorTail`, the slowest window
+    so far) and, for comparison, the earlier one that extrapolated at the last window's
+    contraction (:func:`_last_window_tail`).
+    """
     from granmod.calculators.discrete import DiscreteCalculator
-    from granmod.calculators.krylov import KrylovCalculator, relative_error_estimate, tail_estimate
+    from granmod.calculators.krylov import ErrorTail, KrylovCalculator, relative_error_estimate
     from granmod.laws import LinearContactLaw
     from granmod.synthetic import lattice_network
 
     rtols = [1e-1, 1e-2, 1e-3, 1e-4, 1e-6]
+    rules = ("slowest window", "last window")
     stats = {
-        pc: {"stops": 0, "above": 0, "worst": 1.0, "overhead": [], "by_rtol": {}}
+        (pc, regime, rule): {"stops": 0, "above": 0, "worst": 1.0, "overhead": [], "by_rtol": {}}
         for pc in preconditioners
+        for regime in ("Ks/Kn >= 1e-3", "Ks/Kn < 1e-3")
+        for rule in rules
     }
     for dim, ns in sizes.items():
-        for n in ns:
-            packing = lattice_network(n, dim, seed=1)
-            for ks_kn in (1e-3, 1e-2, 1e-1, 1.0):
+        for n, seed in ((n, seed) for n in ns for seed in (1, 2)):
+            packing = lattice_network(n, dim, seed=seed)
+            for ks_kn in (0.0, 1e-6, 1e-4, 1e-3, 1e-2, 1e-1, 1.0):
                 law = LinearContactLaw.from_ratio(1.0, ks_kn)
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     C = DiscreteCalculator(law).compute(packing, fields=False).result
                     C = C["stiffness_voigt"].values
                     for pc in preconditioners:
-                        calc = KrylovCalculator(law, rtol=1e-9, preconditioner=pc, max_iter=20000)
+                        calc = KrylovCalculator(law, iterations=cap, preconditioner=pc)
                         calc.compute(packing, fields=False)
                         core = calc.history[1:]
                         true = [np.linalg.norm(c - C) / np.linalg.norm(C) for c in core]
-                        est = [
-                            relative_error_estimate(core[k], tail_estimate(core[: k + 1]))
-                            for k in range(len(core))
-                        ]
-                        s = stats[pc]
-                        for rtol in rtols:
+                        tail = ErrorTail()
+                        estimates = {
+                            "slowest window": [
+                                relative_error_estimate(c, tail.add(c)) for c in core
+                            ],
+                            "last window": [
+                                relative_error_estimate(c, _last_window_tail(core[: k + 1]))
+                                for k, c in enumerate(core)
+                            ],
+                        }
+                        regime = "Ks/Kn >= 1e-3" if ks_kn >= 1e-3 else "Ks/Kn < 1e-3"
+                        for rule, rtol in ((rule, rtol) for rule in rules for rtol in rtols):
+                            est, s = estimates[rule], stats[(pc, regime, rule)]
                             stop = next((k for k, e in enumerate(est) if e <= rtol), None)
                             need = next((k for k, e in enumerate(true) if e <= rtol), None)
                             if stop is None or need is None:
@@ -176,16 +210,25 @@ def honesty(sizes: dict[int, list[int]], preconditioners: list[str]) -> None:
                             per = s["by_rtol"].setdefault(str(rtol), [0, 0, 1.0])
                             per[0] += 1
                             if true[stop] > rtol:
+                                print(json.dumps({"above_rtol": {
+                                    "rule": rule, "dim": dim, "n": n, "seed": seed, "ks_kn": ks_kn,
+                                    "preconditioner": pc, "rtol": rtol, "stop": stop,
+                                    "needed": need, "true_over_rtol": true[stop] / rtol,
+                                }}), flush=True)  # fmt: skip
                                 s["above"] += 1
                                 s["worst"] = max(s["worst"], true[stop] / rtol)
                                 per[1] += 1
                                 per[2] = max(per[2], round(true[stop] / rtol, 2))
                             s["overhead"].append(stop / max(need, 1))
-    for pc, s in stats.items():
+    for (pc, regime, rule), s in stats.items():
+        if not s["stops"]:
+            continue
         print(
             json.dumps(
                 {
                     "preconditioner": pc,
+                    "regime": regime,
+                    "rule": rule,
                     "stops": s["stops"],
                     "true_error_above_rtol": s["above"],
                     "worst_true_over_rtol": round(s["worst"], 2),

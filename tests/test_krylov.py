@@ -17,6 +17,7 @@ from granmod.calculators.estimates import UniformStrainCalculator
 from granmod.calculators.krylov import (
     ERROR_WINDOW,
     ESTIMATE_SAFETY,
+    ErrorTail,
     KrylovCalculator,
     tail_estimate,
 )
@@ -163,6 +164,41 @@ def test_tail_estimate_never_below_the_last_window_decrease():
     assert tail_estimate(hist) == pytest.approx(ESTIMATE_SAFETY * window, rel=1e-12)
     assert tail_estimate(hist) >= np.linalg.norm(hist[-1] - Cinf)
     assert np.isnan(tail_estimate(hist[: 2 * ERROR_WINDOW]))
+
+
+def test_tail_estimate_takes_the_slowest_window_so_far():
+    """A sequence that contracts slowly and then fast is extrapolated at its slowest
+    contraction per window, not its last (a plateau can come back)."""
+    Cinf = np.eye(3)
+    w = ERROR_WINDOW
+    slow, fast = 0.9, 0.3
+    errors = [slow**k for k in range(3 * w)] + [
+        slow ** (3 * w - 1) * fast**j for j in range(1, 3 * w)
+    ]
+    hist = [Cinf + e * np.diag([1.0, 2.0, 3.0]) for e in errors]
+    window = np.linalg.norm(hist[-1 - w] - hist[-1])
+    rho = slow**w
+    expected = ESTIMATE_SAFETY * window * max(1.0, rho / (1.0 - rho))
+    assert tail_estimate(hist) == pytest.approx(expected, rel=1e-12)
+    tail = ErrorTail()
+    assert [tail.add(C) for C in hist][-1] == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize(("ks_kn", "rtol"), [(0.0, 1e-4), (1e-6, 1e-3)])
+def test_rtol_is_honoured_on_a_floppy_network(ks_kn, rtol):
+    """On a bond-diluted network near its rigidity threshold (frictionless, or Ks/Kn 1e-6),
+    block CG slows down again after a fast start; the error estimate, extrapolated at the
+    slowest contraction so far, still holds (the last window's contraction stopped at 4.4x
+    and 2.5x rtol here)."""
+    from granmod.synthetic import lattice_network
+
+    p = lattice_network(2000, 2, seed=1)
+    ref = voigt(discrete(p, ks_kn))
+    ds = krylov(p, ks_kn, rtol=rtol, preconditioner="two-level")
+    C = voigt(ds)
+    assert float(ds["error_estimate"]) <= rtol
+    assert np.linalg.norm(C - ref) <= rtol * np.linalg.norm(ref)
+    assert np.linalg.eigvalsh(C - ref).min() >= -1e-10 * np.linalg.norm(ref)
 
 
 def test_max_iter_raises_naming_the_error_reached():

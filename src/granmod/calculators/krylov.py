@@ -23,17 +23,18 @@ equals the discrete stiffness at convergence.
 * Error estimate (after the a-posteriori estimates of the conjugate-gradient energy error
   from the decrease over a window of iterations, Strakos & Tichy 2002, here on the matrix
   ``C_k``): with ``Delta_k = |C_{k-w} - C_k|_F`` the decrease over the last ``w =``
-  :data:`ERROR_WINDOW` iterations and ``rho = Delta_k / Delta_{k-w}``, the error is estimated
-  by the geometric tail ``|C_k - C|_F <= sum_{i>=1} |C_{k+(i-1)w} - C_{k+iw}|_F ~ Delta_k
-  rho / (1 - rho)``, and at least ``Delta_k`` (the triangle inequality gives the first
-  bound, every decrease being positive semi-definite; the second holds while the iteration
-  keeps contracting at least as fast as over the last window). It is reported relative to
+  :data:`ERROR_WINDOW` iterations and ``rho`` the slowest contraction ``Delta_j /
+  Delta_{j-w}`` of every window so far (``2 w <= j <= k``), the error is estimated by the
+  geometric tail ``|C_k - C|_F <= sum_{i>=1} |C_{k+(i-1)w} - C_{k+iw}|_F ~ Delta_k rho / (1
+  - rho)``, and at least ``Delta_k`` (the triangle inequality gives the first bound, every
+  decrease being positive semi-definite; the second holds while the iteration keeps
+  contracting at least as fast as over its slowest window). It is reported relative to
   ``|C_k|_F - estimate``, a lower bound of ``|C|_F``, of the Voigt matrix; the tail is
   multiplied by the safety factor :data:`ESTIMATE_SAFETY`, and the estimate is available
-  from iteration ``2 w`` on. It extrapolates, so it is only as honest as the convergence is
-  regular: with the multigrid preconditioner the error of the long-wavelength modes decays
-  with the others, while block Jacobi leaves plateaus that it can miss (measured:
-  docs/benchmarks.md, "Krylov error estimate").
+  from iteration ``2 w`` on (:class:`ErrorTail`). It extrapolates, so it is only as honest as
+  the convergence is regular: a plateau that has not begun yet (a floppy network's soft
+  modes, block Jacobi's long waves) can make it too small (measured: docs/benchmarks.md,
+  "Krylov error estimate").
 
 Options: ``rtol`` (stop when the estimated relative error is at most ``rtol``; default
 1e-2), ``iterations`` (a fixed number of iterations instead; 0 gives ``uniform``),
@@ -53,6 +54,7 @@ reports its number and estimated error.
 
 from __future__ import annotations
 
+import collections
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -104,9 +106,9 @@ if TYPE_CHECKING:
 ERROR_WINDOW = 4
 #: Largest contraction per window taken at face value (a stagnating iteration).
 MAX_CONTRACTION = 0.999
-#: Factor on the extrapolated tail: the largest underestimate measured by the replay of the
-#: stopping rule with the multigrid preconditioner was 2.2x (docs/benchmarks.md, "Krylov
-#: error estimate"; ``python benchmarks/bench_krylov.py --honesty``).
+#: Factor on the extrapolated tail: the extrapolation alone underestimated by up to 2.2x in
+#: the replay of the stopping rule with the multigrid preconditioner (docs/benchmarks.md,
+#: "Krylov error estimate"; ``python benchmarks/bench_krylov.py --honesty``).
 ESTIMATE_SAFETY = 3.0
 #: Preconditioners by name (``"auto"`` picks one per dimension: :attr:`KrylovCalculator.auto`).
 PRECONDITIONERS = ("auto", *iterative.PRECONDITIONERS)
@@ -115,23 +117,54 @@ PRECISIONS = ("auto", "double", "single")
 
 
 # ------------------------------------------------------------------- error estimate
-def tail_estimate(history: list[NDArray[np.float64]], window: int = ERROR_WINDOW) -> float:
-    """Estimated ``|C_k - C|_F`` of the last of the iterates ``history``.
+class ErrorTail:
+    """The estimated ``|C_k - C|_F`` of a sequence of iterates ``C_k``, fed one at a time.
 
-    With ``Delta_k = |C_{k-w} - C_k|_F`` the decrease over the last ``w = window`` iterations
-    and ``rho = Delta_k / Delta_{k-w}`` its contraction, the tail ``Delta_k rho / (1 - rho)``
-    of a geometric sequence, and at least ``Delta_k``, times :data:`ESTIMATE_SAFETY`.
-    ``nan`` until ``2 w`` iterations.
+    With ``Delta_j = |C_{j-w} - C_j|_F`` the decrease over a window of ``w = window``
+    iterations and ``rho_j = Delta_j / Delta_{j-w}`` its contraction, the estimate at ``k``
+    is :data:`ESTIMATE_SAFETY` times the tail ``Delta_k rho / (1 - rho)`` of a geometric
+    sequence, and at least ``Delta_k``, with ``rho`` the slowest contraction so far: the
+    largest of the last ``rho_k`` and of every earlier ``rho_j < 1`` (a window whose decrease
+    grew, ``rho_j >= 1``, marks a speed-up, such as the end of a plateau, not a rate),
+    at most :data:`MAX_CONTRACTION`. ``nan`` until ``2 w`` iterations, 0 where the last
+    window did not change ``C``. The slowest window rather than the last: convergence that
+    has sped up can slow down again (the soft modes of floppy networks: at Ks/Kn below 1e-3
+    the last window's contraction stopped at up to 95x rtol; docs/benchmarks.md, "Krylov
+    error estimate"). Costs ``O(w)`` matrices and one ``q x q`` difference per iterate.
     """
-    k = len(history) - 1
-    if k < 2 * window:
-        return float("nan")
-    recent = float(np.linalg.norm(history[k - window] - history[k]))
-    if recent == 0.0:
-        return 0.0
-    before = float(np.linalg.norm(history[k - 2 * window] - history[k - window]))
-    rho = min(recent / before, MAX_CONTRACTION) if before > 0 else 0.0
-    return ESTIMATE_SAFETY * recent * max(1.0, rho / (1.0 - rho))
+
+    def __init__(self, window: int = ERROR_WINDOW) -> None:
+        self.window = window
+        self._recent: collections.deque[NDArray[np.float64]] = collections.deque(maxlen=window + 1)
+        self._decreases: list[float] = []  # Delta_j, j = w, w + 1, ...
+        self._slowest = 0.0  # the largest rho_j < 1 so far
+
+    def add(self, C_k: NDArray[np.float64]) -> float:
+        """The estimate at ``C_k``, the next iterate."""
+        w = self.window
+        self._recent.append(C_k)
+        if len(self._recent) <= w:
+            return float("nan")
+        self._decreases.append(float(np.linalg.norm(self._recent[0] - C_k)))
+        if len(self._decreases) <= w:
+            return float("nan")
+        recent, before = self._decreases[-1], self._decreases[-1 - w]
+        last = recent / before if before > 0 else 0.0
+        if last < 1.0:
+            self._slowest = max(self._slowest, last)
+        if recent == 0.0:
+            return 0.0
+        rho = min(max(last, self._slowest), MAX_CONTRACTION)
+        return ESTIMATE_SAFETY * recent * max(1.0, rho / (1.0 - rho))
+
+
+def tail_estimate(history: list[NDArray[np.float64]], window: int = ERROR_WINDOW) -> float:
+    """Estimated ``|C_k - C|_F`` of the last of the iterates ``history`` (:class:`ErrorTail`)."""
+    tail = ErrorTail(window)
+    estimate = float("nan")
+    for C_k in history:
+        estimate = tail.add(C_k)
+    return estimate
 
 
 def recurrence_drift(gram: NDArray[np.float64], tracked: NDArray[np.float64]) -> float:
@@ -724,11 +757,13 @@ class KrylovCalculator(Calculator):
             history = [C0, unit * (core0 + 0.5 * (energy + energy.T))]
             rhs = r0
         iterates = iterative.block_conjugate_gradients(product, M, rhs.astype(dtype), limit)
+        tail = ErrorTail()
+        tail.add(history[1])
         nnz = K.nnz if K is not None else system.matrix_free_operator.nnz
         with iterative.threads_for_sparse_products(nnz):
             for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
                 history.append(history[-1] - unit * decrease)
-                est = relative_error_estimate(history[-1], tail_estimate(history[1:]))
+                est = relative_error_estimate(history[-1], tail.add(history[-1]))
                 progress.report(f"iteration {k}, estimated error {est:.2g} (rtol {prm['rtol']:g})")
                 if fixed is None and est <= prm["rtol"]:
                     break
@@ -832,6 +867,7 @@ __all__ = [
     "MAX_AGGREGATES",
     "PRECISIONS",
     "PRECONDITIONERS",
+    "ErrorTail",
     "KrylovCalculator",
     "KrylovFamily",
     "recurrence_drift",
