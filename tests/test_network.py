@@ -331,3 +331,41 @@ def test_energy_operator_with_held_components_is_the_end_maps(dim):
     other = net.energy_operators([root, 2.0 * root], dof)
     assert other[0].indices is other[1].indices
     np.testing.assert_allclose(other[1].toarray(), 2.0 * expected, rtol=0, atol=1e-14)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(min_value=1, max_value=400), st.integers(min_value=0, max_value=2**31 - 1))
+def test_path_sums_compiled_equal_the_pointer_doubling(n, seed):
+    """The image of every node of a random forest (steps summed from its root): the
+    compiled pass in breadth-first order equals the numpy twin's pointer doubling to the
+    bit, and both equal the sums taken by walking up each path."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+
+    from granmod._trees import _path_sums_np, path_sums
+
+    rng = np.random.default_rng(seed)
+    # a random forest: node v > 0 hangs from a random earlier node, or is a root
+    parent = np.array(
+        [v if v == 0 or rng.random() < 0.1 else rng.integers(0, v) for v in range(n)]
+    )
+    perm = rng.permutation(n)  # relabelled, so that parents are not always the smaller index
+    inv = np.argsort(perm)
+    parent = inv[parent[perm]]
+    step = rng.integers(-2, 3, size=(n, 2))
+    step[parent == np.arange(n)] = 0
+    # breadth-first order from a virtual root joined to every root, as the reduction does
+    roots = np.flatnonzero(parent == np.arange(n))
+    child = np.flatnonzero(parent != np.arange(n))
+    rows = np.concatenate([parent[child], np.full(roots.size, n)])
+    cols = np.concatenate([child, roots])
+    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n + 1, n + 1)).tocsr()
+    order, _ = breadth_first_order(graph, n, directed=True, return_predecessors=True)
+    order = order[order < n]
+    got = path_sums(order, parent, step)
+    np.testing.assert_array_equal(got, _path_sums_np(order, parent, step))
+    for v in rng.choice(n, size=min(n, 10), replace=False):
+        total, u = np.zeros(2, np.int64), v
+        while parent[u] != u:
+            total, u = total + step[u], parent[u]
+        np.testing.assert_array_equal(got[v], total)

@@ -451,7 +451,8 @@ class ContactNetwork:
         """
         m, d, p = self.n_contacts, self.dim, self.dofs_per_particle
         ndof = int(dof.max()) + 1 if dof.size else 0
-        cols = np.concatenate([dof[self.tail], dof[self.head]], axis=1)  # (M, 2p)
+        # (M, 2p); take: 3x faster than indexing the rows of the narrow (N, p) array
+        cols = np.concatenate([dof.take(self.tail, axis=0), dof.take(self.head, axis=0)], axis=1)
         held_c, held_e = np.nonzero(cols < 0)  # few: the pinned particles' components
         rows = m * d
         itype = np.int32 if max(ndof, rows * 2 * p) < 2**31 - 1 else np.int64

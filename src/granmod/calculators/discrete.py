@@ -111,6 +111,7 @@ from scipy.linalg.lapack import dpstrf
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from .. import iterative, progress, solvers
+from .._trees import path_sums
 from ..cells import cell_volumes
 from ..errors import GranmodWarning, MechanismWarning, ParameterError, SolverError
 from ..laws import LinearContactLaw, contact_stiffness_tensors
@@ -247,7 +248,7 @@ def _periodic_components(N: int, a, b, shifts, keep_c, keep_p):
     ra = np.concatenate([ea, np.full(reps.size, N)])
     rb = np.concatenate([eb, reps])
     g2 = sp.coo_matrix((np.ones(ra.size), (ra, rb)), shape=(N + 1, N + 1)).tocsr()
-    _, pred = breadth_first_order(g2, N, directed=False, return_predecessors=True)
+    order, pred = breadth_first_order(g2, N, directed=False, return_predecessors=True)
     parent = np.where(pred >= 0, pred, np.arange(N + 1))
     step = np.zeros((N + 1, d), np.int64)
     tree = np.flatnonzero((pred >= 0) & (pred < N))
@@ -260,12 +261,7 @@ def _periodic_components(N: int, a, b, shifts, keep_c, keep_p):
         kk = np.minimum(p, tree) * N + np.maximum(p, tree)
         c = eid[np.searchsorted(ukeys, kk)]
         step[tree] = np.where((a[c] == p)[:, None], shifts[c], -shifts[c])
-    w = step.copy()
-    par = parent.copy()
-    while np.any(par != par[par]):
-        w = w + w[par]
-        par = par[par]
-    w = w[:N]
+    w = path_sums(order, parent, step)[:N]
     z = shifts - w[b] + w[a]
     hasz = keep_c & np.any(z != 0, axis=1)
     periodic = np.bincount(labels[a[hasz]], minlength=n_comp) > 0
