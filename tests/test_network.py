@@ -337,11 +337,12 @@ def test_energy_operator_with_held_components_is_the_end_maps(dim):
 @given(st.integers(min_value=1, max_value=400), st.integers(min_value=0, max_value=2**31 - 1))
 def test_path_sums_compiled_equal_the_pointer_doubling(n, seed):
     """The image of every node of a random forest (steps summed from its root): the
-    compiled pass in breadth-first order equals the numpy twin's pointer doubling to the
-    bit, and both equal the sums taken by walking up each path."""
+    compiled pass in breadth-first order (here from any size) equals the numpy twin's
+    pointer doubling to the bit, and both equal the sums taken by walking up each path."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order
 
+    from granmod import _trees
     from granmod._trees import _path_sums_np, path_sums
 
     rng = np.random.default_rng(seed)
@@ -362,7 +363,12 @@ def test_path_sums_compiled_equal_the_pointer_doubling(n, seed):
     graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n + 1, n + 1)).tocsr()
     order, _ = breadth_first_order(graph, n, directed=True, return_predecessors=True)
     order = order[order < n]
-    got = path_sums(order, parent, step)
+    minimum = _trees.COMPILED_MIN_NODES
+    try:
+        _trees.COMPILED_MIN_NODES = 0
+        got = path_sums(order, parent, step)
+    finally:
+        _trees.COMPILED_MIN_NODES = minimum
     np.testing.assert_array_equal(got, _path_sums_np(order, parent, step))
     for v in rng.choice(n, size=min(n, 10), replace=False):
         total, u = np.zeros(2, np.int64), v

@@ -6,20 +6,25 @@ the lattice steps of the tree edges from the root to it. Compiled, one pass over
 in breadth-first order (every parent before its children); the numpy twin doubles the
 pointers instead (``log2`` of the tree's depth rounds of gathers over every node: on a
 packing of 10^6 disks, 10 rounds, 0.8 s against 0.03 s). Both sum integers: the same
-result to the bit. ``GRANMOD_NO_NUMBA=1`` forces the numpy twin (:mod:`granmod._fire`).
+result to the bit. The compiled pass serves trees from :data:`COMPILED_MIN_NODES` nodes, so
+that a small job neither imports numba nor compiles; ``GRANMOD_NO_NUMBA=1`` forces the numpy
+twin everywhere (:mod:`granmod._fire`).
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ._fire import HAVE_NUMBA, numba
+__all__ = ["COMPILED_MIN_NODES", "path_sums"]
 
-__all__ = ["path_sums"]
+#: Nodes from which :func:`path_sums` takes the compiled pass (below, the doubling takes
+#: milliseconds).
+COMPILED_MIN_NODES = 100_000
 
 
 def _path_sums_np(
@@ -48,9 +53,12 @@ def _path_sums_nb(
     return w
 
 
-_compiled: Callable[..., Any] | None = (
-    numba.njit(cache=True, nogil=True)(_path_sums_nb) if HAVE_NUMBA else None
-)
+@functools.lru_cache(maxsize=1)
+def _compiled() -> Callable[..., Any] | None:
+    """The compiled pass (numba imported on first use), or None without numba."""
+    from ._fire import HAVE_NUMBA, numba
+
+    return numba.njit(cache=True, nogil=True)(_path_sums_nb) if HAVE_NUMBA else None
 
 
 def path_sums(
@@ -68,6 +76,7 @@ def path_sums(
     step : (n, d) int array
         The step of the edge from a node's parent to it (0 at a root).
     """
-    if _compiled is None:  # pragma: no cover - without numba
+    kernel = _compiled() if parent.shape[0] >= COMPILED_MIN_NODES else None
+    if kernel is None:
         return _path_sums_np(order, parent, step)
-    return np.asarray(_compiled(np.asarray(order, np.int64), parent, step))
+    return np.asarray(kernel(np.asarray(order, np.int64), parent, step))
