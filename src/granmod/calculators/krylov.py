@@ -42,7 +42,10 @@ Options: ``rtol`` (stop when the estimated relative error is at most ``rtol``; d
 ``"two-level"``: block Jacobi plus an exact coarse solve on the rigid motions of aggregates
 of particles; ``"amg"``: one V-cycle of pyamg's smoothed aggregation with the rigid-body
 motions as near-null space; ``"none"``; ``"auto"``: what was measured fastest at an honest
-error estimate, docs/benchmarks.md), ``max_iter``. Products with the stiffness go through
+error estimate, docs/benchmarks.md), ``max_iter``, ``precision`` (``"single"``: the
+iterations' blocks and products in float32, the Gram form of the final iterate in double;
+``"auto"``: single from rtol 1e-3 and 10^5 unknowns, :meth:`KrylovCalculator.precision_of`).
+Products with the stiffness go through
 the energy operator ``W`` (``K = W^T W``, :attr:`FluctuationSystem.energy_operator`); the
 stiffness of the intermediate iterates (for the error estimate) follows from the energy
 decrease of every step (``q x q``, :func:`granmod.iterative.block_conjugate_gradients`), the
