@@ -385,6 +385,9 @@ class _Iterate:
     warm: bool = False  # started from ``KrylovCalculator.initial``
     setup_seconds: float = 0.0  # preconditioner and products built before the first step
     precision: str = "double"  # of the iterations: "double", "single" or "single+double"
+    #: the estimated ``|C_k - C|_F`` behind ``error_estimate`` (scaled like ``history``; 0
+    #: where the Krylov space became invariant, nan before ``2 w`` iterations)
+    tail: float = float("nan")
 
     @property
     def affine(self) -> bool:
@@ -688,10 +691,10 @@ class KrylovCalculator(Calculator):
         ``rtol`` mode), the iteration goes on in double precision from the iterate.
         """
         gram = unit * (R.T @ R)
-        tail = 0.0 if it.error_estimate == 0.0 else tail_estimate(it.history[1:])
-        estimate = relative_error_estimate(gram, tail + recurrence_drift(gram, it.history[-1]))
+        tail = it.tail + recurrence_drift(gram, it.history[-1])
+        estimate = relative_error_estimate(gram, tail)
         if self.parameters["iterations"] is not None or estimate <= self.parameters["rtol"]:
-            return replace(it, error_estimate=estimate)
+            return replace(it, error_estimate=estimate, tail=tail)
         more = self._iterate(setup, C0, gram_core, P, unit, "double", start=it.x)
         return _Iterate(
             it.iterations + more.iterations,
@@ -701,6 +704,7 @@ class KrylovCalculator(Calculator):
             warm=it.warm,
             setup_seconds=it.setup_seconds + more.setup_seconds,
             precision="single+double",
+            tail=more.tail,
         )
 
     def _iterate(
@@ -750,7 +754,7 @@ class KrylovCalculator(Calculator):
             core0 = core0 + P.T @ geometric_energy(centres, system.geometric)[0] @ P
         history = [C0, unit * core0]
         limit = int(fixed) if fixed is not None else int(prm["max_iter"])
-        k, est = 0, float("nan")
+        k, est, tail_k = 0, float("nan"), float("nan")
         rhs = system.rhs @ P
         setup_seconds = time.perf_counter() - t_start
         x0 = self._warm_start(system, nv) if start is None else np.asarray(start, float)
@@ -766,13 +770,14 @@ class KrylovCalculator(Calculator):
         with iterative.threads_for_sparse_products(nnz):
             for k, (x, _residual, decrease) in enumerate(iterates, start=1):  # noqa: B007
                 history.append(history[-1] - unit * decrease)
-                est = relative_error_estimate(history[-1], tail.add(history[-1]))
+                tail_k = tail.add(history[-1])
+                est = relative_error_estimate(history[-1], tail_k)
                 progress.report(f"iteration {k}, estimated error {est:.2g} (rtol {prm['rtol']:g})")
                 if fixed is None and est <= prm["rtol"]:
                     break
             else:
                 if k < limit:  # the Krylov space became invariant: x is the exact solution
-                    est = 0.0
+                    est = tail_k = 0.0
                 elif fixed is None:
                     raise ConvergenceError(
                         f"krylov: estimated relative error {est:.3g} above rtol "
@@ -783,7 +788,7 @@ class KrylovCalculator(Calculator):
             x = x0 + x if k else x0
         return _Iterate(
             k, x, est, history, warm=x0 is not None, setup_seconds=setup_seconds,
-            precision=precision,
+            precision=precision, tail=tail_k,
         )  # fmt: skip
 
     def _warm_start(self, system: FluctuationSystem, nv: int) -> NDArray[np.float64] | None:
